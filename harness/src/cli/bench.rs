@@ -1,0 +1,53 @@
+//! `exid bench`: benchmarks that run exid and a reference side by side and write `results/`.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Subcommand;
+
+use crate::bench::bridge;
+use crate::envs::Registry;
+use crate::fsio::write_atomic;
+use crate::printer::Printer;
+use crate::provenance::Provenance;
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Cost of the pyo3 bridge per environment step: the same random-policy loop from Rust and in
+    /// plain Python, alternated; writes bridge.md and bridge.json.
+    Bridge {
+        /// Environments to measure (discrete actions).
+        #[arg(long, value_delimiter = ',', default_value = "CartPole-v1,LunarLander-v3")]
+        envs: Vec<String>,
+        /// Steps per run.
+        #[arg(long, default_value_t = 50_000)]
+        steps: usize,
+        /// Runs per side (medians are reported).
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+        /// Seed of the first run (run r uses seed + r).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Folder for the report.
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+    },
+}
+
+pub fn run(command: BenchCommand, printer: &Printer) -> Result<()> {
+    match command {
+        BenchCommand::Bridge { envs, steps, repeats, seed, out } => {
+            let settings = bridge::Settings { envs, steps, repeats, seed };
+            let registry = Registry::load_default()?;
+            let results = bridge::run(&registry, &settings, printer)?;
+            let provenance = Provenance::collect();
+            let report = bridge::markdown(&results, &settings, &provenance);
+            let json = serde_json::json!({ "results": results, "provenance": provenance });
+            write_atomic(&out.join("bridge.md"), report.as_bytes())?;
+            write_atomic(&out.join("bridge.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
+            printer.result(report.trim_end());
+            printer.note(format!("wrote {} and {}", out.join("bridge.md").display(), out.join("bridge.json").display()));
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,49 @@
+//! The `exid` command line: clap types whose doc comments are the help, one module per verb.
+
+mod bench;
+mod envs;
+
+use clap::{Parser, Subcommand};
+
+use crate::printer::Printer;
+
+/// exid: offline reinforcement learning with domain knowledge.
+///
+/// Exit codes: 0 success; 1 the run failed (an environment raised, a check found a difference);
+/// 2 invalid input (usage, an unknown name, a malformed file).
+#[derive(Debug, Parser)]
+#[command(name = "exid", version, propagate_version = true, max_term_width = 100)]
+pub struct Cli {
+    /// libtorch intra-op threads for this process (one by default: parallelism comes from
+    /// running several processes, which is faster on small networks and shared cores).
+    #[arg(long, global = true, default_value_t = 1, env = "EXID_THREADS", value_parser = clap::value_parser!(i32).range(1..=256))]
+    pub threads: i32,
+    /// Print only results and errors.
+    #[arg(long, short, global = true, conflicts_with = "verbose")]
+    pub quiet: bool,
+    /// Print details (and Python tracebacks of environment errors).
+    #[arg(long, short, global = true)]
+    pub verbose: bool,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// List, inspect and check the registered environments.
+    #[command(subcommand)]
+    Envs(envs::EnvsCommand),
+    /// Benchmarks, side by side with a reference on the same machine; reports go to results/.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    let printer = Printer::new(cli.quiet, cli.verbose);
+    tch::set_num_threads(cli.threads);
+    tch::set_num_interop_threads(1);
+    match cli.command {
+        Command::Envs(command) => envs::run(command, &printer),
+        Command::Bench(command) => bench::run(command, &printer),
+    }
+}

@@ -1,0 +1,8 @@
+//! Environments: the registry declared under `envs/`, and the pyo3 bridge that steps them.
+
+mod bridge;
+pub mod check;
+mod registry;
+
+pub use bridge::{Action, Cause, Env, EnvError, Space, Step};
+pub use registry::{EnvSpec, Registry};

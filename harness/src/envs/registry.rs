@@ -1,0 +1,231 @@
+//! The environment registry: data under `envs/`, one folder per family, each with a
+//! `family.toml` (its Python adapter, defaults, and one `[[env]]` table per environment).
+//! Adding an environment to an existing family is an edit of that file, not of Rust code.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde::Deserialize;
+
+use crate::error::{InputError, suggestions};
+use crate::input_error;
+
+/// One environment, resolved: its family defaults merged with its own entry.
+#[derive(Debug, Clone)]
+pub struct EnvSpec {
+    pub id: String,
+    pub family: String,
+    /// The family folder (`envs/<family>`), where its adapter, rules and omission specs live.
+    pub family_dir: PathBuf,
+    /// The Python file that builds the environment.
+    pub adapter: PathBuf,
+    /// The function in the adapter called as `factory(id, config)`; it returns a gymnasium env.
+    pub factory: String,
+    /// One name per observation value, used by omission specs and rule files.
+    pub features: Vec<String>,
+    /// Names of the discrete actions, or of the dimensions of a continuous action.
+    pub actions: Vec<String>,
+    /// Settings passed to the factory and recorded with every dataset made from this env.
+    pub config: serde_json::Value,
+    /// Steps of a seeded random policy that `exid envs check` runs by default.
+    pub check_steps: usize,
+    pub description: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FamilyFile {
+    /// What this family is, shown by `exid envs list`.
+    description: String,
+    /// The adapter file, relative to the family folder.
+    adapter: String,
+    /// Default number of random-policy steps for `exid envs check`.
+    check_steps: usize,
+    #[serde(default)]
+    defaults: EnvEntry,
+    #[serde(default)]
+    env: Vec<EnvEntry>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EnvEntry {
+    id: Option<String>,
+    factory: Option<String>,
+    features: Option<Vec<String>>,
+    actions: Option<Vec<String>>,
+    config: Option<toml::Table>,
+    description: Option<String>,
+}
+
+#[derive(Debug, Clone)]
+pub struct Registry {
+    specs: BTreeMap<String, EnvSpec>,
+}
+
+impl Registry {
+    /// Read every `*/family.toml` under `dir`.
+    pub fn load(dir: &Path) -> Result<Registry> {
+        let entries = std::fs::read_dir(dir)
+            .with_context(|| format!("reading the environment registry {}", dir.display()))?;
+        let mut family_files: Vec<PathBuf> =
+            entries.filter_map(|e| e.ok()).map(|e| e.path().join("family.toml")).filter(|p| p.is_file()).collect();
+        family_files.sort();
+        let mut specs = BTreeMap::new();
+        for file in family_files {
+            for spec in load_family(&file)? {
+                if let Some(previous) = specs.get(&spec.id) {
+                    let previous: &EnvSpec = previous;
+                    return Err(input_error!(
+                        "{}: environment '{}' is already declared by family '{}'",
+                        file.display(),
+                        spec.id,
+                        previous.family
+                    ));
+                }
+                specs.insert(spec.id.clone(), spec);
+            }
+        }
+        if specs.is_empty() {
+            return Err(input_error!("no environments found under {} (expected */family.toml)", dir.display()));
+        }
+        Ok(Registry { specs })
+    }
+
+    /// The registry of this checkout (or of `EXID_ENVS`).
+    pub fn load_default() -> Result<Registry> {
+        Registry::load(&crate::paths::envs_dir())
+    }
+
+    pub fn get(&self, id: &str) -> Result<&EnvSpec, InputError> {
+        self.specs.get(id).ok_or_else(|| {
+            let close = suggestions(id, self.ids());
+            let hint = match close.as_slice() {
+                [] => String::new(),
+                names => format!("; did you mean {}?", names.iter().map(|n| format!("'{n}'")).collect::<Vec<_>>().join(" or ")),
+            };
+            InputError(format!("unknown environment '{id}'{hint}\nknown environments (`exid envs list`):\n{}", self.listing()))
+        })
+    }
+
+    /// Known ids grouped by family; a long family shows its first and last ids only.
+    fn listing(&self) -> String {
+        let mut families: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
+        for spec in self.specs.values() {
+            families.entry(spec.family.as_str()).or_default().push(spec.id.as_str());
+        }
+        let line = |(family, ids): (&str, Vec<&str>)| match ids.len() {
+            n if n > 6 => format!("  {family}: {} … {} ({n} environments)", ids[0], ids[n - 1]),
+            _ => format!("  {family}: {}", ids.join(", ")),
+        };
+        families.into_iter().map(line).collect::<Vec<_>>().join("\n")
+    }
+
+    pub fn ids(&self) -> impl Iterator<Item = &str> + Clone {
+        self.specs.keys().map(String::as_str)
+    }
+
+    pub fn specs(&self) -> impl Iterator<Item = &EnvSpec> {
+        self.specs.values()
+    }
+}
+
+fn load_family(file: &Path) -> Result<Vec<EnvSpec>> {
+    let text = std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+    let family: FamilyFile =
+        toml::from_str(&text).map_err(|error| input_error!("{}: {}", file.display(), error.to_string().trim_end()))?;
+    let dir = file.parent().expect("a family file lies in a folder");
+    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let adapter = dir.join(&family.adapter);
+    if !adapter.is_file() {
+        return Err(input_error!("{}: adapter '{}' not found in {}", file.display(), family.adapter, dir.display()));
+    }
+    let at = |id: &str| format!("{}: environment '{id}'", file.display());
+    let mut specs = Vec::new();
+    for (index, entry) in family.env.into_iter().enumerate() {
+        let id = entry.id.clone().ok_or_else(|| input_error!("{}: [[env]] number {} has no `id`", file.display(), index + 1))?;
+        let defaults = &family.defaults;
+        let features = entry.features.or_else(|| defaults.features.clone()).ok_or_else(|| input_error!("{}: no `features`", at(&id)))?;
+        let actions = entry.actions.or_else(|| defaults.actions.clone()).ok_or_else(|| input_error!("{}: no `actions`", at(&id)))?;
+        let factory = entry.factory.or_else(|| defaults.factory.clone()).unwrap_or_else(|| "make".to_string());
+        let mut config = defaults.config.clone().unwrap_or_default();
+        config.extend(entry.config.unwrap_or_default());
+        check_names(&features, "feature").map_err(|e| input_error!("{}: {e}", at(&id)))?;
+        check_names(&actions, "action").map_err(|e| input_error!("{}: {e}", at(&id)))?;
+        specs.push(EnvSpec {
+            config: serde_json::to_value(&config).context("converting an env config to JSON")?,
+            description: entry.description.unwrap_or_else(|| family.description.clone()),
+            id,
+            family: name.clone(),
+            family_dir: dir.to_path_buf(),
+            adapter: adapter.clone(),
+            factory,
+            features,
+            actions,
+            check_steps: family.check_steps,
+        });
+    }
+    Ok(specs)
+}
+
+/// Names are identifiers (so rule files and omission specs can use them bare) and unique.
+fn check_names(names: &[String], what: &str) -> Result<(), String> {
+    if names.is_empty() {
+        return Err(format!("the list of {what} names is empty"));
+    }
+    let mut seen = std::collections::HashSet::new();
+    for name in names {
+        let mut chars = name.chars();
+        let valid = chars.next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+            && chars.all(|c| c.is_ascii_alphanumeric() || c == '_');
+        if !valid {
+            return Err(format!("{what} name '{name}' is not an identifier (letters, digits, _; not starting with a digit)"));
+        }
+        if !seen.insert(name) {
+            return Err(format!("{what} name '{name}' appears twice"));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn family(dir: &Path, text: &str) -> PathBuf {
+        let family_dir = dir.join("fam");
+        std::fs::create_dir_all(&family_dir).unwrap();
+        std::fs::write(family_dir.join("adapter.py"), "").unwrap();
+        std::fs::write(family_dir.join("family.toml"), text).unwrap();
+        dir.to_path_buf()
+    }
+
+    const HEADER: &str = "description = \"test\"\nadapter = \"adapter.py\"\ncheck_steps = 10\n";
+
+    #[test]
+    fn defaults_merge_into_entries() {
+        let tmp = tempfile::tempdir().unwrap();
+        let text = format!(
+            "{HEADER}[defaults]\nfeatures = [\"a\", \"b\"]\nactions = [\"x\"]\nconfig = {{ k = 1, j = 2 }}\n\
+             [[env]]\nid = \"One-v0\"\nconfig = {{ j = 3 }}\n"
+        );
+        let registry = Registry::load(&family(tmp.path(), &text)).unwrap();
+        let spec = registry.get("One-v0").unwrap();
+        assert_eq!(spec.features, ["a", "b"]);
+        assert_eq!(spec.config, serde_json::json!({"k": 1, "j": 3}));
+        assert_eq!(spec.factory, "make");
+    }
+
+    #[test]
+    fn malformed_files_name_the_file_line_and_field() {
+        let tmp = tempfile::tempdir().unwrap();
+        let text = format!("{HEADER}[[env]]\nid = \"One-v0\"\nfeatures = [\"a\"]\nactions = [\"x\"]\ncolour = 3\n");
+        let error = Registry::load(&family(tmp.path(), &text)).unwrap_err().to_string();
+        assert!(error.contains("family.toml") && error.contains("line 8") && error.contains("colour"), "{error}");
+
+        let text = format!("{HEADER}[[env]]\nid = \"One-v0\"\nfeatures = [\"2a\"]\nactions = [\"x\"]\n");
+        let error = Registry::load(&family(tmp.path(), &text)).unwrap_err().to_string();
+        assert!(error.contains("'2a' is not an identifier"), "{error}");
+    }
+}

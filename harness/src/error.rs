@@ -1,0 +1,73 @@
+//! Error kinds that decide the exit code. Everything else travels as `anyhow::Error` with context.
+//!
+//! Exit codes (documented in the README and in `exid --help`):
+//! - 0: success;
+//! - 1: the run failed (an environment raised, a check found a difference, I/O failed);
+//! - 2: the input is invalid (usage, an unknown name, a malformed file); nothing was written.
+
+/// Invalid user input: an unknown name, a malformed file, a value out of range.
+/// The message names what was given, where, and what was expected.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct InputError(pub String);
+
+/// Shorthand for returning an [`InputError`] from a function that returns `anyhow::Result`.
+#[macro_export]
+macro_rules! input_error {
+    ($($arg:tt)*) => {
+        anyhow::Error::new($crate::error::InputError(format!($($arg)*)))
+    };
+}
+
+pub const EXIT_FAILURE: i32 = 1;
+pub const EXIT_INPUT: i32 = 2;
+
+/// The exit code for an error chain: 2 when any link is an [`InputError`], else 1.
+pub fn exit_code(error: &anyhow::Error) -> i32 {
+    if error.chain().any(|cause| cause.is::<InputError>()) { EXIT_INPUT } else { EXIT_FAILURE }
+}
+
+/// "did you mean" for an unknown name: the closest known names by Jaro-Winkler similarity.
+pub fn suggestions<'a>(given: &str, known: impl IntoIterator<Item = &'a str>) -> Vec<&'a str> {
+    let given = given.to_lowercase();
+    let mut scored: Vec<(f64, &str)> = known
+        .into_iter()
+        .map(|name| (strsim::jaro_winkler(&given, &name.to_lowercase()), name))
+        .filter(|(score, _)| *score > 0.8)
+        .collect();
+    scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+    scored.into_iter().take(3).map(|(_, name)| name).collect()
+}
+
+/// "unknown X 'y'; did you mean 'z'? known: a, b, c"
+pub fn unknown_name<'a>(what: &str, given: &str, known: impl IntoIterator<Item = &'a str> + Clone) -> InputError {
+    let close = suggestions(given, known.clone());
+    let hint = match close.as_slice() {
+        [] => String::new(),
+        names => format!("; did you mean {}?", names.iter().map(|n| format!("'{n}'")).collect::<Vec<_>>().join(" or ")),
+    };
+    let all: Vec<&str> = known.into_iter().collect();
+    InputError(format!("unknown {what} '{given}'{hint} (known: {})", all.join(", ")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_name_suggests_the_closest_and_lists_all() {
+        let error = unknown_name("environment", "CartPol-v1", ["CartPole-v1", "MountainCar-v0"]);
+        let text = error.to_string();
+        assert!(text.contains("did you mean 'CartPole-v1'?"), "{text}");
+        assert!(text.contains("known: CartPole-v1, MountainCar-v0"), "{text}");
+        let far = unknown_name("environment", "NoSuch-v0", ["CartPole-v1"]).to_string();
+        assert!(!far.contains("did you mean"), "{far}");
+    }
+
+    #[test]
+    fn input_errors_anywhere_in_the_chain_exit_with_2() {
+        let error = input_error!("bad field").context("reading settings.toml");
+        assert_eq!(exit_code(&error), EXIT_INPUT);
+        assert_eq!(exit_code(&anyhow::anyhow!("io failed")), EXIT_FAILURE);
+    }
+}

@@ -1,0 +1,16 @@
+//! exid: an experiment harness for offline reinforcement learning with domain knowledge.
+//!
+//! Modules in dependency order: `envs` (the pyo3 bridge to the simulators) and, beside it, the
+//! small shared pieces (`error`, `fsio`, `paths`, `provenance`, `python`, `seed`, `printer`);
+//! `bench` (side-by-side benchmarks) and `cli` on top.
+
+pub mod bench;
+pub mod cli;
+pub mod envs;
+pub mod error;
+pub mod fsio;
+pub mod paths;
+pub mod printer;
+pub mod provenance;
+pub mod python;
+pub mod seed;

@@ -1,0 +1,107 @@
+//! End-to-end: the `exid` binary as a user runs it.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn exid(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_exid")).args(args).env_remove("LD_LIBRARY_PATH").output().unwrap()
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+#[test]
+fn envs_list_shows_every_environment_of_the_mission() {
+    let output = exid(&["envs", "list"]);
+    assert!(output.status.success(), "{}", text(&output.stderr));
+    let stdout = text(&output.stdout);
+    let mut ids = vec![
+        "CartPole-v1", "MountainCar-v0", "Acrobot-v1", "LunarLander-v3", "MiniGrid-LavaGapS7-v0",
+        "MiniGrid-Dynamic-Obstacles-Random-6x6-v0", "highway-fast-v0",
+    ]
+    .into_iter()
+    .map(String::from)
+    .collect::<Vec<_>>();
+    for group in ["adolescent", "adult", "child"] {
+        ids.extend((1..=10).map(|i| format!("simglucose-{group}{i:03}-v0")));
+    }
+    for id in &ids {
+        assert!(stdout.lines().any(|line| line.starts_with(&format!("{id} "))), "{id} missing from:\n{stdout}");
+    }
+    assert!(stdout.contains("features: x, x_dot, theta, theta_dot"));
+}
+
+#[test]
+fn envs_check_reports_determinism_and_speed() {
+    let output = exid(&["envs", "check", "CartPole-v1", "MiniGrid-LavaGapS7-v0", "--steps", "300", "--seed", "4"]);
+    assert!(output.status.success(), "{}", text(&output.stderr));
+    let stdout = text(&output.stdout);
+    for id in ["CartPole-v1", "MiniGrid-LavaGapS7-v0"] {
+        let line = stdout.lines().find(|l| l.starts_with(id)).unwrap_or_else(|| panic!("{stdout}"));
+        assert!(line.trim_end().ends_with("yes"), "{line}");
+    }
+}
+
+#[test]
+fn an_unknown_environment_is_refused_with_the_known_ids_and_no_panic() {
+    let output = exid(&["envs", "check", "NoSuch-v0"]);
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = text(&output.stderr);
+    assert!(stderr.starts_with("exid: unknown environment 'NoSuch-v0'"), "{stderr}");
+    assert!(stderr.contains("CartPole-v1") && stderr.contains("highway-fast-v0"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let close = text(&exid(&["envs", "check", "MountainCar-v1"]).stderr);
+    assert!(close.contains("did you mean 'MountainCar-v0'?"), "{close}");
+}
+
+#[test]
+fn a_missing_venv_asks_for_scripts_setup() {
+    let output = Command::new(env!("CARGO_BIN_EXE_exid"))
+        .args(["envs", "list"])
+        .env("EXID_VENV", "/nonexistent/venv")
+        .output()
+        .unwrap();
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = text(&output.stderr);
+    assert!(stderr.contains("run scripts/setup") && stderr.contains("/nonexistent/venv"), "{stderr}");
+}
+
+#[test]
+fn a_malformed_registry_names_the_file_and_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(tmp.path().join("fam")).unwrap();
+    std::fs::write(tmp.path().join("fam/adapter.py"), "").unwrap();
+    std::fs::write(tmp.path().join("fam/family.toml"), "description = \"x\"\nadapter = \"adapter.py\"\ncheck_steps = \"many\"\n").unwrap();
+    let output = Command::new(env!("CARGO_BIN_EXE_exid")).args(["envs", "list"]).env("EXID_ENVS", tmp.path()).output().unwrap();
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = text(&output.stderr);
+    assert!(stderr.contains("fam/family.toml") && stderr.contains("line 3") && stderr.contains("check_steps"), "{stderr}");
+}
+
+#[test]
+fn the_binaries_resolve_their_shared_libraries_without_ld_library_path() {
+    let core = Path::new(env!("CARGO_BIN_EXE_exid")).with_file_name("exid-core");
+    let output = Command::new("ldd").arg(&core).env_remove("LD_LIBRARY_PATH").output().unwrap();
+    let listing = text(&output.stdout);
+    assert!(output.status.success(), "{listing}");
+    assert!(!listing.contains("not found"), "{listing}");
+    let venv = std::fs::canonicalize(exid::paths::venv()).unwrap();
+    for library in ["libtorch_cpu.so", "libc10.so"] {
+        let line = listing.lines().find(|l| l.contains(library)).unwrap_or_else(|| panic!("{library}:\n{listing}"));
+        assert!(line.contains(venv.to_str().unwrap()), "{library} resolves outside the venv: {line}");
+    }
+    assert!(listing.contains("libpython3.11.so"), "{listing}");
+    // The launcher links no libtorch: it must start to say "run scripts/setup" when it is gone.
+    let launcher = text(&Command::new("ldd").arg(env!("CARGO_BIN_EXE_exid")).output().unwrap().stdout);
+    assert!(!launcher.contains("libtorch"), "{launcher}");
+}
+
+#[test]
+fn help_and_version_work() {
+    let help = exid(&["--help"]);
+    assert!(help.status.success());
+    assert!(text(&help.stdout).contains("Exit codes"));
+    assert!(text(&exid(&["envs", "check", "--help"]).stdout).contains("--seed"));
+    assert!(text(&exid(&["--version"]).stdout).starts_with("exid "));
+}

@@ -1,0 +1,181 @@
+//! The environment bridge from Rust: every family resets and steps, seeds fix trajectories,
+//! and Python failures arrive as typed errors.
+
+use exid::envs::check::{check, random_rollout};
+use exid::envs::{Action, Cause, Env, Registry, Space};
+
+fn registry() -> Registry {
+    Registry::load_default().expect("the shipped registry loads")
+}
+
+/// Reset with a seed and step a few random actions; return the observations seen.
+fn trajectory(id: &str, seed: u64, steps: usize) -> Vec<Vec<f32>> {
+    let registry = registry();
+    let spec = registry.get(id).unwrap();
+    let mut env = Env::make(spec).unwrap();
+    let mut rng = exid::seed::rng(seed, "test-actions");
+    let mut seen = vec![env.reset(Some(seed)).unwrap()];
+    for _ in 0..steps {
+        let step = env.step(&env.action_space().sample(&mut rng)).unwrap();
+        assert_eq!(step.observation.len(), spec.features.len(), "{id}");
+        assert!(step.reward.is_finite(), "{id}");
+        seen.push(step.observation);
+        if step.terminated || step.truncated {
+            seen.push(env.reset(None).unwrap());
+        }
+    }
+    seen
+}
+
+#[test]
+fn every_family_resets_and_steps_with_the_declared_spaces() {
+    let registry = registry();
+    let families: std::collections::BTreeSet<_> = registry.specs().map(|s| s.family.clone()).collect();
+    assert_eq!(families.into_iter().collect::<Vec<_>>(), ["classic", "highway", "minigrid", "simglucose"]);
+    for (id, steps, space) in [
+        ("CartPole-v1", 50, Space::Discrete { n: 2 }),
+        ("LunarLander-v3", 50, Space::Discrete { n: 4 }),
+        ("MiniGrid-LavaGapS7-v0", 50, Space::Discrete { n: 3 }),
+        ("highway-fast-v0", 5, Space::Discrete { n: 5 }),
+    ] {
+        let env = Env::make(registry.get(id).unwrap()).unwrap();
+        assert_eq!(env.action_space(), &space, "{id}");
+        assert!(trajectory(id, 3, steps).len() > steps, "{id}");
+    }
+    let glucose = Env::make(registry.get("simglucose-adult001-v0").unwrap()).unwrap();
+    assert!(matches!(glucose.action_space(), Space::Box { low, .. } if low == &[0.0]));
+    assert_eq!(glucose.observation_dim(), 4);
+}
+
+#[test]
+fn minigrid_observations_are_the_flat_image_divided_by_ten() {
+    let observation = &trajectory("MiniGrid-LavaGapS7-v0", 0, 0)[0];
+    assert_eq!(observation.len(), 98);
+    // The agent's own cell (3, 6) holds no object in its view encoding: the view shows the
+    // cells around it; every value is an object or colour index / 10.
+    for value in observation {
+        let scaled = value * 10.0;
+        assert!((scaled - scaled.round()).abs() < 1e-4 && (0.0..=10.0).contains(&scaled), "{value}");
+    }
+    // LavaGap is walled: some cell in view is a wall (object index 2 -> 0.2).
+    assert!(observation.iter().step_by(2).any(|v| (v - 0.2).abs() < 1e-6));
+}
+
+#[test]
+fn the_same_seed_gives_identical_trajectories_and_another_seed_does_not() {
+    for id in ["CartPole-v1", "MountainCar-v0", "Acrobot-v1", "MiniGrid-Dynamic-Obstacles-Random-6x6-v0"] {
+        let spec = registry().get(id).unwrap().clone();
+        let report = check(&spec, 11, 400).unwrap();
+        assert!(report.deterministic(), "{id}");
+        assert_ne!(random_rollout(&spec, 12, 400).unwrap().digest, report.first.digest, "{id}");
+    }
+    assert_eq!(trajectory("highway-fast-v0", 5, 8), trajectory("highway-fast-v0", 5, 8));
+}
+
+#[test]
+fn simglucose_seeded_resets_start_new_reproducible_days() {
+    let registry = registry();
+    let spec = registry.get("simglucose-adolescent003-v0").unwrap();
+    let day = |seed: u64, resets: usize| {
+        let mut env = Env::make(spec).unwrap();
+        let mut starts = vec![env.reset(Some(seed)).unwrap()];
+        for _ in 1..resets {
+            starts.push(env.reset(None).unwrap());
+        }
+        // A fixed, modest basal rate: the glucose trace is the patient's, not an overdose.
+        let steps: Vec<_> = (0..20).map(|_| env.step(&Action::Continuous(vec![0.02])).unwrap().observation).collect();
+        (starts, steps)
+    };
+    let (starts, steps) = day(7, 3);
+    assert_eq!((starts.clone(), steps.clone()), day(7, 3), "same seed, same days");
+    assert_ne!(starts[0], starts[1], "an unseeded reset starts a new day");
+    assert_ne!(starts[1], starts[2]);
+    assert_ne!(day(8, 1).0[0], starts[0], "another seed, another day");
+    assert!(steps.iter().all(|cgm| cgm.iter().all(|v| (39.0..=600.0).contains(v))), "{steps:?}");
+}
+
+#[test]
+fn simglucose_fast_parameters_are_bit_identical_to_pandas_ones() {
+    exid::python::start().unwrap();
+    let adapter = exid::paths::envs_dir().join("simglucose/adapter.py");
+    let code = format!(
+        r#"
+import importlib.util, numpy as np
+spec = importlib.util.spec_from_file_location("glucose_adapter_test", {adapter:?})
+adapter = importlib.util.module_from_spec(spec); spec.loader.exec_module(adapter)
+from simglucose.patient.t1dpatient import T1DPatient, Action, PATIENT_PARA_FILE
+series = adapter._row(PATIENT_PARA_FILE, "adult#004")
+def run(params):
+    patient = T1DPatient(params, random_init_bg=True, seed=5)
+    trace = []
+    for t in range(300):
+        patient.step(Action(CHO=40.0 if 60 <= t < 68 else 0.0, insulin=0.02))
+        trace.append(patient.state.copy())
+    return np.array(trace)
+slow, fast = run(series), run(adapter.FastParams(series))
+assert np.array_equal(slow, fast), "FastParams changed the trajectory"
+"#
+    );
+    pyo3::Python::attach(|py| {
+        let code = std::ffi::CString::new(code).unwrap();
+        py.run(&code, None, None).map_err(|e| exid::python::describe(py, &e)).unwrap();
+    });
+}
+
+#[test]
+fn python_exceptions_and_contract_breaks_become_typed_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let family = tmp.path().join("broken");
+    std::fs::create_dir_all(&family).unwrap();
+    std::fs::write(
+        family.join("adapter.py"),
+        r#"
+import gymnasium as gym, numpy as np
+class Broken(gym.Env):
+    observation_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+    action_space = gym.spaces.Discrete(2)
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(2, dtype=np.float32), {}
+    def step(self, action):
+        if action == 1:
+            raise RuntimeError("the simulator diverged")
+        return np.zeros(3, dtype=np.float32), 0.0, False, False, {}
+def make(env_id, config):
+    if config.get("fail_at_make"):
+        raise ValueError("bad config")
+    return Broken()
+"#,
+    )
+    .unwrap();
+    std::fs::write(
+        family.join("family.toml"),
+        "description = \"broken on purpose\"\nadapter = \"adapter.py\"\ncheck_steps = 5\n\
+         [defaults]\nfeatures = [\"a\", \"b\"]\nactions = [\"zero\", \"one\"]\n\
+         [[env]]\nid = \"Broken-v0\"\n[[env]]\nid = \"BrokenAtMake-v0\"\nconfig = { fail_at_make = true }\n",
+    )
+    .unwrap();
+    let registry = Registry::load(tmp.path()).unwrap();
+
+    let error = Env::make(registry.get("BrokenAtMake-v0").unwrap()).err().expect("make must fail");
+    assert_eq!((error.env.as_str(), error.call), ("BrokenAtMake-v0", "make"));
+    assert!(matches!(&error.cause, Cause::Python(f) if f.kind == "ValueError" && f.message == "bad config"));
+
+    let mut env = Env::make(registry.get("Broken-v0").unwrap()).unwrap();
+    env.reset(Some(0)).unwrap();
+    let error = env.step(&Action::Discrete(1)).unwrap_err();
+    assert_eq!(error.call, "step");
+    match &error.cause {
+        Cause::Python(failure) => {
+            assert_eq!((failure.kind.as_str(), failure.message.as_str()), ("RuntimeError", "the simulator diverged"));
+            assert!(failure.traceback.contains("adapter.py"), "{}", failure.traceback);
+        }
+        other => panic!("expected a Python failure, got {other:?}"),
+    }
+    assert_eq!(error.to_string(), "environment Broken-v0: step failed: Python raised RuntimeError: the simulator diverged");
+
+    let error = env.step(&Action::Discrete(0)).unwrap_err();
+    assert!(error.to_string().contains("observation of 3 values, expected 2"), "{error}");
+    let error = env.step(&Action::Discrete(2)).unwrap_err();
+    assert!(error.to_string().contains("outside the action space Discrete(2)"), "{error}");
+}
