@@ -6,7 +6,8 @@ use std::path::PathBuf;
 
 /// The project root the binary was built in (the workspace above `harness/`).
 pub fn project_root() -> PathBuf {
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+    let harness = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    harness.parent().unwrap_or(harness).to_path_buf()
 }
 
 pub fn venv() -> PathBuf {

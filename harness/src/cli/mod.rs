@@ -2,6 +2,8 @@
 
 mod bench;
 mod envs;
+mod eval;
+mod rules;
 
 use clap::{Parser, Subcommand};
 
@@ -33,6 +35,11 @@ pub enum Command {
     /// List, inspect and check the registered environments.
     #[command(subcommand)]
     Envs(envs::EnvsCommand),
+    /// Check rule files (domain knowledge) against an environment.
+    #[command(subcommand)]
+    Rules(rules::RulesCommand),
+    /// Evaluate a policy alone in an environment (e.g. a rule file: `--policy rules:FILE`).
+    Eval(eval::EvalArgs),
     /// Benchmarks, side by side with a reference on the same machine; reports go to results/.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -44,6 +51,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     tch::set_num_interop_threads(1);
     match cli.command {
         Command::Envs(command) => envs::run(command, &printer),
+        Command::Rules(command) => rules::run(command, &printer),
+        Command::Eval(args) => eval::run(args, &printer),
         Command::Bench(command) => bench::run(command, &printer),
     }
 }

@@ -13,7 +13,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 use rand::{Rng, RngExt};
 
-use super::registry::EnvSpec;
+use super::registry::{ActionType, EnvSpec};
 use crate::python::{self, PyFailure};
 
 #[derive(Debug, Clone, PartialEq)]
@@ -59,6 +59,23 @@ impl Space {
 pub enum Action {
     Discrete(i64),
     Continuous(Vec<f32>),
+}
+
+/// Anything that picks an action for an observation: a rule set, a trained network, random play.
+pub trait Policy {
+    fn act(&mut self, observation: &[f32]) -> Action;
+}
+
+/// Uniform random actions from a seeded stream of exid's own.
+pub struct RandomPolicy {
+    pub space: Space,
+    pub rng: rand_pcg::Pcg64,
+}
+
+impl Policy for RandomPolicy {
+    fn act(&mut self, _observation: &[f32]) -> Action {
+        self.space.sample(&mut self.rng)
+    }
 }
 
 /// One transition's outcome as the environment reported it.
@@ -136,10 +153,17 @@ impl Env {
             if observation_dim != spec.features.len() {
                 return Err(declared("feature", spec.features.len(), observation_dim));
             }
-            let action_count = match &action_space {
-                Space::Discrete { n } => *n,
-                Space::Box { low, .. } => low.len(),
+            let (action_count, action_type) = match &action_space {
+                Space::Discrete { n } => (*n, ActionType::Discrete),
+                Space::Box { low, .. } => (low.len(), ActionType::Continuous),
             };
+            if action_type != spec.action_type {
+                return Err(fail("read spaces", Cause::Contract(format!(
+                    "the registry declares {:?} actions but the environment's are {action_type:?} (fix {})",
+                    spec.action_type,
+                    spec.family_dir.join("family.toml").display()
+                ))));
+            }
             if action_count != spec.actions.len() {
                 return Err(declared("action", spec.actions.len(), action_count));
             }

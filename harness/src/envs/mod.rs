@@ -4,5 +4,5 @@ mod bridge;
 pub mod check;
 mod registry;
 
-pub use bridge::{Action, Cause, Env, EnvError, Space, Step};
-pub use registry::{EnvSpec, Registry};
+pub use bridge::{Action, Cause, Env, EnvError, Policy, RandomPolicy, Space, Step};
+pub use registry::{ActionType, EnvSpec, Registry};

@@ -26,11 +26,21 @@ pub struct EnvSpec {
     pub features: Vec<String>,
     /// Names of the discrete actions, or of the dimensions of a continuous action.
     pub actions: Vec<String>,
+    pub action_type: ActionType,
     /// Settings passed to the factory and recorded with every dataset made from this env.
     pub config: serde_json::Value,
+    /// The rule files shipped for this environment (paths inside the family folder).
+    pub rules: Vec<PathBuf>,
     /// Steps of a seeded random policy that `exid envs check` runs by default.
     pub check_steps: usize,
     pub description: String,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionType {
+    Discrete,
+    Continuous,
 }
 
 #[derive(Debug, Deserialize)]
@@ -55,6 +65,10 @@ struct EnvEntry {
     factory: Option<String>,
     features: Option<Vec<String>>,
     actions: Option<Vec<String>>,
+    /// "discrete" (the default) or "continuous".
+    action_type: Option<ActionType>,
+    /// Rule files shipped for the environment, relative to the family folder.
+    rules: Option<Vec<String>>,
     config: Option<toml::Table>,
     description: Option<String>,
 }
@@ -151,6 +165,10 @@ fn load_family(file: &Path) -> Result<Vec<EnvSpec>> {
         let factory = entry.factory.or_else(|| defaults.factory.clone()).unwrap_or_else(|| "make".to_string());
         let mut config = defaults.config.clone().unwrap_or_default();
         config.extend(entry.config.unwrap_or_default());
+        let rules: Vec<PathBuf> = entry.rules.or_else(|| defaults.rules.clone()).unwrap_or_default().iter().map(|r| dir.join(r)).collect();
+        if let Some(missing) = rules.iter().find(|r| !r.is_file()) {
+            return Err(input_error!("{}: rule file {} not found", at(&id), missing.display()));
+        }
         check_names(&features, "feature").map_err(|e| input_error!("{}: {e}", at(&id)))?;
         check_names(&actions, "action").map_err(|e| input_error!("{}: {e}", at(&id)))?;
         specs.push(EnvSpec {
@@ -163,6 +181,8 @@ fn load_family(file: &Path) -> Result<Vec<EnvSpec>> {
             factory,
             features,
             actions,
+            rules,
+            action_type: entry.action_type.or(defaults.action_type).unwrap_or(ActionType::Discrete),
             check_steps: family.check_steps,
         });
     }

@@ -1,0 +1,137 @@
+//! The rule language: shipped files check, broken files are refused at the right place, and the
+//! batched tensor evaluation equals the per-state interpreter.
+
+use std::path::Path;
+
+use exid::envs::{EnvSpec, Registry};
+use exid::knowledge::{Prescribed, RuleSet};
+use tch::{Kind, Tensor};
+
+fn registry() -> Registry {
+    Registry::load_default().unwrap()
+}
+
+#[test]
+fn every_environment_ships_rules_and_every_rule_file_checks() {
+    let registry = registry();
+    for spec in registry.specs() {
+        assert!(!spec.rules.is_empty(), "{} ships no rule file", spec.id);
+        for file in &spec.rules {
+            let rules = RuleSet::load(file, spec).unwrap_or_else(|e| panic!("{}: {e:#}", file.display()));
+            assert!(rules.summary.len() > 40, "{} needs a comment saying what it encodes", file.display());
+            assert!(rules.program.leaves > rules.program.abstaining_leaves, "{} prescribes nothing", file.display());
+        }
+    }
+}
+
+/// (rule text, environment, line, column, words the message must contain)
+const BROKEN: &[(&str, &str, usize, usize, &str)] = &[
+    ("if theta_dot > 0.44 {\n  if thetta > 0 { right } else { left }\n}", "CartPole-v1", 2, 6, "unknown feature or binding 'thetta'; did you mean 'theta'?"),
+    ("if x > 0 { rigth } else { left }", "CartPole-v1", 1, 12, "unknown action 'rigth'; did you mean 'right'? (actions: 0 left, 1 right)"),
+    ("if x > 0 { 2 } else { left }", "CartPole-v1", 1, 12, "action 2 is outside the action space: 2 actions (0 left, 1 right)"),
+    ("if x > 0 { 0.5 }", "CartPole-v1", 1, 12, "outside the action space"),
+    ("if x > 0 { [1] }", "CartPole-v1", 1, 12, "this environment's actions are discrete"),
+    ("if cgm_0 > 180 { insulin }", "simglucose-adult001-v0", 1, 18, "action is continuous: write one value per dimension, e.g. [insulin]"),
+    ("if cgm_0 > 180 { [0.1, 0.2] }", "simglucose-adult001-v0", 1, 18, "expected 1 value(s), one per action dimension (insulin), found 2"),
+    ("if cgm_0 > 180 { [cgm_0 > 3] }", "simglucose-adult001-v0", 1, 19, "expected a number, found a condition"),
+    ("if x { left }", "CartPole-v1", 1, 4, "expected a condition"),
+    ("let tilted = theta > 0\nif tilted + 1 > 0 { left }", "CartPole-v1", 2, 4, "expected a number, found a condition"),
+    ("if sqr(x) > 0 { left }", "CartPole-v1", 1, 4, "unknown function 'sqr'; did you mean 'sqrt'?"),
+    ("if clip(x, 0) > 0 { left }", "CartPole-v1", 1, 4, "clip takes 3 argument(s), found 2"),
+    ("let theta = 1\nleft", "CartPole-v1", 1, 1, "'theta' is a feature name"),
+    ("let a = 1\nlet a = 2\nleft", "CartPole-v1", 2, 1, "'a' is already bound"),
+    ("if x > 0 {\n  left\n", "CartPole-v1", 2, 7, "expected '}', found end of input"),
+    ("if x > 0 { left } else { }", "CartPole-v1", 1, 26, "expected a rule or a leaf inside the block"),
+    ("if x > 0 left", "CartPole-v1", 1, 10, "expected '{'"),
+    ("if x => 0 { left }", "CartPole-v1", 1, 6, "'==' compares"),
+    ("if -1 < x < 1 { left }", "CartPole-v1", 1, 11, "comparisons do not chain"),
+    ("if x > 0 { left } else { right } left", "CartPole-v1", 1, 34, "expected the end of the rules"),
+    ("if x > 1e { left }", "CartPole-v1", 1, 8, "'1e' is not a number"),
+    ("# only a comment\n", "CartPole-v1", 1, 17, "expected a rule ('if …' or a leaf)"),
+    ("if x > 0 { left } @", "CartPole-v1", 1, 19, "unexpected character '@'"),
+];
+
+#[test]
+fn broken_rule_files_are_refused_with_file_line_column_and_what_was_expected() {
+    let registry = registry();
+    for (text, env, line, col, expected) in BROKEN {
+        let error = RuleSet::parse(text, Path::new("broken.rules"), registry.get(env).unwrap())
+            .err()
+            .unwrap_or_else(|| panic!("accepted: {text:?}"));
+        let message = format!("{error:#}");
+        let head = format!("broken.rules:{line}:{col}: ");
+        assert!(message.starts_with(&head), "{text:?}: expected {head}…, got:\n{message}");
+        assert!(message.contains(expected), "{text:?}: expected «{expected}» in:\n{message}");
+        assert_eq!(exid::error::exit_code(&error), 2, "{text:?}");
+    }
+}
+
+/// States that exercise every branch: wide Gaussians, values snapped to a 0.01 grid (so a
+/// threshold is hit exactly), and the discrete image codes of MiniGrid.
+fn probe_states(spec: &EnvSpec, count: i64) -> Tensor {
+    tch::manual_seed(17);
+    let dims = spec.features.len() as i64;
+    match spec.family.as_str() {
+        "minigrid" => Tensor::randint(11, [count, dims], (Kind::Float, tch::Device::Cpu)) / 10.0,
+        "simglucose" => Tensor::rand([count, dims], (Kind::Float, tch::Device::Cpu)) * 400.0 + 20.0,
+        _ => {
+            let wide = Tensor::randn([count / 2, dims], (Kind::Float, tch::Device::Cpu));
+            let snapped = (Tensor::randn([count - count / 2, dims], (Kind::Float, tch::Device::Cpu)) * 100.0).round() / 100.0;
+            Tensor::cat(&[wide, snapped], 0)
+        }
+    }
+}
+
+#[test]
+fn batched_evaluation_equals_the_per_state_interpreter_on_every_shipped_file() {
+    let registry = registry();
+    let mut seen_files = std::collections::BTreeSet::new();
+    for spec in registry.specs() {
+        for file in spec.rules.iter().filter(|f| seen_files.insert((*f).clone())) {
+            let rules = RuleSet::load(file, spec).unwrap();
+            let states = probe_states(spec, 4000);
+            let batch = rules.program.evaluate(&states);
+            let covered: Vec<bool> = Vec::<bool>::try_from(&batch.covered).unwrap();
+            let rows: Vec<Vec<f32>> = Vec::<Vec<f32>>::try_from(&states).unwrap();
+            let (mut fired, mut abstained) = (0, 0);
+            for (i, row) in rows.iter().enumerate() {
+                let single = rules.program.interpret(row);
+                assert_eq!(covered[i], single.is_some(), "{}: state {row:?}", file.display());
+                match single {
+                    Some(Prescribed::Discrete(action)) => {
+                        assert_eq!(batch.actions.int64_value(&[i as i64]), action, "{}: {row:?}", file.display());
+                        fired += 1;
+                    }
+                    Some(Prescribed::Continuous(values)) => {
+                        let batched = Vec::<f32>::try_from(batch.actions.get(i as i64)).unwrap();
+                        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                        assert_eq!(bits(&batched), bits(&values), "{}: {row:?}", file.display());
+                        fired += 1;
+                    }
+                    None => {
+                        assert_eq!(batch.actions.dim(), if spec.action_type == exid::envs::ActionType::Discrete { 1 } else { 2 });
+                        abstained += 1;
+                    }
+                }
+            }
+            // The probe must reach both covered and uncovered states, or the comparison is empty.
+            assert!(fired > 0 && abstained > 0, "{}: fired {fired}, abstained {abstained}", file.display());
+        }
+    }
+}
+
+#[test]
+fn the_cartpole_coverage_rule_means_what_the_paper_says() {
+    let registry = registry();
+    let spec = registry.get("CartPole-v1").unwrap();
+    let rules = RuleSet::load(&spec.family_dir.join("rules/cartpole-coverage.rules"), spec).unwrap();
+    let states = Tensor::from_slice2(&[
+        [0.0f32, 0.0, 0.0, 0.5],   // fast right swing, upright: push right
+        [0.0, 0.0, -0.5, 0.5],     // fast right swing, leaning far left: push left
+        [0.0, 0.0, 0.0, 0.44],     // exactly at the threshold: not covered (strict >)
+        [0.0, 0.0, 0.0, -1.0],     // swinging left: no rule
+    ]);
+    let batch = rules.program.evaluate(&states);
+    assert_eq!(Vec::<bool>::try_from(&batch.covered).unwrap(), [true, true, false, false]);
+    assert_eq!(Vec::<i64>::try_from(&batch.actions).unwrap(), [1, 0, -1, -1]);
+}
