@@ -6,11 +6,14 @@
 
 pub mod bench;
 pub mod cli;
+pub mod collect;
 pub mod envs;
+pub mod data;
 pub mod error;
 pub mod eval;
 pub mod fsio;
 pub mod knowledge;
+pub mod nets;
 pub mod paths;
 pub mod printer;
 pub mod provenance;

@@ -43,6 +43,20 @@ impl Printer {
         }
     }
 
+    /// A progress bar with ETA on stderr (hidden by --quiet and when stderr is not a terminal).
+    pub fn progress(&self, total: u64, label: &str) -> indicatif::ProgressBar {
+        if self.verbosity == Verbosity::Quiet {
+            return indicatif::ProgressBar::hidden();
+        }
+        let bar = indicatif::ProgressBar::new(total);
+        let style = indicatif::ProgressStyle::with_template("{prefix:>24} [{bar:30}] {pos}/{len} {per_sec} eta {eta}")
+            .expect("a valid template")
+            .progress_chars("=> ");
+        bar.set_style(style);
+        bar.set_prefix(label.to_string());
+        bar
+    }
+
     /// Detail for --verbose only (stderr).
     pub fn detail(&self, line: impl std::fmt::Display) {
         if self.verbosity >= Verbosity::Verbose {

@@ -1,6 +1,7 @@
 //! The `exid` command line: clap types whose doc comments are the help, one module per verb.
 
 mod bench;
+mod data;
 mod envs;
 mod eval;
 mod rules;
@@ -35,6 +36,13 @@ pub enum Command {
     /// List, inspect and check the registered environments.
     #[command(subcommand)]
     Envs(envs::EnvsCommand),
+    /// Make offline datasets from behaviour policies (replay, expert, noisy, random, mixed).
+    Collect(data::CollectArgs),
+    /// Omit states and limit data by an omission spec file, writing a new dataset.
+    Reduce(data::ReduceArgs),
+    /// Inspect and verify datasets.
+    #[command(subcommand)]
+    Data(data::DataCommand),
     /// Check rule files (domain knowledge) against an environment.
     #[command(subcommand)]
     Rules(rules::RulesCommand),
@@ -51,6 +59,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     tch::set_num_interop_threads(1);
     match cli.command {
         Command::Envs(command) => envs::run(command, &printer),
+        Command::Collect(args) => data::collect(args, &printer),
+        Command::Reduce(args) => data::reduce(args, &printer),
+        Command::Data(command) => data::run(command, &printer),
         Command::Rules(command) => rules::run(command, &printer),
         Command::Eval(args) => eval::run(args, &printer),
         Command::Bench(command) => bench::run(command, &printer),

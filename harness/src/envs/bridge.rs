@@ -265,9 +265,16 @@ impl Env {
         EnvError { env: self.spec.id.clone(), call, cause: Cause::Contract(message.to_string()) }
     }
 
-    /// The underlying Python object, for adapters' extra queries (e.g. a patient's basal rate).
-    pub fn python_object(&self) -> &Py<PyAny> {
-        &self.env
+    /// A number the adapter exposes on the unwrapped environment (e.g. a patient's `basal_rate`).
+    pub fn attribute(&self, name: &str) -> Result<f64, EnvError> {
+        Python::attach(|py| {
+            self.env
+                .bind(py)
+                .getattr("unwrapped")
+                .and_then(|env| env.getattr(name))
+                .and_then(|value| value.extract::<f64>())
+                .map_err(|e| self.python_error(py, "read attribute", e))
+        })
     }
 }
 

@@ -33,6 +33,8 @@ pub struct EnvSpec {
     pub rules: Vec<PathBuf>,
     /// Steps of a seeded random policy that `exid envs check` runs by default.
     pub check_steps: usize,
+    /// How `exid collect` makes datasets for this environment.
+    pub collect: CollectDefaults,
     pub description: String,
 }
 
@@ -41,6 +43,18 @@ pub struct EnvSpec {
 pub enum ActionType {
     Discrete,
     Continuous,
+}
+
+/// Per-environment data-collection settings (`[defaults.collect]` or `collect = {…}` in family.toml).
+#[derive(Debug, Clone, Default, Deserialize, serde::Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CollectDefaults {
+    /// "online-dqn" (discrete) or "basal-controller" (simglucose).
+    pub behaviour: Option<String>,
+    /// Environment steps of behaviour training and transitions per dataset kind.
+    pub steps: Option<usize>,
+    /// Discount of the behaviour DQN (Schweighofer et al.: 0.95 for CartPole and MiniGrid, else 0.99).
+    pub gamma: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -69,6 +83,7 @@ struct EnvEntry {
     action_type: Option<ActionType>,
     /// Rule files shipped for the environment, relative to the family folder.
     rules: Option<Vec<String>>,
+    collect: Option<CollectDefaults>,
     config: Option<toml::Table>,
     description: Option<String>,
 }
@@ -184,6 +199,15 @@ fn load_family(file: &Path) -> Result<Vec<EnvSpec>> {
             rules,
             action_type: entry.action_type.or(defaults.action_type).unwrap_or(ActionType::Discrete),
             check_steps: family.check_steps,
+            collect: {
+                let base = defaults.collect.clone().unwrap_or_default();
+                let own = entry.collect.unwrap_or_default();
+                CollectDefaults {
+                    behaviour: own.behaviour.or(base.behaviour),
+                    steps: own.steps.or(base.steps),
+                    gamma: own.gamma.or(base.gamma),
+                }
+            },
         });
     }
     Ok(specs)

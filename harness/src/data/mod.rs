@@ -1,0 +1,13 @@
+//! Offline datasets: the on-disk format with provenance and checksums, reduction by omission
+//! specs, and coverage metrics. Collecting data (which trains behaviour policies) lives in
+//! `collect`, above the learners.
+
+mod format;
+pub mod metrics;
+pub mod omission;
+pub mod reduce;
+
+pub use format::{
+    ARRAYS_FILE, Actions, Counts, Dataset, EnvRecord, FORMAT, MANIFEST_FILE, Manifest, ParentRecord, Transitions, read_manifest,
+    sha256_file, verify_files, write,
+};

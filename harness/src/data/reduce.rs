@@ -1,0 +1,107 @@
+//! `exid reduce`: a parent dataset and an omission spec make a new dataset whose manifest records
+//! both (the parent by path, key and checksums; the spec by file, content hash and settings).
+
+use std::path::Path;
+
+use anyhow::Result;
+use sha2::{Digest, Sha256};
+
+use super::format::{Dataset, FORMAT, Manifest, ParentRecord, Transitions, write};
+use super::metrics::{self, Grid};
+use super::omission::OmissionSpec;
+use crate::input_error;
+
+pub fn reduce(parent: &Dataset, spec: &OmissionSpec, out: &Path) -> Result<(Manifest, Transitions)> {
+    if spec.env != parent.manifest.env.id {
+        return Err(input_error!(
+            "{}: the spec is for {}, but dataset {} is from {}",
+            spec.path.display(),
+            spec.env,
+            parent.dir.display(),
+            parent.manifest.env.id
+        ));
+    }
+    let (rows, kept_by_predicate) = spec.select(&parent.transitions);
+    if rows.is_empty() {
+        return Err(input_error!("{}: no transition of {} survives (kept by the predicate: {kept_by_predicate})", spec.path.display(), parent.dir.display()));
+    }
+    let reduced = parent.transitions.select(&rows);
+    let record = spec.record(kept_by_predicate);
+    let key = hex::encode(Sha256::new().chain_update(&parent.manifest.key).chain_update(serde_json::to_vec(&(&record.keep, record.fraction, record.mode, record.seed))?).finalize());
+
+    let grid: Grid = serde_json::from_value(parent.manifest.metrics["grid"].clone())
+        .unwrap_or_else(|_| Grid::spanning(&[&parent.transitions], Grid::DEFAULT_BINS));
+    let mut metrics = describe(&reduced, &grid, metrics::unique_state_actions(&parent.transitions, &grid), "parent");
+    metrics["returns"] = serde_json::to_value(source_episode_returns(&parent.transitions, &rows))?;
+    metrics["returns_of"] = serde_json::json!("the parent episodes that kept transitions come from");
+    if let Some(reference) = parent.manifest.metrics.get("tq_reference").filter(|r| !r.is_null()) {
+        let (random, expert) = (reference["random"].as_f64(), reference["expert"].as_f64());
+        if let (Some(random), Some(expert)) = (random, expert) {
+            let mean = metrics["returns"]["mean"].as_f64().unwrap_or(f64::NAN);
+            metrics["tq"] = serde_json::json!(metrics::trajectory_quality(mean, random, expert));
+            metrics["tq_reference"] = reference.clone();
+        }
+    }
+    if let Some((_, predicate)) = &spec.keep {
+        metrics["omitted"] = omitted_region(parent, &reduced, predicate, &grid);
+    }
+    let manifest = Manifest {
+        format: FORMAT.to_string(),
+        key,
+        env: parent.manifest.env.clone(),
+        origin: serde_json::json!({ "reduction": record, "parent_origin": parent.manifest.origin }),
+        counts: super::format::Counts { transitions: 0, episodes: 0 },
+        files: Default::default(),
+        metrics,
+        parent: Some(ParentRecord { path: parent.dir.clone(), key: parent.manifest.key.clone(), sha256: parent.manifest.files.clone() }),
+        provenance: serde_json::to_value(crate::provenance::Provenance::collect())?,
+    };
+    Ok((write(out, &reduced, manifest)?, reduced))
+}
+
+/// Returns of the parent episodes that contain at least one of `rows`.
+fn source_episode_returns(parent: &Transitions, rows: &[usize]) -> metrics::Returns {
+    let episodes = parent.episodes();
+    let mut episode_of_row = vec![0; parent.len()];
+    for (index, range) in episodes.iter().enumerate() {
+        episode_of_row[range.clone()].fill(index);
+    }
+    let touched: std::collections::BTreeSet<usize> = rows.iter().map(|&row| episode_of_row[row]).collect();
+    let ranges: Vec<_> = touched.into_iter().map(|index| episodes[index].clone()).collect();
+    metrics::returns_of(parent, &ranges)
+}
+
+/// Counts, returns, uniqueness and SACo of `t` on `grid`, against a reference count.
+pub fn describe(t: &Transitions, grid: &Grid, reference_unique_state_actions: usize, reference: &str) -> serde_json::Value {
+    let unique_state_actions = metrics::unique_state_actions(t, grid);
+    serde_json::json!({
+        "grid": grid,
+        "returns": metrics::returns(t),
+        "unique_states": metrics::unique_states(t, grid),
+        "unique_state_actions": unique_state_actions,
+        "saco": unique_state_actions as f64 / reference_unique_state_actions.max(1) as f64,
+        "saco_reference": reference,
+        "tq": null,
+        "tq_reference": null,
+    })
+}
+
+fn omitted_region(parent: &Dataset, reduced: &Transitions, predicate: &crate::knowledge::Predicate, grid: &Grid) -> serde_json::Value {
+    let next = crate::nets::states_tensor(&reduced.next_observations, reduced.observation_dim);
+    let next_kept = Vec::<bool>::try_from(&predicate.evaluate(&next)).expect("one bool per state");
+    let next_omitted = next_kept.iter().filter(|kept| !**kept).count();
+    let parent_states = crate::nets::states_tensor(&parent.transitions.observations, parent.transitions.observation_dim);
+    let parent_kept = Vec::<bool>::try_from(&predicate.evaluate(&parent_states)).expect("one bool per state");
+    let omitted_cells: std::collections::HashSet<Vec<u16>> = parent_kept
+        .iter()
+        .enumerate()
+        .filter(|(_, kept)| !**kept)
+        .map(|(row, _)| grid.cell(parent.transitions.observation(row)))
+        .collect();
+    let boundary = (0..reduced.len()).filter(|&row| omitted_cells.contains(&grid.cell(reduced.observation(row)))).count();
+    serde_json::json!({
+        "parent_states_omitted": parent_kept.iter().filter(|kept| !**kept).count(),
+        "next_states_in_omitted_region": next_omitted as f64 / reduced.len().max(1) as f64,
+        "states_in_boundary_cells": boundary as f64 / reduced.len().max(1) as f64,
+    })
+}

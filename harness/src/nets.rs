@@ -1,0 +1,110 @@
+//! Networks shared by every learner: the MLP of the ExID and Schweighofer et al. code
+//! (Linear–SELU blocks, Kaiming-normal fan-in weights, zero biases), target-network copies,
+//! and the Huber loss. Weights are drawn from the caller's seeded libtorch generator.
+
+use tch::nn::{self, Module};
+use tch::{Kind, Tensor};
+
+/// An MLP with SELU activations and an optional dropout before the output layer
+/// (active only in MC-dropout passes, never in ordinary forwards).
+#[derive(Debug)]
+pub struct Mlp {
+    hidden: Vec<nn::Linear>,
+    output: nn::Linear,
+}
+
+impl Mlp {
+    /// `inputs → hidden[0] → … → outputs`, SELU between layers.
+    pub fn new(path: &nn::Path, inputs: i64, hidden: &[i64], outputs: i64) -> Mlp {
+        let mut layers = Vec::new();
+        let mut width = inputs;
+        for (index, &size) in hidden.iter().enumerate() {
+            layers.push(linear(&(path / format!("hidden{index}")), width, size));
+            width = size;
+        }
+        Mlp { hidden: layers, output: linear(&(path / "output"), width, outputs) }
+    }
+
+    /// The last hidden layer's activations (the features the output layer reads).
+    pub fn features(&self, input: &Tensor) -> Tensor {
+        self.hidden.iter().fold(input.shallow_clone(), |x, layer| layer.forward(&x).selu())
+    }
+
+    pub fn head(&self, features: &Tensor) -> Tensor {
+        self.output.forward(features)
+    }
+
+    /// A stochastic forward with dropout `p` on the last hidden layer (MC dropout).
+    pub fn forward_dropout(&self, input: &Tensor, p: f64) -> Tensor {
+        self.head(&self.features(input).dropout(p, true))
+    }
+}
+
+impl Module for Mlp {
+    fn forward(&self, input: &Tensor) -> Tensor {
+        self.head(&self.features(input))
+    }
+}
+
+/// Kaiming-normal (fan-in, gain for linear layers) weights and zero biases, as both reference
+/// codebases initialise their SELU networks.
+fn linear(path: &nn::Path, inputs: i64, outputs: i64) -> nn::Linear {
+    let std = (1.0 / inputs as f64).sqrt();
+    let config = nn::LinearConfig {
+        ws_init: nn::Init::Randn { mean: 0.0, stdev: std },
+        bs_init: Some(nn::Init::Const(0.0)),
+        bias: true,
+    };
+    nn::linear(path, inputs, outputs, config)
+}
+
+/// Copy every variable of `source` into `target` (a hard target-network update).
+pub fn hard_update(target: &mut nn::VarStore, source: &nn::VarStore) {
+    target.copy(source).expect("target and source networks are built by the same code");
+}
+
+/// Huber loss (δ = 1), mean over the batch: smooth L1, as DQN uses.
+pub fn huber(prediction: &Tensor, target: &Tensor) -> Tensor {
+    prediction.smooth_l1_loss(target, tch::Reduction::Mean, 1.0)
+}
+
+/// Q(s, a) for the actions taken: gather along the action axis.
+pub fn q_taken(q: &Tensor, actions: &Tensor) -> Tensor {
+    q.gather(1, &actions.unsqueeze(1), false).squeeze_dim(1)
+}
+
+/// Greedy actions (i64 [B]).
+pub fn greedy(q: &Tensor) -> Tensor {
+    q.argmax(1, false)
+}
+
+/// f32 states [B, d] from a slice of rows (boundary code: shapes checked here, not on the hot path).
+pub fn states_tensor(rows: &[f32], dims: usize) -> Tensor {
+    Tensor::from_slice(rows).view([(rows.len() / dims) as i64, dims as i64]).to_kind(Kind::Float)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn huber_matches_a_hand_computation() {
+        let prediction = Tensor::from_slice(&[0.0f32, 0.0, 3.0]);
+        let target = Tensor::from_slice(&[0.5f32, 2.0, 3.0]);
+        // 0.5·0.5² = 0.125; |2| − 0.5 = 1.5; 0 → mean 1.625 / 3
+        let loss = huber(&prediction, &target).double_value(&[]);
+        assert!((loss - 1.625 / 3.0).abs() < 1e-7, "{loss}");
+    }
+
+    #[test]
+    fn same_seed_same_weights_other_seed_other_weights() {
+        let build = |seed| {
+            tch::manual_seed(seed);
+            let vs = nn::VarStore::new(tch::Device::Cpu);
+            let net = Mlp::new(&vs.root(), 4, &[8, 8], 2);
+            net.forward(&Tensor::ones([1, 4], (Kind::Float, tch::Device::Cpu)))
+        };
+        assert!(build(1).equal(&build(1)));
+        assert!(!build(1).equal(&build(2)));
+    }
+}
