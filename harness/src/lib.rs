@@ -15,6 +15,7 @@ pub mod fsio;
 pub mod knowledge;
 pub mod nets;
 pub mod paths;
+pub mod plot;
 pub mod printer;
 pub mod provenance;
 pub mod python;

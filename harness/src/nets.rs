@@ -1,7 +1,13 @@
 //! Networks shared by every learner: the MLP of the ExID and Schweighofer et al. code
 //! (Linear–SELU blocks, Kaiming-normal fan-in weights, zero biases), target-network copies,
-//! and the Huber loss. Weights are drawn from the caller's seeded libtorch generator.
+//! and the Huber loss.
+//!
+//! Randomness never comes from libtorch's global generator, which every thread of a process
+//! shares: weights, minibatch indices and dropout masks are drawn from the caller's own seeded
+//! stream, so two learners in one process (tests, a library user) stay reproducible.
 
+use rand::{Rng, RngExt};
+use rand_distr::StandardNormal;
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
@@ -14,15 +20,15 @@ pub struct Mlp {
 }
 
 impl Mlp {
-    /// `inputs → hidden[0] → … → outputs`, SELU between layers.
-    pub fn new(path: &nn::Path, inputs: i64, hidden: &[i64], outputs: i64) -> Mlp {
+    /// `inputs → hidden[0] → … → outputs`, SELU between layers, weights from `rng`.
+    pub fn new(path: &nn::Path, inputs: i64, hidden: &[i64], outputs: i64, rng: &mut impl Rng) -> Mlp {
         let mut layers = Vec::new();
         let mut width = inputs;
         for (index, &size) in hidden.iter().enumerate() {
-            layers.push(linear(&(path / format!("hidden{index}")), width, size));
+            layers.push(linear(&(path / format!("hidden{index}")), width, size, rng));
             width = size;
         }
-        Mlp { hidden: layers, output: linear(&(path / "output"), width, outputs) }
+        Mlp { hidden: layers, output: linear(&(path / "output"), width, outputs, rng) }
     }
 
     /// The last hidden layer's activations (the features the output layer reads).
@@ -34,9 +40,15 @@ impl Mlp {
         self.output.forward(features)
     }
 
-    /// A stochastic forward with dropout `p` on the last hidden layer (MC dropout).
-    pub fn forward_dropout(&self, input: &Tensor, p: f64) -> Tensor {
-        self.head(&self.features(input).dropout(p, true))
+    /// A stochastic forward with dropout `p` on the last hidden layer (MC dropout), the mask
+    /// drawn from `rng`.
+    pub fn forward_dropout(&self, input: &Tensor, p: f64, rng: &mut impl Rng) -> Tensor {
+        let features = self.features(input);
+        let size = features.size();
+        let count = size.iter().product::<i64>() as usize;
+        let keep: Vec<f32> = (0..count).map(|_| if rng.random::<f64>() < p { 0.0 } else { (1.0 / (1.0 - p)) as f32 }).collect();
+        let mask = Tensor::from_slice(&keep).view(size.as_slice());
+        self.head(&(features * mask))
     }
 }
 
@@ -48,14 +60,26 @@ impl Module for Mlp {
 
 /// Kaiming-normal (fan-in, gain for linear layers) weights and zero biases, as both reference
 /// codebases initialise their SELU networks.
-fn linear(path: &nn::Path, inputs: i64, outputs: i64) -> nn::Linear {
+fn linear(path: &nn::Path, inputs: i64, outputs: i64, rng: &mut impl Rng) -> nn::Linear {
+    let config = nn::LinearConfig { ws_init: nn::Init::Const(0.0), bs_init: Some(nn::Init::Const(0.0)), bias: true };
+    let mut layer = nn::linear(path, inputs, outputs, config);
     let std = (1.0 / inputs as f64).sqrt();
-    let config = nn::LinearConfig {
-        ws_init: nn::Init::Randn { mean: 0.0, stdev: std },
-        bs_init: Some(nn::Init::Const(0.0)),
-        bias: true,
-    };
-    nn::linear(path, inputs, outputs, config)
+    let weights = normal(rng, &[outputs, inputs], std);
+    tch::no_grad(|| layer.ws.copy_(&weights));
+    layer
+}
+
+/// N(0, std²) values of the given shape from `rng`.
+pub fn normal(rng: &mut impl Rng, shape: &[i64], std: f64) -> Tensor {
+    let count = shape.iter().product::<i64>() as usize;
+    let values: Vec<f32> = (0..count).map(|_| (rng.sample::<f64, _>(StandardNormal) * std) as f32).collect();
+    Tensor::from_slice(&values).view(shape)
+}
+
+/// `count` uniform indices in [0, high) from `rng`, as an i64 tensor (a minibatch's rows).
+pub fn sample_indices(rng: &mut impl Rng, high: i64, count: i64) -> Tensor {
+    let rows: Vec<i64> = (0..count).map(|_| rng.random_range(0..high)).collect();
+    Tensor::from_slice(&rows)
 }
 
 /// Copy every variable of `source` into `target` (a hard target-network update).
@@ -99,9 +123,8 @@ mod tests {
     #[test]
     fn same_seed_same_weights_other_seed_other_weights() {
         let build = |seed| {
-            tch::manual_seed(seed);
             let vs = nn::VarStore::new(tch::Device::Cpu);
-            let net = Mlp::new(&vs.root(), 4, &[8, 8], 2);
+            let net = Mlp::new(&vs.root(), 4, &[8, 8], 2, &mut crate::seed::rng(seed, "test"));
             net.forward(&Tensor::ones([1, 4], (Kind::Float, tch::Device::Cpu)))
         };
         assert!(build(1).equal(&build(1)));

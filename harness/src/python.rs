@@ -20,6 +20,7 @@ const QUIET_KNOWN_WARNINGS: &std::ffi::CStr = c"
 import warnings
 warnings.filterwarnings('ignore', category=DeprecationWarning)
 warnings.filterwarnings('ignore', message='pkg_resources is deprecated')
+warnings.filterwarnings('ignore', category=UserWarning, module='minari')
 ";
 
 static STARTED: OnceLock<Result<(), String>> = OnceLock::new();
@@ -63,8 +64,8 @@ fn initialize() -> Result<()> {
         }
     }
     Python::attach(|py| -> Result<()> {
-        // Known, harmless import-time warnings of pinned packages (Box2D, gym 0.9.4 via
-        // simglucose) would otherwise print on every run.
+        // Known, harmless warnings of pinned packages (Box2D and gym 0.9.4 at import, Minari's
+        // requests for author metadata) would otherwise print on every run.
         py.run(QUIET_KNOWN_WARNINGS, None, None).map_err(|e| describe(py, &e)).context("configuring warnings")?;
         let sys = py.import("sys").map_err(|e| describe(py, &e)).context("importing sys")?;
         let prefix: String = sys.getattr("prefix")?.extract()?;

@@ -46,6 +46,11 @@ pub struct ReduceArgs {
     pub out: PathBuf,
 }
 
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum ExportFormat {
+    Minari,
+}
+
 #[derive(Debug, Subcommand)]
 pub enum DataCommand {
     /// Show a dataset's manifest summary and coverage metrics.
@@ -57,6 +62,48 @@ pub enum DataCommand {
     },
     /// Verify a dataset's checksums and arrays (exit 2 on any mismatch).
     Verify { datasets: Vec<PathBuf> },
+    /// Export a dataset in another format (Minari: a dataset `minari.load_dataset` reads).
+    Export {
+        dataset: PathBuf,
+        /// The format to write.
+        #[arg(long, value_enum, default_value = "minari")]
+        format: ExportFormat,
+        /// The Minari datasets root (MINARI_DATASETS_PATH) to write into.
+        #[arg(long)]
+        out: PathBuf,
+        /// The Minari dataset id (default: exid/<env>/<dataset folder name>-v0).
+        #[arg(long)]
+        id: Option<String>,
+    },
+    /// Import a Minari dataset as an exid dataset.
+    Import {
+        /// The Minari dataset id.
+        #[arg(long)]
+        id: String,
+        /// The Minari datasets root it lives in (MINARI_DATASETS_PATH).
+        #[arg(long)]
+        root: PathBuf,
+        /// The registered environment the data comes from (its features name the columns).
+        #[arg(long)]
+        env: String,
+        /// The exid dataset folder to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Draw states over two features as a PNG. For a reduced dataset: the parent's states,
+    /// omitted by the predicate, kept but not drawn by the fraction, and kept.
+    Plot {
+        dataset: PathBuf,
+        /// Feature on the horizontal axis.
+        #[arg(long)]
+        x: String,
+        /// Feature on the vertical axis.
+        #[arg(long)]
+        y: String,
+        /// The PNG to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 pub fn collect(args: CollectArgs, printer: &Printer) -> Result<()> {
@@ -123,6 +170,48 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
             }
             Ok(())
         }
+        DataCommand::Export { dataset, format: ExportFormat::Minari, out, id } => {
+            let data = Dataset::load(&dataset)?;
+            let env = &data.manifest.env;
+            let name = dataset.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "data".into());
+            let id = id.unwrap_or_else(|| format!("exid/{}/{}-v0", env.id.replace(|c: char| !c.is_ascii_alphanumeric(), "-"), name.replace(|c: char| !c.is_ascii_alphanumeric(), "-")));
+            let bounds = match env.action_type {
+                crate::envs::ActionType::Continuous => {
+                    let registry = Registry::load_default()?;
+                    match crate::envs::Env::make(registry.get(&env.id)?)?.action_space() {
+                        crate::envs::Space::Box { low, high } => Some((low.clone(), high.clone())),
+                        crate::envs::Space::Discrete { .. } => None,
+                    }
+                }
+                crate::envs::ActionType::Discrete => None,
+            };
+            crate::data::minari::export(&data.transitions, env.action_type, bounds, env.actions.len(), &id, &out)?;
+            printer.result(format!("wrote Minari dataset {id} under {} ({} episodes)", out.display(), data.manifest.counts.episodes));
+            Ok(())
+        }
+        DataCommand::Import { id, root, env, out } => {
+            let registry = Registry::load_default()?;
+            let spec = registry.get(&env)?;
+            let transitions = crate::data::minari::import(&id, &root, spec.features.len(), spec.action_type, spec.actions.len())?;
+            let grid = crate::data::metrics::Grid::spanning(&[&transitions], crate::data::metrics::Grid::DEFAULT_BINS);
+            let reference = crate::data::metrics::unique_state_actions(&transitions, &grid);
+            use sha2::Digest;
+            let manifest = crate::data::Manifest {
+                format: crate::data::FORMAT.to_string(),
+                key: hex::encode(sha2::Sha256::new().chain_update(&id).chain_update(root.to_string_lossy().as_bytes()).finalize()),
+                env: crate::data::EnvRecord::of(spec),
+                origin: serde_json::json!({ "imported": { "format": "minari", "id": id, "root": root } }),
+                counts: crate::data::Counts { transitions: 0, episodes: 0 },
+                files: Default::default(),
+                metrics: crate::data::reduce::describe(&transitions, &grid, reference, "itself"),
+                parent: None,
+                provenance: serde_json::to_value(crate::provenance::Provenance::collect())?,
+            };
+            let manifest = crate::data::write(&out, &transitions, manifest)?;
+            printer.result(format!("imported {id}: {} transitions in {} episodes into {}", manifest.counts.transitions, manifest.counts.episodes, out.display()));
+            Ok(())
+        }
+        DataCommand::Plot { dataset, x, y, out } => plot(&dataset, &x, &y, &out, printer),
         DataCommand::Verify { datasets } => {
             if datasets.is_empty() {
                 return Err(crate::input_error!("name at least one dataset folder"));
@@ -135,6 +224,55 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn plot(dataset: &std::path::Path, x: &str, y: &str, out: &std::path::Path, printer: &Printer) -> Result<()> {
+    use crate::plot::{GREY, PALETTE, Series, scatter_png};
+    let data = Dataset::load(dataset)?;
+    let features = &data.manifest.env.features;
+    let column = |name: &str| {
+        features.iter().position(|f| f == name).ok_or_else(|| crate::error::unknown_name("feature", name, features.iter().map(String::as_str)))
+    };
+    let (cx, cy) = (column(x)?, column(y)?);
+    let point = |t: &crate::data::Transitions, row: usize| (t.observation(row)[cx], t.observation(row)[cy]);
+    let env = &data.manifest.env.id;
+    let reduction = data.manifest.origin.get("reduction").cloned();
+    let (title, series) = match (reduction, &data.manifest.parent) {
+        (Some(reduction), Some(parent)) => {
+            let parent_data = Dataset::load(&parent.path).map_err(|e| e.context(format!("loading the parent dataset of {}", dataset.display())))?;
+            let t = &parent_data.transitions;
+            let selected: std::collections::HashSet<usize> = data.transitions.parent_index.iter().flatten().map(|&i| i as usize).collect();
+            let keep = reduction["keep"].as_str().map(str::to_string);
+            let kept_mask: Vec<bool> = match &keep {
+                Some(text) => {
+                    let expr = crate::knowledge::parse_predicate(text, features, &parent.path, text, crate::knowledge::Pos { line: 1, col: 1 })?;
+                    Vec::<bool>::try_from(&expr.evaluate(&crate::nets::states_tensor(&t.observations, t.observation_dim)))?
+                }
+                None => vec![true; t.len()],
+            };
+            let mut groups = [Vec::new(), Vec::new(), Vec::new()];
+            for row in 0..t.len() {
+                let group = if !kept_mask[row] { 0 } else if selected.contains(&row) { 2 } else { 1 };
+                groups[group].push(point(t, row));
+            }
+            let [omitted, unsampled, kept] = groups;
+            let title = format!("{env}: {} (fraction {})", keep.as_deref().map_or("no omission".to_string(), |k| format!("keep {k}")), reduction["fraction"]);
+            let series = vec![
+                Series { label: "kept by the predicate, not drawn by the fraction".into(), color: GREY, points: unsampled },
+                Series { label: "omitted (predicate false)".into(), color: PALETTE[1], points: omitted },
+                Series { label: "in this dataset".into(), color: PALETTE[0], points: kept },
+            ];
+            (title, series)
+        }
+        _ => {
+            let t = &data.transitions;
+            let title = format!("{env}: {} data", data.manifest.origin["kind"].as_str().unwrap_or("dataset"));
+            (title, vec![Series { label: "states".into(), color: PALETTE[0], points: (0..t.len()).map(|r| point(t, r)).collect() }])
+        }
+    };
+    scatter_png(out, &title, x, y, &series)?;
+    printer.result(format!("wrote {}", out.display()));
+    Ok(())
 }
 
 fn num(value: &serde_json::Value) -> f64 {

@@ -138,11 +138,12 @@ pub fn train(
         panic!("the online DQN behaviour policy needs discrete actions; the registry routes continuous envs elsewhere");
     };
     let dims = env.observation_dim() as i64;
-    tch::manual_seed(crate::seed::derive(seed, "online-dqn-torch") as i64);
+    let mut init_rng = crate::seed::rng(seed, "online-dqn-init");
+    let mut batch_rng = crate::seed::rng(seed, "online-dqn-minibatches");
     let store = nn::VarStore::new(Device::Cpu);
-    let net = Mlp::new(&store.root(), dims, &config.hidden, n as i64);
+    let net = Mlp::new(&store.root(), dims, &config.hidden, n as i64, &mut init_rng);
     let mut target_store = nn::VarStore::new(Device::Cpu);
-    let target = Mlp::new(&target_store.root(), dims, &config.hidden, n as i64);
+    let target = Mlp::new(&target_store.root(), dims, &config.hidden, n as i64, &mut init_rng);
     nets::hard_update(&mut target_store, &store);
     let mut optimizer = nn::Adam::default().build(&store, config.lr).expect("Adam over a fresh VarStore");
     let mut rng = crate::seed::rng(seed, "online-dqn-exploration");
@@ -167,7 +168,7 @@ pub fn train(
         observation = if start { env.reset(None)? } else { outcome.observation };
 
         if buffer.size >= config.batch {
-            let index = Tensor::randint(buffer.size, [config.batch], (Kind::Int64, Device::Cpu));
+            let index = nets::sample_indices(&mut batch_rng, buffer.size, config.batch);
             let states = buffer.observations.index_select(0, &index);
             let q = nets::q_taken(&net.forward(&states), &buffer.actions.index_select(0, &index));
             let target_q = tch::no_grad(|| {

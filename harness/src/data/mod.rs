@@ -4,6 +4,7 @@
 
 mod format;
 pub mod metrics;
+pub mod minari;
 pub mod omission;
 pub mod reduce;
 

@@ -1,0 +1,190 @@
+//! Datasets: reproducible collection, exact reduction, integrity checks on load.
+
+use std::path::Path;
+use std::process::Command;
+
+use exid::collect::{self, Kind};
+use exid::data::omission::OmissionSpec;
+use exid::data::{Dataset, sha256_file};
+use exid::envs::Registry;
+use exid::printer::Printer;
+
+const QUIET: Printer = Printer { verbosity: exid::printer::Verbosity::Quiet };
+
+fn collect_cartpole(out: &Path, seed: u64, steps: usize) -> Vec<collect::Collected> {
+    let settings = collect::Settings { env: "CartPole-v1".into(), out: out.to_path_buf(), steps: Some(steps), seed, kinds: Kind::ALL.to_vec() };
+    collect::collect(&Registry::load_default().unwrap(), &settings, &QUIET).unwrap()
+}
+
+fn exid(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_exid")).args(args).output().unwrap()
+}
+
+#[test]
+fn same_seed_gives_byte_identical_arrays_and_a_rerun_reuses_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let first = collect_cartpole(&tmp.path().join("a"), 5, 600);
+    let second = collect_cartpole(&tmp.path().join("b"), 5, 600);
+    let other = collect_cartpole(&tmp.path().join("c"), 6, 600);
+    for ((a, b), c) in first.iter().zip(&second).zip(&other) {
+        let file = |dir: &Path| sha256_file(&dir.join("transitions.npz")).unwrap();
+        assert_eq!(file(&a.dir), file(&b.dir), "{:?}", a.kind);
+        assert_ne!(file(&a.dir), file(&c.dir), "{:?}: another seed, other data", a.kind);
+        assert_eq!(a.manifest.key, b.manifest.key);
+        assert_eq!(a.manifest.counts.transitions, 600);
+    }
+    let again = collect_cartpole(&tmp.path().join("a"), 5, 600);
+    assert!(again.iter().all(|c| c.cached), "the same recipe and seed reuse the datasets on disk");
+    let replay = Dataset::load(&first[0].dir).unwrap().transitions;
+    assert!(replay.terminated.iter().any(|t| *t), "CartPole episodes end by termination");
+    assert!(*replay.truncated.last().unwrap(), "the budget's cut is marked truncated");
+}
+
+fn write_spec(dir: &Path, name: &str, body: &str) -> std::path::PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, format!("env = \"CartPole-v1\"\n{body}")).unwrap();
+    path
+}
+
+#[test]
+fn reduction_keeps_exactly_what_the_predicate_keeps_and_the_fraction_behaves() {
+    let tmp = tempfile::tempdir().unwrap();
+    let collected = collect_cartpole(&tmp.path().join("full"), 1, 2000);
+    let parent = Dataset::load(&collected[0].dir).unwrap();
+    let registry = Registry::load_default().unwrap();
+    let features = |env: &str| Ok(registry.get(env)?.features.clone());
+    // The independent computation: theta_dot is column 3.
+    let expected: Vec<usize> = (0..parent.transitions.len()).filter(|&r| parent.transitions.observation(r)[3] > -0.1).collect();
+    assert!(expected.len() > 100 && expected.len() < parent.transitions.len());
+
+    let all = OmissionSpec::load(&write_spec(tmp.path(), "all.toml", "keep = \"theta_dot > -0.1\"\nfraction = 1.0\nmode = \"head\"\n"), features).unwrap();
+    let (manifest, reduced) = exid::data::reduce::reduce(&parent, &all, &tmp.path().join("all")).unwrap();
+    let kept: Vec<usize> = reduced.parent_index.clone().unwrap().iter().map(|&i| i as usize).collect();
+    assert_eq!(kept, expected);
+    for (row, &source) in kept.iter().enumerate() {
+        assert_eq!(reduced.observation(row), parent.transitions.observation(source));
+        assert_eq!(reduced.next_observation(row), parent.transitions.next_observation(source));
+        assert_eq!(reduced.rewards[row], parent.transitions.rewards[source]);
+    }
+    assert_eq!(manifest.parent.unwrap().key, parent.manifest.key);
+    assert_eq!(Dataset::load(&tmp.path().join("all")).unwrap().transitions, reduced, "what was written is what loads");
+
+    let count = (0.1 * expected.len() as f64).floor() as usize;
+    let spec = |name: &str, mode: &str, seed: u64| {
+        let body = format!("keep = \"theta_dot > -0.1\"\nfraction = 0.1\nmode = \"{mode}\"\nseed = {seed}\n");
+        OmissionSpec::load(&write_spec(tmp.path(), name, &body), features).unwrap()
+    };
+    let (head, _) = spec("head.toml", "head", 0).select(&parent.transitions);
+    assert_eq!(head, expected[..count], "head mode keeps the first rows in file order");
+    let (random0, kept_by_predicate) = spec("r0.toml", "random", 0).select(&parent.transitions);
+    let (random0_again, _) = spec("r0b.toml", "random", 0).select(&parent.transitions);
+    let (random1, _) = spec("r1.toml", "random", 1).select(&parent.transitions);
+    assert_eq!(kept_by_predicate, expected.len());
+    assert_eq!(random0.len(), count);
+    assert_eq!(random0, random0_again, "the same seed draws the same subset");
+    assert_ne!(random0, random1, "another seed, another subset");
+    assert!(random0.windows(2).all(|w| w[0] < w[1]), "file order is kept");
+    assert!(random0.iter().all(|r| expected.binary_search(r).is_ok()), "only predicate-kept rows");
+    assert_ne!(random0, head, "random mode is not the head");
+}
+
+#[test]
+fn tampered_truncated_misshaped_or_missing_files_are_rejected_clearly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let collected = collect_cartpole(&tmp.path().join("full"), 2, 300);
+    let source = &collected[1].dir;
+    let copy = |name: &str| {
+        let dir = tmp.path().join(name);
+        std::fs::create_dir_all(&dir).unwrap();
+        for file in ["manifest.json", "transitions.npz"] {
+            std::fs::copy(source.join(file), dir.join(file)).unwrap();
+        }
+        dir
+    };
+    let rewrite_manifest = |dir: &Path, edit: &dyn Fn(&mut serde_json::Value)| {
+        let path = dir.join("manifest.json");
+        let mut manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        edit(&mut manifest);
+        std::fs::write(path, serde_json::to_string(&manifest).unwrap()).unwrap();
+    };
+    let error_of = |dir: &Path| {
+        let output = exid(&["data", "verify", dir.to_str().unwrap()]);
+        assert_eq!(output.status.code(), Some(2), "{}", dir.display());
+        String::from_utf8_lossy(&output.stderr).into_owned()
+    };
+
+    let tampered = copy("tampered");
+    let mut bytes = std::fs::read(tampered.join("transitions.npz")).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0xff;
+    std::fs::write(tampered.join("transitions.npz"), &bytes).unwrap();
+    let message = error_of(&tampered);
+    assert!(message.contains("tampered/transitions.npz: SHA-256 mismatch"), "{message}");
+
+    let truncated = copy("truncated");
+    let bytes = std::fs::read(truncated.join("transitions.npz")).unwrap();
+    std::fs::write(truncated.join("transitions.npz"), &bytes[..bytes.len() / 3]).unwrap();
+    assert!(error_of(&truncated).contains("SHA-256 mismatch"));
+    // Even with a matching checksum, a truncated archive is refused as unreadable.
+    let sha = sha256_file(&truncated.join("transitions.npz")).unwrap();
+    rewrite_manifest(&truncated, &|m| m["files"]["transitions.npz"] = serde_json::json!(sha));
+    let message = error_of(&truncated);
+    assert!(message.contains("truncated/transitions.npz: not a readable npz archive"), "{message}");
+
+    let misshaped = copy("misshaped");
+    rewrite_manifest(&misshaped, &|m| m["counts"]["transitions"] = serde_json::json!(301));
+    let message = error_of(&misshaped);
+    assert!(message.contains("array 'observations' has shape (300, 4), expected [301, 4]"), "{message}");
+
+    let missing_array = copy("missing-array");
+    let python = exid::paths::venv().join("bin/python");
+    let npz = missing_array.join("transitions.npz");
+    let status = Command::new(python)
+        .args(["-c", "import numpy as np, sys; d = dict(np.load(sys.argv[1])); d.pop('rewards'); np.savez(sys.argv[1], **d)"])
+        .arg(&npz)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let sha = sha256_file(&npz).unwrap();
+    rewrite_manifest(&missing_array, &|m| m["files"]["transitions.npz"] = serde_json::json!(sha));
+    let message = error_of(&missing_array);
+    assert!(message.contains("array 'rewards' is missing"), "{message}");
+
+    let no_file = copy("no-file");
+    std::fs::remove_file(no_file.join("transitions.npz")).unwrap();
+    assert!(error_of(&no_file).contains("array file is missing"));
+    let no_manifest = copy("no-manifest");
+    std::fs::remove_file(no_manifest.join("manifest.json")).unwrap();
+    assert!(error_of(&no_manifest).contains("cannot read the manifest"));
+    assert!(!error_of(&tmp.path().join("nowhere")).is_empty());
+}
+
+#[test]
+fn an_omission_spec_naming_an_unknown_feature_is_rejected_with_its_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let collected = collect_cartpole(&tmp.path().join("full"), 3, 200);
+    let spec = tmp.path().join("bad.toml");
+    std::fs::write(&spec, "# a comment\nenv = \"CartPole-v1\"\nkeep = \"x > 0 and thetadot > -0.1\"\n").unwrap();
+    let out = tmp.path().join("reduced");
+    let output = exid(&["reduce", "--dataset", collected[0].dir.to_str().unwrap(), "--spec", spec.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("bad.toml:3:19: unknown feature or binding 'thetadot'; did you mean 'theta_dot'?"), "{stderr}");
+    assert!(!out.exists(), "nothing half-written");
+}
+
+#[test]
+fn every_shipped_omission_spec_loads_against_its_environment() {
+    let registry = Registry::load_default().unwrap();
+    let mut count = 0;
+    for family in std::fs::read_dir(exid::paths::envs_dir()).unwrap() {
+        let dir = family.unwrap().path().join("omission");
+        for file in std::fs::read_dir(&dir).into_iter().flatten() {
+            let path = file.unwrap().path();
+            let spec = OmissionSpec::load(&path, |env| Ok(registry.get(env)?.features.clone())).unwrap_or_else(|e| panic!("{e:#}"));
+            assert_eq!(spec.fraction, 0.1, "{}", path.display());
+            count += 1;
+        }
+    }
+    assert!(count >= 24, "{count} specs");
+}
