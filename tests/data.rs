@@ -188,3 +188,40 @@ fn every_shipped_omission_spec_loads_against_its_environment() {
     }
     assert!(count >= 24, "{count} specs");
 }
+
+#[test]
+fn an_exported_minari_dataset_loads_back_with_the_same_arrays() {
+    let tmp = tempfile::tempdir().unwrap();
+    let collected = collect_cartpole(&tmp.path().join("full"), 4, 500);
+    let expert = &collected[1].dir;
+    let root = tmp.path().join("minari");
+    let output = exid(&["data", "export", expert.to_str().unwrap(), "--format", "minari", "--out", root.to_str().unwrap(), "--id", "exid/test/expert-v0"]);
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    // minari itself reads it.
+    let python = exid::paths::venv().join("bin/python");
+    let check = Command::new(python)
+        .args(["-W", "ignore", "-c", "import minari, sys; d = minari.load_dataset('exid/test/expert-v0'); print(d.total_steps)"])
+        .env("MINARI_DATASETS_PATH", &root)
+        .output()
+        .unwrap();
+    assert_eq!(String::from_utf8_lossy(&check.stdout).trim(), "500", "{}", String::from_utf8_lossy(&check.stderr));
+    let back = tmp.path().join("back");
+    let output = exid(&["data", "import", "--id", "exid/test/expert-v0", "--root", root.to_str().unwrap(), "--env", "CartPole-v1", "--out", back.to_str().unwrap()]);
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    assert_eq!(Dataset::load(&back).unwrap().transitions, Dataset::load(expert).unwrap().transitions);
+}
+
+#[test]
+fn data_plot_draws_a_png_for_a_reduced_dataset() {
+    let tmp = tempfile::tempdir().unwrap();
+    let collected = collect_cartpole(&tmp.path().join("full"), 8, 500);
+    let spec = exid::paths::envs_dir().join("classic/omission/cartpole-replay.toml");
+    let reduced = tmp.path().join("reduced");
+    assert!(exid(&["reduce", "--dataset", collected[0].dir.to_str().unwrap(), "--spec", spec.to_str().unwrap(), "--out", reduced.to_str().unwrap()]).status.success());
+    let png = tmp.path().join("states.png");
+    let output = exid(&["data", "plot", reduced.to_str().unwrap(), "--x", "theta", "--y", "theta_dot", "--out", png.to_str().unwrap()]);
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[1..4], b"PNG");
+    assert!(bytes.len() > 10_000, "a real figure, {} bytes", bytes.len());
+}

@@ -135,3 +135,58 @@ fn the_cartpole_coverage_rule_means_what_the_paper_says() {
     assert_eq!(Vec::<bool>::try_from(&batch.covered).unwrap(), [true, true, false, false]);
     assert_eq!(Vec::<i64>::try_from(&batch.actions).unwrap(), [1, 0, -1, -1]);
 }
+
+#[test]
+fn the_teacher_learns_the_rules_and_saves_and_loads() {
+    use exid::algos::teacher::{Labels, Teacher, TeacherConfig};
+    let registry = registry();
+    let spec = registry.get("CartPole-v1").unwrap();
+    let rules = RuleSet::load(&spec.family_dir.join("rules/cartpole-teacher.rules"), spec).unwrap();
+    // States like a random policy's: CartPole's own scales.
+    let mut rng = exid::seed::rng(3, "teacher-test-states");
+    let states = exid::nets::normal(&mut rng, &[4000, 4], 1.0) * Tensor::from_slice(&[0.8f32, 0.6, 0.1, 0.6]);
+    let config = TeacherConfig { epochs: 15, lr: 1e-3, ..TeacherConfig::default() };
+    let mut teacher = Teacher::new(4, &rules.program.action, None, &config, &mut exid::seed::rng(1, "init"));
+    teacher.train(&rules.program, &states, &config, 1).unwrap();
+    let agreement = teacher.agreement(&rules.program, &states).unwrap();
+    assert!(agreement.on_covered > 0.95, "{agreement:?}");
+    assert!(agreement.covered_states > 3000 && agreement.covered_states < 4000);
+
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("teacher.safetensors");
+    teacher.save(&path).unwrap();
+    let mut loaded = Teacher::new(4, &rules.program.action, None, &config, &mut exid::seed::rng(99, "other"));
+    assert!(!loaded.forward(&states).equal(&teacher.forward(&states)), "another init differs before loading");
+    loaded.load(&path).unwrap();
+    assert!(loaded.forward(&states).equal(&teacher.forward(&states)), "load restores the weights exactly");
+
+    // Faithful labels train on every state; with the same seed the result repeats exactly.
+    let faithful = TeacherConfig { labels: Labels::RandomWhereUncovered, epochs: 2, ..config.clone() };
+    let run = || {
+        let mut t = Teacher::new(4, &rules.program.action, None, &faithful, &mut exid::seed::rng(5, "init"));
+        t.train(&rules.program, &states, &faithful, 5).unwrap();
+        t.forward(&states)
+    };
+    assert!(run().equal(&run()));
+}
+
+#[test]
+fn rules_coverage_and_plot_from_the_cli() {
+    let tmp = tempfile::tempdir().unwrap();
+    let exid = |args: &[&str]| std::process::Command::new(env!("CARGO_BIN_EXE_exid")).args(args).output().unwrap();
+    let data = tmp.path().join("data");
+    let output = exid(&["-q", "collect", "--env", "MountainCar-v0", "--out", data.to_str().unwrap(), "--steps", "400", "--kinds", "random"]);
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let random = data.join("random");
+    let rules = exid::paths::envs_dir().join("classic/rules/mountaincar.rules");
+    let output = exid(&["rules", "coverage", rules.to_str().unwrap(), "--dataset", random.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success() && stdout.contains("covers") && stdout.contains("of 400 states"), "{stdout}");
+    let png = tmp.path().join("coverage.png");
+    let output = exid(&["rules", "plot", rules.to_str().unwrap(), "--dataset", random.to_str().unwrap(), "--x", "pos", "--y", "vel", "--out", png.to_str().unwrap()]);
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    let output = exid(&["rules", "plot", rules.to_str().unwrap(), "--dataset", random.to_str().unwrap(), "--x", "position", "--y", "vel", "--out", png.to_str().unwrap()]);
+    assert_eq!(output.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("unknown feature 'position'"));
+}

@@ -14,6 +14,21 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// Build folder `dir` whole or not at all: `build` fills a staging folder beside it, which then
+/// replaces `dir`. A failure leaves no partial folder behind.
+pub fn publish_dir<T>(dir: &Path, build: impl FnOnce(&Path) -> Result<T>) -> Result<T> {
+    let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    let staging = tempfile::Builder::new().prefix(".exid-staging-").tempdir_in(parent).with_context(|| format!("creating a temporary folder in {}", parent.display()))?;
+    let value = build(staging.path())?;
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).with_context(|| format!("replacing {}", dir.display()))?;
+    }
+    let staged = staging.keep();
+    std::fs::rename(&staged, dir).with_context(|| format!("renaming {} to {}", staged.display(), dir.display()))?;
+    Ok(value)
+}
+
 #[cfg(test)]
 mod tests {
     #[test]

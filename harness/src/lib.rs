@@ -4,6 +4,7 @@
 //! small shared pieces (`error`, `fsio`, `paths`, `provenance`, `python`, `seed`, `printer`);
 //! `bench` (side-by-side benchmarks) and `cli` on top.
 
+pub mod algos;
 pub mod bench;
 pub mod cli;
 pub mod collect;

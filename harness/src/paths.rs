@@ -27,3 +27,9 @@ pub fn envs_dir() -> PathBuf {
         _ => project_root().join("envs"),
     }
 }
+
+/// A path as a reader of this checkout wants it: relative to the project root when inside it.
+pub fn shown(path: &std::path::Path) -> String {
+    let root = project_root();
+    path.strip_prefix(&root).unwrap_or(path).display().to_string()
+}

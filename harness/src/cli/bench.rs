@@ -13,6 +13,25 @@ use crate::provenance::Provenance;
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
+    /// Rule evaluation speed: batched tensor ops versus the per-state interpreter, on the same
+    /// random states; writes rules.md and rules.json.
+    Rules {
+        /// The rule file (default: the CartPole teacher tree).
+        #[arg(long)]
+        rules: Option<PathBuf>,
+        /// Its environment.
+        #[arg(long, default_value = "CartPole-v1")]
+        env: String,
+        /// States per run.
+        #[arg(long, default_value_t = 1_000_000)]
+        states: usize,
+        /// Runs per side.
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+        /// Folder for the report.
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+    },
     /// Cost of the pyo3 bridge per environment step: the same random-policy loop from Rust and in
     /// plain Python, alternated; writes bridge.md and bridge.json.
     Bridge {
@@ -34,8 +53,25 @@ pub enum BenchCommand {
     },
 }
 
-pub fn run(command: BenchCommand, printer: &Printer) -> Result<()> {
+pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()> {
     match command {
+        BenchCommand::Rules { rules, env, states, repeats, out } => {
+            let registry = Registry::load_default()?;
+            let spec = registry.get(&env)?;
+            let file = rules.unwrap_or_else(|| spec.family_dir.join("rules/cartpole-teacher.rules"));
+            let rule_set = crate::knowledge::RuleSet::load(&file, spec)?;
+            if states == 0 || repeats == 0 {
+                return Err(crate::input_error!("--states and --repeats must be at least 1"));
+            }
+            let bench = crate::bench::rules::run(&rule_set, states, repeats, 0)?;
+            let provenance = Provenance::collect();
+            let report = crate::bench::rules::markdown(&bench, threads, &provenance);
+            write_atomic(&out.join("rules.md"), report.as_bytes())?;
+            let json = serde_json::json!({ "result": bench, "threads": threads, "provenance": provenance });
+            write_atomic(&out.join("rules.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
+            printer.result(report.trim_end());
+            Ok(())
+        }
         BenchCommand::Bridge { envs, steps, repeats, seed, out } => {
             let settings = bridge::Settings { envs, steps, repeats, seed };
             let registry = Registry::load_default()?;

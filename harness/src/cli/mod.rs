@@ -5,6 +5,7 @@ mod data;
 mod envs;
 mod eval;
 mod rules;
+mod teacher;
 
 use clap::{Parser, Subcommand};
 
@@ -46,6 +47,8 @@ pub enum Command {
     /// Check rule files (domain knowledge) against an environment.
     #[command(subcommand)]
     Rules(rules::RulesCommand),
+    /// Train the ExID teacher: behaviour cloning of a rule file on a dataset's states.
+    Teacher(teacher::TeacherArgs),
     /// Evaluate a policy alone in an environment (e.g. a rule file: `--policy rules:FILE`).
     Eval(eval::EvalArgs),
     /// Benchmarks, side by side with a reference on the same machine; reports go to results/.
@@ -64,6 +67,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Data(command) => data::run(command, &printer),
         Command::Rules(command) => rules::run(command, &printer),
         Command::Eval(args) => eval::run(args, &printer),
-        Command::Bench(command) => bench::run(command, &printer),
+        Command::Teacher(args) => teacher::run(args, &printer),
+        Command::Bench(command) => bench::run(command, cli.threads, &printer),
     }
 }

@@ -11,6 +11,44 @@ use crate::printer::Printer;
 
 #[derive(Debug, Subcommand)]
 pub enum RulesCommand {
+    /// Coverage of a rule file on a dataset: the share of states where a rule fires, and how often
+    /// the rule agrees with the dataset's actions there.
+    Coverage {
+        file: PathBuf,
+        /// The dataset folder.
+        #[arg(long)]
+        dataset: PathBuf,
+    },
+    /// Evaluate every shipped rule file alone in its environment (random actions where it
+    /// abstains; for continuous actions also the patient's basal rate) and write a Markdown table.
+    Report {
+        /// Episodes per rule file.
+        #[arg(long, default_value_t = 20)]
+        episodes: usize,
+        /// Evaluation seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The Markdown file to write.
+        #[arg(long, default_value = "results/rules.md")]
+        out: PathBuf,
+    },
+    /// A coverage map over two features (PNG): the dataset's states coloured by the action the
+    /// rules prescribe, grey where they abstain.
+    Plot {
+        file: PathBuf,
+        /// The dataset folder whose states are drawn.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Feature on the horizontal axis.
+        #[arg(long)]
+        x: String,
+        /// Feature on the vertical axis.
+        #[arg(long)]
+        y: String,
+        /// The PNG to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Check a rule file against an environment's features and actions; with no file, check
     /// every shipped rule file (of --env, or of all environments).
     Check {
@@ -25,6 +63,30 @@ pub enum RulesCommand {
 pub fn run(command: RulesCommand, printer: &Printer) -> Result<()> {
     let registry = Registry::load_default()?;
     match command {
+        RulesCommand::Coverage { file, dataset } => {
+            let data = crate::data::Dataset::load(&dataset)?;
+            let spec = registry.get(&data.manifest.env.id)?;
+            let rules = RuleSet::load(&file, spec)?;
+            let coverage = coverage(&rules, &data.transitions)?;
+            printer.result(format!(
+                "{} on {}: covers {:.1}% of {} states; agrees with the dataset's actions on {} of the covered states",
+                file.display(),
+                dataset.display(),
+                100.0 * coverage.covered as f64 / coverage.states.max(1) as f64,
+                coverage.states,
+                coverage.agreement.map_or("-".to_string(), |a| format!("{:.1}%", 100.0 * a))
+            ));
+            Ok(())
+        }
+        RulesCommand::Report { episodes, seed, out } => report(&registry, episodes, seed, &out, printer),
+        RulesCommand::Plot { file, dataset, x, y, out } => {
+            let data = crate::data::Dataset::load(&dataset)?;
+            let spec = registry.get(&data.manifest.env.id)?;
+            let rules = RuleSet::load(&file, spec)?;
+            plot(&rules, spec, &data.transitions, &x, &y, &out)?;
+            printer.result(format!("wrote {}", out.display()));
+            Ok(())
+        }
         RulesCommand::Check { file: Some(file), env } => {
             let Some(env) = env else {
                 return Err(crate::input_error!("--env is required with a rule file (which environment are the rules for?)"));
@@ -53,11 +115,120 @@ pub fn run(command: RulesCommand, printer: &Printer) -> Result<()> {
                 }
             }
             for (file, envs) in checked.iter().filter(|(_, envs)| envs.len() > 1) {
-                printer.result(format!("    {} also passes for {} more environments ({} … {})", file.display(), envs.len() - 1, envs[1], envs[envs.len() - 1]));
+                printer.result(format!("    {} also passes for {} more environments ({} … {})", crate::paths::shown(file), envs.len() - 1, envs[1], envs[envs.len() - 1]));
             }
             Ok(())
         }
     }
+}
+
+/// One row per shipped rule file: its return alone, with its fallbacks. For a family that shares
+/// one file across many environments (simglucose's 30 patients), its first environment.
+fn report(registry: &Registry, episodes: usize, seed: u64, out: &std::path::Path, printer: &Printer) -> Result<()> {
+    use crate::envs::{Action, Env, Space};
+    use crate::eval::{EvalSettings, evaluate};
+    use crate::knowledge::{Fallback, RulePolicy};
+    if episodes == 0 {
+        return Err(crate::input_error!("--episodes must be at least 1"));
+    }
+    let settings = EvalSettings { episodes, seed };
+    let mut rows = Vec::new();
+    let mut seen = std::collections::HashSet::new();
+    for spec in registry.specs() {
+        for file in spec.rules.iter().filter(|f| seen.insert((*f).clone())) {
+            let rules = RuleSet::load(file, spec)?;
+            let mut env = Env::make(spec)?;
+            let mut fallbacks = vec![("random".to_string(), Fallback::Random(env.action_space().clone(), crate::seed::rng(seed, "rules-report-fallback")))];
+            if let (Space::Box { .. }, Ok(basal)) = (env.action_space(), env.attribute("basal_rate")) {
+                fallbacks.push((format!("basal rate {basal:.4}"), Fallback::Fixed(Action::Continuous(vec![basal as f32]))));
+            }
+            for (name, fallback) in fallbacks {
+                let mut policy = RulePolicy::new(rules.program.clone(), fallback);
+                let result = evaluate(&mut env, &mut policy, &settings)?;
+                printer.note(format!("{} {}: {:.2}", spec.id, crate::paths::shown(file), result.mean_return));
+                rows.push(format!(
+                    "| {} | `{}` | {name} | {:.2} ± {:.2} | {:.1}% |",
+                    spec.id,
+                    crate::paths::shown(file),
+                    result.mean_return,
+                    result.std_return,
+                    100.0 * policy.coverage()
+                ));
+            }
+        }
+    }
+    let provenance = crate::provenance::Provenance::collect();
+    let text = [
+        "# Rule-only returns\n\n".to_string(),
+        "Each shipped rule file acting alone in its environment: the rule's action where it fires, the fallback elsewhere. ".to_string(),
+        format!("{episodes} episodes per row with fixed reset seeds (evaluation seed {seed}); mean ± standard deviation over episodes; "),
+        "the last column is the share of visited states where a rule fired. For comparison, the ExID authors report about −158 ".to_string(),
+        "for MountainCar's rules with random fallback, and teacher-network returns of 40.9 (CartPole), 52.5 (LunarLander) and 0.38 (LavaGap).\n\n".to_string(),
+        "| env | rules | where no rule fires | return | rules fired |\n|---|---|---|---|---|\n".to_string(),
+        rows.join("\n"),
+        "\n\n## Made by\n\n".to_string(),
+        provenance.markdown(),
+    ]
+    .concat();
+    crate::fsio::write_atomic(out, text.as_bytes())?;
+    printer.result(text.trim_end());
+    Ok(())
+}
+
+/// How much of a dataset a rule set covers.
+pub struct Coverage {
+    pub states: usize,
+    pub covered: usize,
+    /// Discrete: share of covered states where the dataset's action is the rule's.
+    /// Continuous: share within 5% of the observed action range.
+    pub agreement: Option<f64>,
+}
+
+pub fn coverage(rules: &RuleSet, t: &crate::data::Transitions) -> Result<Coverage> {
+    use crate::data::Actions;
+    let states = crate::nets::states_tensor(&t.observations, t.observation_dim);
+    let prescription = rules.program.evaluate(&states);
+    let covered = Vec::<bool>::try_from(&prescription.covered)?;
+    let count = covered.iter().filter(|c| **c).count();
+    let agreeing = match &t.actions {
+        Actions::Discrete(actions) => {
+            let prescribed = Vec::<i64>::try_from(&prescription.actions)?;
+            (0..t.len()).filter(|&i| covered[i] && prescribed[i] == actions[i]).count()
+        }
+        Actions::Continuous { values, dims } => {
+            let prescribed = Vec::<f32>::try_from(prescription.actions.view([-1]))?;
+            let (low, high) = values.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), v| (l.min(*v), h.max(*v)));
+            let tolerance = 0.05 * (high - low).max(1e-6);
+            (0..t.len()).filter(|&i| covered[i] && (0..*dims).all(|k| (prescribed[i * dims + k] - values[i * dims + k]).abs() <= tolerance)).count()
+        }
+    };
+    Ok(Coverage { states: t.len(), covered: count, agreement: (count > 0).then(|| agreeing as f64 / count as f64) })
+}
+
+fn plot(rules: &RuleSet, spec: &EnvSpec, t: &crate::data::Transitions, x: &str, y: &str, out: &std::path::Path) -> Result<()> {
+    use crate::plot::{GREY, PALETTE, Series, scatter_png};
+    let column = |name: &str| spec.features.iter().position(|f| f == name).ok_or_else(|| crate::error::unknown_name("feature", name, spec.features.iter().map(String::as_str)));
+    let (cx, cy) = (column(x)?, column(y)?);
+    let states = crate::nets::states_tensor(&t.observations, t.observation_dim);
+    let prescription = rules.program.evaluate(&states);
+    let covered = Vec::<bool>::try_from(&prescription.covered)?;
+    let mut uncovered = Series { label: "no rule fires".into(), color: GREY, points: Vec::new() };
+    let mut by_action: Vec<Series> = match spec.action_type {
+        crate::envs::ActionType::Discrete => spec.actions.iter().enumerate().map(|(i, a)| Series { label: format!("rule: {a}"), color: PALETTE[i % PALETTE.len()], points: Vec::new() }).collect(),
+        crate::envs::ActionType::Continuous => vec![Series { label: "a rule prescribes a dose".into(), color: PALETTE[0], points: Vec::new() }],
+    };
+    let prescribed = match spec.action_type {
+        crate::envs::ActionType::Discrete => Vec::<i64>::try_from(&prescription.actions)?,
+        crate::envs::ActionType::Continuous => vec![0; t.len()],
+    };
+    for row in 0..t.len() {
+        let point = (t.observation(row)[cx], t.observation(row)[cy]);
+        if covered[row] { by_action[prescribed[row] as usize].points.push(point) } else { uncovered.points.push(point) }
+    }
+    let mut series = vec![uncovered];
+    series.extend(by_action.into_iter().filter(|s| !s.points.is_empty()));
+    let name = rules.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    scatter_png(out, &format!("{}: coverage of {name}", spec.id), x, y, &series)
 }
 
 fn show(rules: &RuleSet, spec: &EnvSpec, printer: &Printer) {
@@ -65,7 +236,7 @@ fn show(rules: &RuleSet, spec: &EnvSpec, printer: &Printer) {
     let features: Vec<&str> = program.features_used.iter().map(|&i| spec.features[i].as_str()).collect();
     printer.result(format!(
         "ok  {} ({}): {} leaves, {} abstaining; reads {}",
-        rules.path.display(),
+        crate::paths::shown(&rules.path),
         spec.id,
         program.leaves,
         program.abstaining_leaves,

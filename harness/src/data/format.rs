@@ -257,21 +257,14 @@ pub fn sha256_file(path: &Path) -> Result<String> {
 /// Write `transitions` and `manifest` (its `files` and `counts` are filled in here) as folder
 /// `dir`, whole or not at all. Returns the manifest as written.
 pub fn write(dir: &Path, transitions: &Transitions, mut manifest: Manifest) -> Result<Manifest> {
-    let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
-    let staging = tempfile::Builder::new().prefix(".exid-dataset-").tempdir_in(parent).with_context(|| format!("creating a temporary folder in {}", parent.display()))?;
-    let arrays = staging.path().join(ARRAYS_FILE);
-    write_arrays(&arrays, transitions).with_context(|| format!("writing {}", dir.join(ARRAYS_FILE).display()))?;
-    manifest.files = [(ARRAYS_FILE.to_string(), sha256_file(&arrays)?)].into();
-    manifest.counts = Counts { transitions: transitions.len(), episodes: transitions.episodes().len() };
-    let json = serde_json::to_string_pretty(&manifest)?;
-    std::fs::write(staging.path().join(MANIFEST_FILE), json).context("writing the manifest")?;
-    if dir.exists() {
-        std::fs::remove_dir_all(dir).with_context(|| format!("replacing {}", dir.display()))?;
-    }
-    let staged = staging.keep();
-    std::fs::rename(&staged, dir).with_context(|| format!("renaming {} to {}", staged.display(), dir.display()))?;
-    Ok(manifest)
+    crate::fsio::publish_dir(dir, |staging| {
+        let arrays = staging.join(ARRAYS_FILE);
+        write_arrays(&arrays, transitions).with_context(|| format!("writing {}", dir.join(ARRAYS_FILE).display()))?;
+        manifest.files = [(ARRAYS_FILE.to_string(), sha256_file(&arrays)?)].into();
+        manifest.counts = Counts { transitions: transitions.len(), episodes: transitions.episodes().len() };
+        std::fs::write(staging.join(MANIFEST_FILE), serde_json::to_string_pretty(&manifest)?).context("writing the manifest")?;
+        Ok(manifest)
+    })
 }
 
 fn write_arrays(path: &Path, t: &Transitions) -> Result<()> {

@@ -1,0 +1,3 @@
+//! Learners, one file per algorithm, and the ExID teacher.
+
+pub mod teacher;

@@ -1,0 +1,196 @@
+//! The teacher π_t of ExID (Gangopadhyay et al., §"teacher construction"): a network distilled
+//! from the domain-knowledge rules D by behaviour cloning on the states of a dataset.
+//!
+//! Discrete actions: cross-entropy between the teacher's logits and the rule's action.
+//! Continuous actions: mean squared error to the rule's prescribed values.
+//! Reference implementation: the authors' code (sony/EXID) trains on all states of a
+//! uniform-random-policy dataset (100k), Adam lr 1e-4, 100 epochs, batch 128, 3×256 SELU.
+//!
+//! Deviations (numbered):
+//! 1. Default labels cover only the states where a rule fires (`Labels::Covered`); the authors'
+//!    random labels for uncovered states (`Labels::RandomWhereUncovered`, faithful mode) were
+//!    criticised in review for teaching noise.
+//! 2. Each epoch visits the training states in a fresh seeded order drawn by exid's RNG.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use rand::RngExt;
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, Module, OptimizerConfig};
+use tch::{Device, Kind, Tensor};
+
+use crate::envs::{Action, Policy};
+use crate::knowledge::{ActionSpec, Program};
+use crate::nets::{self, Mlp};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Labels {
+    /// Train on covered states only (exid's default).
+    Covered,
+    /// Label uncovered states with uniformly random actions (the authors' code; faithful mode).
+    RandomWhereUncovered,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TeacherConfig {
+    /// Hidden layer widths. Default [256, 256, 256] (authors' code).
+    pub hidden: Vec<i64>,
+    /// Adam learning rate. Default 1e-4 (authors' code).
+    pub lr: f64,
+    /// Passes over the training states. Default 100 (authors' code).
+    pub epochs: usize,
+    /// Minibatch size. Default 128 (authors' code).
+    pub batch: i64,
+    /// Which states are labelled. Default `covered` (deviation 1).
+    pub labels: Labels,
+}
+
+impl Default for TeacherConfig {
+    fn default() -> Self {
+        TeacherConfig { hidden: vec![256, 256, 256], lr: 1e-4, epochs: 100, batch: 128, labels: Labels::Covered }
+    }
+}
+
+/// How well the teacher learned the rules.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Agreement {
+    pub states: usize,
+    pub covered_states: usize,
+    /// Discrete: share of covered states where argmax π_t = the rule's action.
+    /// Continuous: share of covered states within 5% of the action range of the rule's value.
+    pub on_covered: f64,
+    /// Continuous only: mean absolute difference to the rule's values on covered states.
+    pub mean_abs_error: Option<f64>,
+}
+
+pub struct Teacher {
+    pub store: nn::VarStore,
+    pub net: Mlp,
+    pub action: ActionSpec,
+    /// Continuous: the action bounds the teacher's output is clamped to.
+    pub bounds: Option<(Vec<f32>, Vec<f32>)>,
+}
+
+impl Teacher {
+    pub fn new(inputs: usize, action: &ActionSpec, bounds: Option<(Vec<f32>, Vec<f32>)>, config: &TeacherConfig, rng: &mut impl rand::Rng) -> Teacher {
+        let outputs = match action {
+            ActionSpec::Discrete(names) | ActionSpec::Continuous(names) => names.len() as i64,
+        };
+        let store = nn::VarStore::new(Device::Cpu);
+        let net = Mlp::new(&(store.root() / "teacher"), inputs as i64, &config.hidden, outputs, rng);
+        Teacher { store, net, action: action.clone(), bounds }
+    }
+
+    /// Behaviour cloning of `rules` on `states` (f32 [N, d]).
+    pub fn train(&mut self, rules: &Program, states: &Tensor, config: &TeacherConfig, seed: u64) -> Result<()> {
+        let mut rng = crate::seed::rng(seed, "teacher-training");
+        let prescription = rules.evaluate(states);
+        let covered = Vec::<bool>::try_from(&prescription.covered)?;
+        let n = covered.len();
+        let (rows, targets) = match (&self.action, config.labels) {
+            (ActionSpec::Discrete(names), labels) => {
+                let mut labels_of = Vec::<i64>::try_from(&prescription.actions)?;
+                let rows: Vec<i64> = match labels {
+                    Labels::Covered => (0..n).filter(|&i| covered[i]).map(|i| i as i64).collect(),
+                    Labels::RandomWhereUncovered => {
+                        for (i, label) in labels_of.iter_mut().enumerate() {
+                            if !covered[i] {
+                                *label = rng.random_range(0..names.len() as i64);
+                            }
+                        }
+                        (0..n as i64).collect()
+                    }
+                };
+                (rows, Tensor::from_slice(&labels_of))
+            }
+            (ActionSpec::Continuous(_), labels) => {
+                let mut values = prescription.actions.shallow_clone();
+                let rows: Vec<i64> = match labels {
+                    Labels::Covered => (0..n).filter(|&i| covered[i]).map(|i| i as i64).collect(),
+                    Labels::RandomWhereUncovered => {
+                        let (low, high) = self.bounds.clone().context("random labels for continuous actions need the action bounds")?;
+                        let dims = low.len();
+                        let random: Vec<f32> = (0..n * dims).map(|k| low[k % dims] + (high[k % dims] - low[k % dims]) * rng.random::<f32>()).collect();
+                        let random = Tensor::from_slice(&random).view([n as i64, dims as i64]);
+                        values = values.where_self(&prescription.covered.unsqueeze(1), &random);
+                        (0..n as i64).collect()
+                    }
+                };
+                (rows, values)
+            }
+        };
+        anyhow::ensure!(!rows.is_empty(), "the rules cover none of the {n} training states: nothing to learn");
+        let mut optimizer = nn::Adam::default().build(&self.store, config.lr)?;
+        for _ in 0..config.epochs {
+            let mut order = rows.clone();
+            rand::seq::SliceRandom::shuffle(order.as_mut_slice(), &mut rng);
+            for chunk in order.chunks(config.batch as usize) {
+                let index = Tensor::from_slice(chunk);
+                let output = self.net.forward(&states.index_select(0, &index));
+                let target = targets.index_select(0, &index);
+                let loss = match self.action {
+                    ActionSpec::Discrete(_) => output.cross_entropy_for_logits(&target),
+                    ActionSpec::Continuous(_) => output.mse_loss(&target, tch::Reduction::Mean),
+                };
+                optimizer.backward_step(&loss);
+            }
+        }
+        Ok(())
+    }
+
+    /// Teacher outputs: logits (discrete) or actions (continuous), [B, |A|].
+    pub fn forward(&self, states: &Tensor) -> Tensor {
+        self.net.forward(states)
+    }
+
+    pub fn agreement(&self, rules: &Program, states: &Tensor) -> Result<Agreement> {
+        let prescription = rules.evaluate(states);
+        let covered_count = i64::try_from(prescription.covered.sum(Kind::Int64))? as usize;
+        let output = tch::no_grad(|| self.forward(states));
+        let (on_covered, mean_abs_error) = match &self.action {
+            ActionSpec::Discrete(_) => {
+                let same = nets::greedy(&output).eq_tensor(&prescription.actions).logical_and(&prescription.covered);
+                (i64::try_from(same.sum(Kind::Int64))? as f64 / covered_count.max(1) as f64, None)
+            }
+            ActionSpec::Continuous(_) => {
+                let (low, high) = self.bounds.clone().context("continuous agreement needs the action bounds")?;
+                let range: Vec<f32> = low.iter().zip(&high).map(|(l, h)| h - l).collect();
+                let error = (output - &prescription.actions).abs();
+                let close = error.le_tensor(&(Tensor::from_slice(&range) * 0.05)).all_dim(1, false).logical_and(&prescription.covered);
+                let mask = prescription.covered.unsqueeze(1).to_kind(Kind::Float);
+                let mae = f64::try_from((error * &mask).sum(Kind::Double))? / (covered_count.max(1) * range.len()) as f64;
+                (i64::try_from(close.sum(Kind::Int64))? as f64 / covered_count.max(1) as f64, Some(mae))
+            }
+        };
+        Ok(Agreement { states: states.size()[0] as usize, covered_states: covered_count, on_covered, mean_abs_error })
+    }
+
+    pub fn save(&self, path: &Path) -> Result<()> {
+        self.store.save(path).with_context(|| format!("saving the teacher to {}", path.display()))
+    }
+
+    pub fn load(&mut self, path: &Path) -> Result<()> {
+        self.store.load(path).with_context(|| format!("loading the teacher from {}", path.display()))
+    }
+}
+
+impl Policy for Teacher {
+    fn act(&mut self, observation: &[f32]) -> Action {
+        let output = tch::no_grad(|| self.forward(&Tensor::from_slice(observation).unsqueeze(0)));
+        match (&self.action, &self.bounds) {
+            (ActionSpec::Discrete(_), _) => Action::Discrete(nets::greedy(&output).int64_value(&[0])),
+            (ActionSpec::Continuous(_), bounds) => {
+                let mut values = Vec::<f32>::try_from(output.squeeze_dim(0)).expect("one action row");
+                if let Some((low, high)) = bounds {
+                    for (v, (l, h)) in values.iter_mut().zip(low.iter().zip(high)) {
+                        *v = v.clamp(*l, *h);
+                    }
+                }
+                Action::Continuous(values)
+            }
+        }
+    }
+}

@@ -1,0 +1,98 @@
+//! `exid teacher`: distil a rule file into a teacher network on a dataset's states.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Args;
+use sha2::{Digest, Sha256};
+
+use crate::algos::teacher::{Labels, Teacher, TeacherConfig};
+use crate::data::Dataset;
+use crate::envs::{Env, Registry, Space};
+use crate::eval::{EvalSettings, evaluate};
+use crate::knowledge::RuleSet;
+use crate::printer::Printer;
+
+/// Train the ExID teacher: behaviour cloning of a rule file on the states of a dataset.
+#[derive(Debug, Args)]
+pub struct TeacherArgs {
+    /// The rule file (the knowledge to distil).
+    #[arg(long)]
+    pub rules: PathBuf,
+    /// The dataset whose states are the training inputs (the authors use a random-policy dataset).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// The teacher's folder (teacher.safetensors and teacher.json).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Which states are labelled: covered only (default) or, as the authors did, all states with
+    /// random actions where no rule fires.
+    #[arg(long, value_enum, default_value = "covered")]
+    pub labels: Labels,
+    /// Passes over the training states (authors: 100).
+    #[arg(long, default_value_t = 100)]
+    pub epochs: usize,
+    /// Adam learning rate (authors: 1e-4).
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f64,
+    /// Minibatch size (authors: 128).
+    #[arg(long, default_value_t = 128)]
+    pub batch: i64,
+    /// Seed of the weights, the epoch orders and the random labels.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Episodes to evaluate the teacher's own return on (0: skip).
+    #[arg(long, default_value_t = 10)]
+    pub episodes: usize,
+}
+
+pub fn run(args: TeacherArgs, printer: &Printer) -> Result<()> {
+    let registry = Registry::load_default()?;
+    let data = Dataset::load(&args.dataset)?;
+    let spec = registry.get(&data.manifest.env.id)?;
+    let rules = RuleSet::load(&args.rules, spec)?;
+    let config = TeacherConfig { epochs: args.epochs, lr: args.lr, batch: args.batch, labels: args.labels, ..TeacherConfig::default() };
+    if config.batch < 1 || config.epochs == 0 || !(config.lr > 0.0) {
+        return Err(crate::input_error!("--epochs, --batch and --lr must be positive"));
+    }
+    let mut env = Env::make(spec)?;
+    let bounds = match env.action_space() {
+        Space::Box { low, high } => Some((low.clone(), high.clone())),
+        Space::Discrete { .. } => None,
+    };
+    let states = crate::nets::states_tensor(&data.transitions.observations, data.transitions.observation_dim);
+    let mut init = crate::seed::rng(args.seed, "teacher-init");
+    let mut teacher = Teacher::new(spec.features.len(), &rules.program.action, bounds, &config, &mut init);
+    printer.note(format!("training the teacher on {} states of {} ({} epochs)…", data.transitions.len(), args.dataset.display(), config.epochs));
+    teacher.train(&rules.program, &states, &config, args.seed)?;
+    let agreement = teacher.agreement(&rules.program, &states)?;
+    let evaluation = match args.episodes {
+        0 => None,
+        episodes => Some(evaluate(&mut env, &mut teacher, &EvalSettings { episodes, seed: args.seed })?),
+    };
+    let record = serde_json::json!({
+        "env": spec.id,
+        "rules": { "file": rules.path, "sha256": hex::encode(Sha256::digest(std::fs::read(&rules.path)?)) },
+        "dataset": { "dir": args.dataset, "key": data.manifest.key },
+        "config": config,
+        "seed": args.seed,
+        "agreement": agreement,
+        "evaluation": evaluation,
+        "provenance": crate::provenance::Provenance::collect(),
+    });
+    crate::fsio::publish_dir(&args.out, |staging| {
+        teacher.save(&staging.join("teacher.safetensors"))?;
+        std::fs::write(staging.join("teacher.json"), serde_json::to_string_pretty(&record)?)?;
+        Ok(())
+    })?;
+    printer.result(format!(
+        "teacher for {} from {}: agrees with the rules on {:.1}% of {} covered states{}; saved in {}",
+        spec.id,
+        rules.path.display(),
+        100.0 * agreement.on_covered,
+        agreement.covered_states,
+        evaluation.map(|e| format!("; return {:.2} ± {:.2} over {} episodes", e.mean_return, e.std_return, e.episodes.len())).unwrap_or_default(),
+        args.out.display()
+    ));
+    Ok(())
+}
