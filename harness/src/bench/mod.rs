@@ -1,6 +1,7 @@
 //! Benchmarks: exid side by side with a reference on the same machine, in one run, as ratios.
 
 pub mod bridge;
+pub mod reduce;
 pub mod rules;
 
 /// Median, minimum and maximum of a sample.

@@ -13,6 +13,22 @@ use crate::provenance::Provenance;
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
+    /// Time and memory of `exid reduce` on a dataset, beside numpy doing the same selection;
+    /// writes reduce.md and reduce.json.
+    Reduce {
+        /// The dataset to reduce (100k transitions for the goal's figure).
+        #[arg(long)]
+        dataset: PathBuf,
+        /// The omission spec (its predicate a single comparison, for the numpy reference).
+        #[arg(long)]
+        spec: PathBuf,
+        /// Runs per side.
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+        /// Folder for the report.
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+    },
     /// Rule evaluation speed: batched tensor ops versus the per-state interpreter, on the same
     /// random states; writes rules.md and rules.json.
     Rules {
@@ -55,6 +71,22 @@ pub enum BenchCommand {
 
 pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()> {
     match command {
+        BenchCommand::Reduce { dataset, spec, repeats, out } => {
+            if repeats == 0 {
+                return Err(crate::input_error!("--repeats must be at least 1"));
+            }
+            let registry = Registry::load_default()?;
+            let spec = crate::data::omission::OmissionSpec::load(&spec, |env| Ok(registry.get(env)?.features.clone()))?;
+            let scratch = tempfile::tempdir()?;
+            let bench = crate::bench::reduce::run(&dataset, &spec, repeats, scratch.path())?;
+            let provenance = Provenance::collect();
+            let report = crate::bench::reduce::markdown(&bench, &provenance);
+            write_atomic(&out.join("reduce.md"), report.as_bytes())?;
+            let json = serde_json::json!({ "result": bench, "provenance": provenance });
+            write_atomic(&out.join("reduce.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
+            printer.result(report.trim_end());
+            Ok(())
+        }
         BenchCommand::Rules { rules, env, states, repeats, out } => {
             let registry = Registry::load_default()?;
             let spec = registry.get(&env)?;

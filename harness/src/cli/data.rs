@@ -152,8 +152,8 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
             printer.result(format!("env          {}", manifest.env.id));
             let origin = if let Some(reduction) = manifest.origin.get("reduction") {
                 format!("reduced from {} by {} (keep {}, fraction {}, mode {})",
-                    manifest.parent.as_ref().map(|p| p.path.display().to_string()).unwrap_or_default(),
-                    reduction["spec_file"].as_str().unwrap_or("?"), reduction["keep"], reduction["fraction"], reduction["mode"])
+                    manifest.parent.as_ref().map(|p| crate::paths::shown(&p.path)).unwrap_or_default(),
+                    reduction["spec_file"].as_str().map(|f| crate::paths::shown(f.as_ref())).unwrap_or_default(), reduction["keep"], reduction["fraction"], reduction["mode"])
             } else {
                 format!("{} data of behaviour {}, seed {}", manifest.origin["kind"].as_str().unwrap_or("?"), manifest.origin["behaviour"]["policy"].as_str().unwrap_or("?"), manifest.origin["seed"])
             };

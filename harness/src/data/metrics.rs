@@ -90,16 +90,26 @@ pub fn returns_of(t: &Transitions, episodes: &[std::ops::Range<usize>]) -> Retur
     }
 }
 
+/// A cell (and optionally an action cell) as one 64-bit key: counting distinct keys needs no
+/// allocation per row. (std's SipHash with its fixed keys: the same on every run.)
+fn key(cell: &[u16], action: &[u16]) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut hasher = std::collections::hash_map::DefaultHasher::new();
+    cell.hash(&mut hasher);
+    action.hash(&mut hasher);
+    hasher.finish()
+}
+
 pub fn unique_states(t: &Transitions, grid: &Grid) -> usize {
-    (0..t.len()).map(|row| grid.cell(t.observation(row))).collect::<HashSet<_>>().len()
+    (0..t.len()).map(|row| key(&grid.cell(t.observation(row)), &[])).collect::<HashSet<_>>().len()
 }
 
 pub fn unique_state_actions(t: &Transitions, grid: &Grid) -> usize {
     match &t.actions {
-        Actions::Discrete(actions) => (0..t.len()).map(|row| (grid.cell(t.observation(row)), vec![actions[row] as u16])).collect::<HashSet<_>>().len(),
+        Actions::Discrete(actions) => (0..t.len()).map(|row| key(&grid.cell(t.observation(row)), &[actions[row] as u16])).collect::<HashSet<_>>().len(),
         Actions::Continuous { values, dims } => {
             let action_grid = Grid::spanning_actions(values, *dims, grid.bins);
-            (0..t.len()).map(|row| (grid.cell(t.observation(row)), action_grid.cell(&values[row * dims..(row + 1) * dims]))).collect::<HashSet<_>>().len()
+            (0..t.len()).map(|row| key(&grid.cell(t.observation(row)), &action_grid.cell(&values[row * dims..(row + 1) * dims]))).collect::<HashSet<_>>().len()
         }
     }
 }
