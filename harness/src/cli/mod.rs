@@ -16,7 +16,7 @@ use crate::printer::Printer;
 /// Exit codes: 0 success; 1 the run failed (an environment raised, a check found a difference);
 /// 2 invalid input (usage, an unknown name, a malformed file).
 #[derive(Debug, Parser)]
-#[command(name = "exid", version, propagate_version = true, max_term_width = 100)]
+#[command(name = "exid", bin_name = "exid", version, propagate_version = true, max_term_width = 100)]
 pub struct Cli {
     /// libtorch intra-op threads for this process (one by default: parallelism comes from
     /// running several processes, which is faster on small networks and shared cores).
@@ -41,7 +41,7 @@ pub enum Command {
     Collect(data::CollectArgs),
     /// Omit states and limit data by an omission spec file, writing a new dataset.
     Reduce(data::ReduceArgs),
-    /// Inspect and verify datasets.
+    /// Inspect, verify, plot, export and import datasets.
     #[command(subcommand)]
     Data(data::DataCommand),
     /// Check rule files (domain knowledge) against an environment.
