@@ -6,6 +6,8 @@
 //! shares: weights, minibatch indices and dropout masks are drawn from the caller's own seeded
 //! stream, so two learners in one process (tests, a library user) stay reproducible.
 
+pub mod adam;
+
 use rand::{Rng, RngExt};
 use rand_distr::StandardNormal;
 use tch::nn::{self, Module};
