@@ -18,6 +18,7 @@ pub mod nets;
 pub mod paths;
 pub mod plot;
 pub mod printer;
+pub mod run;
 pub mod provenance;
 pub mod python;
 pub mod seed;

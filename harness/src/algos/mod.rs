@@ -1,3 +1,170 @@
-//! Learners, one file per algorithm, and the ExID teacher.
+//! Learners, one file per algorithm (config with sourced defaults, networks, losses as small pure
+//! functions named after the paper's terms, update, action), and the ExID teacher.
+//!
+//! Every learner draws its randomness (initial weights, REM's mixtures, MC-dropout masks) from
+//! seeded streams of its own, and exposes its whole state (networks, targets, optimizer moments,
+//! streams) for checkpoints, so a resumed run continues bit for bit.
 
+pub mod bc;
+pub mod bcq;
+pub mod cql;
+pub mod dqn;
+pub mod exid;
+pub mod qrdqn;
+pub mod rem;
 pub mod teacher;
+
+use std::collections::BTreeMap;
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+use tch::{Tensor, nn};
+
+use crate::data::batch::Batch;
+use crate::input_error;
+
+/// Where training stands, for schedules counted in units (ExID's warm start and teacher checks):
+/// a unit is an evaluation episode in the authors' interleaved protocol and a fixed number of
+/// gradient steps in the fair one.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+pub struct Progress {
+    pub step: u64,
+    pub unit: u64,
+    pub step_in_unit: u64,
+}
+
+/// One gradient step's statistics, as scalar tensors (read at log intervals, not every step).
+pub type Stats = Vec<(&'static str, Tensor)>;
+
+pub trait Learner {
+    /// One gradient step on a minibatch.
+    fn update(&mut self, batch: &Batch, progress: Progress) -> Stats;
+    /// Scores whose argmax is the greedy action, [B, |A|] (Q-values, or logits for BC).
+    fn action_scores(&self, states: &Tensor) -> Tensor;
+    /// Networks, targets and optimizer moments, by name.
+    fn state(&self) -> Vec<(String, Tensor)>;
+    fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()>;
+    /// The learner's own random streams (serialisable).
+    fn streams(&self) -> serde_json::Value;
+    fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()>;
+    /// Events worth a log line (ExID's teacher updates) since the last call.
+    fn take_events(&mut self) -> Vec<serde_json::Value>;
+}
+
+/// A network's variables under `prefix.` (for a checkpoint).
+pub fn store_state(prefix: &str, store: &nn::VarStore) -> Vec<(String, Tensor)> {
+    let mut variables: Vec<(String, Tensor)> = store.variables().into_iter().map(|(name, t)| (format!("{prefix}.{name}"), t)).collect();
+    variables.sort_by(|a, b| a.0.cmp(&b.0));
+    variables
+}
+
+/// Copy saved variables under `prefix.` back into `store`; every variable must be there.
+pub fn load_store(prefix: &str, store: &mut nn::VarStore, state: &BTreeMap<String, Tensor>) -> Result<()> {
+    let mut variables = store.variables();
+    for (name, variable) in variables.iter_mut() {
+        let key = format!("{prefix}.{name}");
+        let saved = state.get(&key).with_context(|| format!("the checkpoint lacks {key}"))?;
+        anyhow::ensure!(saved.size() == variable.size(), "checkpoint {key} has shape {:?}, expected {:?}", saved.size(), variable.size());
+        tch::no_grad(|| variable.copy_(saved));
+    }
+    Ok(())
+}
+
+pub fn optimizer_state(prefix: &str, adam: &crate::nets::adam::Adam) -> Vec<(String, Tensor)> {
+    adam.state().into_iter().map(|(name, t)| (format!("{prefix}.{name}"), t)).collect()
+}
+
+pub fn load_optimizer(prefix: &str, adam: &mut crate::nets::adam::Adam, state: &BTreeMap<String, Tensor>) -> Result<()> {
+    let own: BTreeMap<String, Tensor> =
+        state.iter().filter_map(|(k, t)| k.strip_prefix(&format!("{prefix}.")).map(|rest| (rest.to_string(), t.shallow_clone()))).collect();
+    adam.load_state(&own).with_context(|| format!("restoring optimizer {prefix}"))
+}
+
+/// The algorithms `exid train --algo` knows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algo {
+    Dqn,
+    Bc,
+    Cql,
+    Bcq,
+    QrDqn,
+    Rem,
+    Exid,
+}
+
+impl Algo {
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::Dqn => "dqn",
+            Algo::Bc => "bc",
+            Algo::Cql => "cql",
+            Algo::Bcq => "bcq",
+            Algo::QrDqn => "qr-dqn",
+            Algo::Rem => "rem",
+            Algo::Exid => "exid",
+        }
+    }
+}
+
+/// What a learner is built from: sizes, the seed, its config table and (ExID) its knowledge.
+pub struct Spec {
+    pub observation_dim: i64,
+    pub actions: i64,
+    pub seed: u64,
+    /// The algorithm's settings (unknown fields are refused); empty means every default.
+    pub config: toml::Table,
+    pub knowledge: Option<exid::Knowledge>,
+}
+
+/// Parse `table` as config `C`, naming the algorithm and the field on error.
+pub fn parse_config<C: serde::de::DeserializeOwned>(algo: Algo, table: &toml::Table) -> Result<C> {
+    C::deserialize(toml::Value::Table(table.clone())).map_err(|e| input_error!("[algo.{}]: {}", algo.name(), e.to_string().trim_end()))
+}
+
+pub fn build(algo: Algo, spec: Spec) -> Result<(Box<dyn Learner>, serde_json::Value)> {
+    fn boxed<L: Learner + 'static, C: Serialize>(learner: L, config: &C) -> Result<(Box<dyn Learner>, serde_json::Value)> {
+        Ok((Box::new(learner), serde_json::to_value(config)?))
+    }
+    match algo {
+        Algo::Dqn => {
+            let config: dqn::DqnConfig = parse_config(algo, &spec.config)?;
+            boxed(dqn::Dqn::new(&spec, &config), &config)
+        }
+        Algo::Bc => {
+            let config: bc::BcConfig = parse_config(algo, &spec.config)?;
+            boxed(bc::Bc::new(&spec, &config), &config)
+        }
+        Algo::Cql => {
+            let config: cql::CqlConfig = parse_config(algo, &spec.config)?;
+            boxed(cql::Cql::new(&spec, &config), &config)
+        }
+        Algo::Bcq => {
+            let config: bcq::BcqConfig = parse_config(algo, &spec.config)?;
+            boxed(bcq::Bcq::new(&spec, &config), &config)
+        }
+        Algo::QrDqn => {
+            let config: qrdqn::QrDqnConfig = parse_config(algo, &spec.config)?;
+            boxed(qrdqn::QrDqn::new(&spec, &config), &config)
+        }
+        Algo::Rem => {
+            let config: rem::RemConfig = parse_config(algo, &spec.config)?;
+            boxed(rem::Rem::new(&spec, &config), &config)
+        }
+        Algo::Exid => {
+            let config: exid::ExidConfig = parse_config(algo, &spec.config)?;
+            let learner = exid::Exid::new(spec, &config)?;
+            boxed(learner, &config)
+        }
+    }
+}
+
+/// A pcg64 stream as a JSON string (its 128-bit state does not fit a JSON number), and back.
+pub fn stream_json(rng: &rand_pcg::Pcg64) -> serde_json::Value {
+    serde_json::Value::String(serde_json::to_string(rng).expect("a Pcg64 serialises"))
+}
+
+pub fn stream_from(value: &serde_json::Value, name: &str) -> Result<rand_pcg::Pcg64> {
+    let text = value[name].as_str().with_context(|| format!("the checkpoint lacks the random stream '{name}'"))?;
+    serde_json::from_str(text).with_context(|| format!("the checkpoint's random stream '{name}'"))
+}

@@ -27,8 +27,9 @@ pub struct CollectArgs {
     /// Seed of the run (Schweighofer et al.'s run r used 42 + (r − 1)·100; ExID used run 3).
     #[arg(long, default_value_t = 242)]
     pub seed: u64,
-    /// Kinds to write.
-    #[arg(long, value_enum, value_delimiter = ',', default_values_t = Kind::ALL.to_vec())]
+    /// Kinds to write (default: every kind the environment's behaviour provides; the simglucose
+    /// controller has no `replay`).
+    #[arg(long, value_enum, value_delimiter = ',')]
     pub kinds: Vec<Kind>,
 }
 

@@ -16,11 +16,17 @@ use crate::{input_error, seed};
 #[derive(Debug, Args)]
 pub struct EvalArgs {
     /// The policy: `rules:FILE` (a rule file acting alone) or `random`.
+    #[arg(long, required_unless_present = "run", conflicts_with = "run")]
+    pub policy: Option<String>,
+    /// A trained run folder: evaluate its agent (greedy, frozen).
     #[arg(long)]
-    pub policy: String,
-    /// The environment.
-    #[arg(long)]
-    pub env: String,
+    pub run: Option<PathBuf>,
+    /// With --run: act by these rules wherever they fire, by the agent elsewhere ("+DK").
+    #[arg(long, requires = "run")]
+    pub with_rules: Option<PathBuf>,
+    /// The environment (with --policy).
+    #[arg(long, required_unless_present = "run")]
+    pub env: Option<String>,
     /// Evaluation episodes (each with its own fixed reset seed).
     #[arg(long, default_value_t = 20)]
     pub episodes: usize,
@@ -36,29 +42,33 @@ pub struct EvalArgs {
 }
 
 pub fn run(args: EvalArgs, printer: &Printer) -> Result<()> {
+    if let Some(run) = &args.run {
+        return run_agent(run, &args, printer);
+    }
     let registry = Registry::load_default()?;
-    let spec = registry.get(&args.env)?;
+    let spec = registry.get(args.env.as_deref().expect("clap requires --env without --run"))?;
+    let policy_name = args.policy.clone().expect("clap requires --policy without --run");
     let mut env = Env::make(spec)?;
     let settings = EvalSettings { episodes: args.episodes, seed: args.seed };
     if args.episodes == 0 {
         return Err(input_error!("--episodes must be at least 1"));
     }
     let random = |purpose| RandomPolicy { space: env.action_space().clone(), rng: seed::rng(args.seed, purpose) };
-    let (report, coverage) = if let Some(file) = args.policy.strip_prefix("rules:") {
+    let (report, coverage) = if let Some(file) = policy_name.strip_prefix("rules:") {
         let rules = RuleSet::load(file.as_ref(), spec)?;
         let fallback = parse_fallback(&args.fallback, spec, env.action_space(), args.seed)?;
         let mut policy = RulePolicy::new(rules.program, fallback);
         let report = evaluate(&mut env, &mut policy, &settings)?;
         (report, Some(policy.coverage()))
-    } else if args.policy == "random" {
+    } else if policy_name == "random" {
         let mut policy = random("eval-random-policy");
         (evaluate(&mut env, &mut policy as &mut dyn Policy, &settings)?, None)
     } else {
-        return Err(input_error!("unknown policy '{}' (expected rules:FILE or random)", args.policy));
+        return Err(input_error!("unknown policy '{policy_name}' (expected rules:FILE or random)"));
     };
     printer.result(format!(
         "{} on {}: return {:.2} ± {:.2} over {} episodes (seed {}){}",
-        args.policy,
+        policy_name,
         spec.id,
         report.mean_return,
         report.std_return,
@@ -68,7 +78,7 @@ pub fn run(args: EvalArgs, printer: &Printer) -> Result<()> {
     ));
     if let Some(out) = &args.out {
         let record = serde_json::json!({
-            "policy": args.policy, "env": spec.id, "fallback": args.fallback, "seed": args.seed,
+            "policy": policy_name, "env": spec.id, "fallback": args.fallback, "seed": args.seed,
             "report": report, "rule_coverage_of_visited_states": coverage, "provenance": Provenance::collect(),
         });
         write_atomic(out, serde_json::to_string_pretty(&record)?.as_bytes())?;
@@ -107,4 +117,41 @@ fn parse_fallback(text: &str, spec: &EnvSpec, space: &Space, seed_value: u64) ->
             }
         }
     }
+}
+
+/// A trained agent, greedy and frozen, alone or with rules where they fire ("+DK").
+fn run_agent(run: &std::path::Path, args: &EvalArgs, printer: &Printer) -> Result<()> {
+    use crate::run::policy::{Greedy, WithKnowledge};
+    let (learner, spec) = crate::cli::train::restore(run)?;
+    let mut env = Env::make(&spec)?;
+    let settings = EvalSettings { episodes: args.episodes, seed: args.seed };
+    if args.episodes == 0 {
+        return Err(input_error!("--episodes must be at least 1"));
+    }
+    let (label, report, ruled) = match &args.with_rules {
+        Some(file) => {
+            let rules = RuleSet::load(file, &spec)?;
+            let mut policy = WithKnowledge { rules: &rules.program, agent: Greedy { learner: learner.as_ref() }, seen: 0, ruled: 0 };
+            let report = evaluate(&mut env, &mut policy, &settings)?;
+            (format!("{} + rules {}", run.display(), crate::paths::shown(file)), report, Some(policy.ruled as f64 / policy.seen.max(1) as f64))
+        }
+        None => {
+            let report = evaluate(&mut env, &mut Greedy { learner: learner.as_ref() }, &settings)?;
+            (run.display().to_string(), report, None)
+        }
+    };
+    printer.result(format!(
+        "{label} on {}: return {:.2} ± {:.2} over {} episodes (seed {}){}",
+        spec.id,
+        report.mean_return,
+        report.std_return,
+        report.episodes.len(),
+        args.seed,
+        ruled.map(|r| format!("; rules acted on {:.1}% of visited states", 100.0 * r)).unwrap_or_default()
+    ));
+    if let Some(out) = &args.out {
+        let record = serde_json::json!({ "run": run, "with_rules": args.with_rules, "env": spec.id, "seed": args.seed, "report": report, "rules_share": ruled, "provenance": Provenance::collect() });
+        write_atomic(out, serde_json::to_string_pretty(&record)?.as_bytes())?;
+    }
+    Ok(())
 }

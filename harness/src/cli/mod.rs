@@ -6,6 +6,7 @@ mod envs;
 mod eval;
 mod rules;
 mod teacher;
+pub mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -49,7 +50,11 @@ pub enum Command {
     Rules(rules::RulesCommand),
     /// Train the ExID teacher: behaviour cloning of a rule file on a dataset's states.
     Teacher(teacher::TeacherArgs),
-    /// Evaluate a policy alone in an environment (e.g. a rule file: `--policy rules:FILE`).
+    /// Train a learner (dqn, bc, cql, bcq, qr-dqn, rem, exid) on a dataset, in a run folder;
+    /// running it again on the same folder resumes from the checkpoint.
+    Train(train::TrainArgs),
+    /// Evaluate a policy in an environment: a rule file (`--policy rules:FILE`) or a trained run
+    /// (`--run RUN`, optionally `--with-rules FILE` for the "+DK" ensemble).
     Eval(eval::EvalArgs),
     /// Benchmarks, side by side with a reference on the same machine; reports go to results/.
     #[command(subcommand)]
@@ -68,6 +73,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Rules(command) => rules::run(command, &printer),
         Command::Eval(args) => eval::run(args, &printer),
         Command::Teacher(args) => teacher::run(args, &printer),
+        Command::Train(args) => train::run(args, &printer),
         Command::Bench(command) => bench::run(command, cli.threads, &printer),
     }
 }

@@ -59,6 +59,7 @@ pub struct Settings {
     /// Transitions per kind (and DQN training steps); default from the registry.
     pub steps: Option<usize>,
     pub seed: u64,
+    /// Kinds to write; empty: every kind the behaviour provides.
     pub kinds: Vec<Kind>,
 }
 
@@ -84,6 +85,11 @@ pub fn collect(registry: &crate::envs::Registry, settings: &Settings, printer: &
         return Err(input_error!("--steps {steps} is too few: at least 10 transitions per kind"));
     }
     let behaviour = spec.collect.behaviour.as_deref().unwrap_or("online-dqn");
+    let kinds: Vec<Kind> = match (settings.kinds.is_empty(), behaviour) {
+        (true, "basal-controller") => Kind::ALL.into_iter().filter(|k| *k != Kind::Replay).collect(),
+        (true, _) => Kind::ALL.to_vec(),
+        (false, _) => settings.kinds.clone(),
+    };
     let mut env = Env::make(spec)?;
     let recipe = match behaviour {
         "online-dqn" => Recipe::OnlineDqn {
@@ -92,7 +98,7 @@ pub fn collect(registry: &crate::envs::Registry, settings: &Settings, printer: &
             mixed_random_share: MIXED_RANDOM_SHARE,
         },
         "basal-controller" => {
-            if settings.kinds.contains(&Kind::Replay) {
+            if kinds.contains(&Kind::Replay) {
                 return Err(input_error!("{}: the basal-controller behaviour learns nothing, so there is no `replay` kind (expected expert, noisy, random or mixed)", spec.id));
             }
             Recipe::BasalController {
@@ -108,7 +114,7 @@ pub fn collect(registry: &crate::envs::Registry, settings: &Settings, printer: &
     let key = |kind: Kind| hex::encode(Sha256::new().chain_update(recipe_json.to_string()).chain_update(kind.name()).finalize());
     let dir = |kind: Kind| settings.out.join(kind.name());
 
-    if let Some(cached) = cached(&settings.kinds, &dir, &key) {
+    if let Some(cached) = cached(&kinds, &dir, &key) {
         return Ok(cached);
     }
     let generated = generate(&mut env, spec, &recipe, steps, settings.seed, printer)?;
@@ -126,7 +132,7 @@ pub fn collect(registry: &crate::envs::Registry, settings: &Settings, printer: &
     let provenance = serde_json::to_value(crate::provenance::Provenance::collect())?;
 
     let mut written = Vec::new();
-    for &kind in &settings.kinds {
+    for &kind in &kinds {
         let transitions = find(kind).expect("every requested kind was generated");
         let mut metrics = describe(transitions, &grid, reference_count, reference_name);
         if let (Some(random), Some(expert)) = (random_return, expert_return) {

@@ -2,6 +2,7 @@
 //! specs, and coverage metrics. Collecting data (which trains behaviour policies) lives in
 //! `collect`, above the learners.
 
+pub mod batch;
 mod format;
 pub mod metrics;
 pub mod minari;

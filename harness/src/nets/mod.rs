@@ -42,13 +42,16 @@ impl Mlp {
         self.output.forward(features)
     }
 
-    /// A stochastic forward with dropout `p` on the last hidden layer (MC dropout), the mask
-    /// drawn from `rng`.
-    pub fn forward_dropout(&self, input: &Tensor, p: f64, rng: &mut impl Rng) -> Tensor {
-        let features = self.features(input);
-        let size = features.size();
+    /// `passes` stochastic forwards with (inverted) dropout `p` on the last hidden layer (MC
+    /// dropout, Gal & Ghahramani 2016), masks drawn from `rng`: [passes, B, outputs]. The hidden
+    /// features are computed once; only the output layer runs per pass.
+    pub fn mc_dropout(&self, input: &Tensor, p: f64, passes: i64, rng: &mut impl Rng) -> Tensor {
+        let features = self.features(input).unsqueeze(0);
+        let mut size = features.size();
+        size[0] = passes;
         let count = size.iter().product::<i64>() as usize;
-        let keep: Vec<f32> = (0..count).map(|_| if rng.random::<f64>() < p { 0.0 } else { (1.0 / (1.0 - p)) as f32 }).collect();
+        let scale = (1.0 / (1.0 - p)) as f32;
+        let keep: Vec<f32> = (0..count).map(|_| if rng.random::<f64>() < p { 0.0 } else { scale }).collect();
         let mask = Tensor::from_slice(&keep).view(size.as_slice());
         self.head(&(features * mask))
     }
@@ -87,6 +90,17 @@ pub fn sample_indices(rng: &mut impl Rng, high: i64, count: i64) -> Tensor {
 /// Copy every variable of `source` into `target` (a hard target-network update).
 pub fn hard_update(target: &mut nn::VarStore, source: &nn::VarStore) {
     target.copy(source).expect("target and source networks are built by the same code");
+}
+
+/// target ← τ·source + (1 − τ)·target (Polyak averaging).
+pub fn soft_update(target: &mut nn::VarStore, source: &nn::VarStore, tau: f64) {
+    let sources = source.variables();
+    tch::no_grad(|| {
+        for (name, mut variable) in target.variables() {
+            let value = &sources[&name];
+            let _ = variable.g_mul_scalar_(1.0 - tau).g_add_(&(value * tau));
+        }
+    });
 }
 
 /// Huber loss (δ = 1), mean over the batch: smooth L1, as DQN uses.

@@ -1,0 +1,79 @@
+//! Behaviour cloning: a policy network trained by cross-entropy on the dataset's (s, a) pairs;
+//! it acts by the argmax of its logits.
+
+use std::collections::BTreeMap;
+
+use anyhow::Result;
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, Module};
+use tch::{Device, Tensor};
+
+use super::{Learner, Progress, Spec, Stats};
+use crate::data::batch::Batch;
+use crate::nets::Mlp;
+use crate::nets::adam::Adam;
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct BcConfig {
+    /// Adam learning rate. Default 1e-3 (as the critics of ExID's CartPole setting).
+    pub lr: f64,
+    /// Hidden widths. Default [256, 256, 256] (the ExID networks' size).
+    pub hidden: Vec<i64>,
+}
+
+impl Default for BcConfig {
+    fn default() -> Self {
+        BcConfig { lr: 1e-3, hidden: vec![256, 256, 256] }
+    }
+}
+
+pub struct Bc {
+    store: nn::VarStore,
+    policy: Mlp,
+    optimizer: Adam,
+}
+
+impl Bc {
+    pub fn new(spec: &Spec, config: &BcConfig) -> Bc {
+        let store = nn::VarStore::new(Device::Cpu);
+        let policy = Mlp::new(&(store.root() / "policy"), spec.observation_dim, &config.hidden, spec.actions, &mut crate::seed::rng(spec.seed, "policy-init"));
+        let optimizer = Adam::new(&store, config.lr);
+        Bc { store, policy, optimizer }
+    }
+}
+
+impl Learner for Bc {
+    fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
+        let loss = self.policy.forward(&batch.observations).cross_entropy_for_logits(&batch.actions);
+        self.optimizer.backward_step(&loss);
+        vec![("bc_loss", loss.detach())]
+    }
+
+    fn action_scores(&self, states: &Tensor) -> Tensor {
+        self.policy.forward(states)
+    }
+
+    fn state(&self) -> Vec<(String, Tensor)> {
+        let mut state = super::store_state("policy", &self.store);
+        state.extend(super::optimizer_state("policy.adam", &self.optimizer));
+        state
+    }
+
+    fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        super::load_store("policy", &mut self.store, state)?;
+        super::load_optimizer("policy.adam", &mut self.optimizer, state)
+    }
+
+    fn streams(&self) -> serde_json::Value {
+        serde_json::json!({})
+    }
+
+    fn load_streams(&mut self, _streams: &serde_json::Value) -> Result<()> {
+        Ok(())
+    }
+
+    fn take_events(&mut self) -> Vec<serde_json::Value> {
+        Vec::new()
+    }
+}

@@ -1,0 +1,130 @@
+//! Discrete CQL (Kumar et al. 2020, "Conservative Q-Learning for Offline RL", Eq. 4 with the
+//! log-sum-exp regulariser, CQL(H)), on the double-DQN critic of `dqn`, as in the ExID code.
+//!
+//! L = Huber(Q(s,a), y) + α · mean_s [ logsumexp_a Q(s,a) − Q(s, a_data) ],  α = 0.1 (ExID).
+//!
+//! Deviations: 1. the Huber TD loss and double-DQN target of ExID's critic (Kumar et al.'s Atari
+//! code uses QR-DQN); 2. α 0.1 (ExID) rather than the Atari 1.0–4.0.
+
+use std::collections::BTreeMap;
+
+use anyhow::Result;
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor};
+
+use super::dqn::QCritic;
+use super::{Learner, Progress, Spec, Stats};
+use crate::data::batch::Batch;
+use crate::nets;
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct CqlConfig {
+    /// Adam learning rate. Default 1e-3 (ExID's CartPole setting; environments set their own).
+    pub lr: f64,
+    /// Discount γ. Default 0.99 (ExID).
+    pub gamma: f64,
+    /// Gradient steps between hard target copies. Default 100 (ExID).
+    pub target_every: u64,
+    /// Weight α of the conservative penalty. Default 0.1 (ExID).
+    pub alpha: f64,
+    /// Hidden widths of the Q-network. Default [256, 256, 256] (ExID).
+    pub hidden: Vec<i64>,
+}
+
+impl Default for CqlConfig {
+    fn default() -> Self {
+        CqlConfig { lr: 1e-3, gamma: 0.99, target_every: 100, alpha: 0.1, hidden: vec![256, 256, 256] }
+    }
+}
+
+/// mean_s [ logsumexp_a Q(s,a) − Q(s, a_data) ]
+pub fn conservative_penalty(q: &Tensor, actions: &Tensor) -> Tensor {
+    (q.logsumexp([1], false) - nets::q_taken(q, actions)).mean(Kind::Float)
+}
+
+/// The pieces of one CQL step, from a single forward of Q(s,·) (ExID adds its regulariser to them).
+pub struct CqlTerms {
+    /// Q(s,·) of the batch, [B, |A|], with gradient.
+    pub q: Tensor,
+    pub td: Tensor,
+    pub penalty: Tensor,
+}
+
+pub struct Cql {
+    pub critic: QCritic,
+    pub alpha: f64,
+}
+
+impl Cql {
+    pub fn new(spec: &Spec, config: &CqlConfig) -> Cql {
+        Cql { critic: QCritic::new(spec, &config.hidden, config.lr, config.gamma, config.target_every, true), alpha: config.alpha }
+    }
+
+    pub fn terms(&self, batch: &Batch) -> CqlTerms {
+        let q = self.critic.q(&batch.observations);
+        let td = nets::huber(&nets::q_taken(&q, &batch.actions), &self.critic.target_of(batch));
+        let penalty = conservative_penalty(&q, &batch.actions);
+        CqlTerms { q, td, penalty }
+    }
+
+    pub fn loss(&self, terms: &CqlTerms) -> Tensor {
+        &terms.td + &terms.penalty * self.alpha
+    }
+
+    pub fn stats(terms: &CqlTerms, batch: &Batch) -> Stats {
+        vec![
+            ("td_loss", terms.td.detach()),
+            ("cql_penalty", terms.penalty.detach()),
+            ("q_mean", nets::q_taken(&terms.q, &batch.actions).mean(Kind::Float).detach()),
+        ]
+    }
+}
+
+impl Learner for Cql {
+    fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
+        let terms = self.terms(batch);
+        let loss = self.loss(&terms);
+        self.critic.step(&loss);
+        Cql::stats(&terms, batch)
+    }
+
+    fn action_scores(&self, states: &Tensor) -> Tensor {
+        self.critic.q(states)
+    }
+
+    fn state(&self) -> Vec<(String, Tensor)> {
+        self.critic.state("critic")
+    }
+
+    fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        self.critic.load_state("critic", state)
+    }
+
+    fn streams(&self) -> serde_json::Value {
+        serde_json::json!({})
+    }
+
+    fn load_streams(&mut self, _streams: &serde_json::Value) -> Result<()> {
+        Ok(())
+    }
+
+    fn take_events(&mut self) -> Vec<serde_json::Value> {
+        Vec::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn conservative_penalty_by_hand() {
+        let q = Tensor::from_slice2(&[[0.0f32, 0.0], [1.0, 3.0]]);
+        let actions = Tensor::from_slice(&[0i64, 1]);
+        // Row 0: ln 2 − 0; row 1: ln(e + e³) − 3.
+        let expected = (2f64.ln() + ((1f64.exp() + 3f64.exp()).ln() - 3.0)) / 2.0;
+        let got = conservative_penalty(&q, &actions).double_value(&[]);
+        assert!((got - expected).abs() < 1e-6, "{got} vs {expected}");
+    }
+}

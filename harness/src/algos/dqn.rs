@@ -1,0 +1,180 @@
+//! Offline (Double) DQN: Mnih et al. 2015, with the double-Q target of van Hasselt et al. 2016,
+//! trained on a fixed dataset. Also the Q-critic that CQL and ExID build on.
+//!
+//! Loss: Huber(Q_θ(s,a), y), y = r + γ·(1 − terminated)·Q_θ'(s', argmax_a' Q_θ(s',a'))
+//! (plain DQN: y = r + γ·(1 − terminated)·max_a' Q_θ'(s',a')). Target θ' hard-copied every
+//! `target_every` gradient steps. Truncated transitions bootstrap (only `terminated` stops it).
+//!
+//! Deviations: 1. defaults follow the ExID code (batch 32, lr from the environment's settings,
+//! target copy every 100 steps), not d3rlpy's (lr 6.25e-5, copy every 8,000), so that DQN, CQL
+//! and ExID differ only in their losses.
+
+use std::collections::BTreeMap;
+
+use anyhow::Result;
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, Module};
+use tch::{Device, Tensor};
+
+use super::{Learner, Progress, Spec, Stats};
+use crate::data::batch::Batch;
+use crate::nets::adam::Adam;
+use crate::nets::{self, Mlp};
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct DqnConfig {
+    /// Adam learning rate. Default 1e-3 (ExID's CartPole setting; environments set their own).
+    pub lr: f64,
+    /// Discount γ. Default 0.99 (ExID).
+    pub gamma: f64,
+    /// Gradient steps between hard target copies. Default 100 (ExID).
+    pub target_every: u64,
+    /// Double-DQN target (argmax from the online network). Default true (ExID's critic).
+    pub double: bool,
+    /// Hidden widths of the Q-network. Default [256, 256, 256] (ExID: 3×256 SELU).
+    pub hidden: Vec<i64>,
+}
+
+impl Default for DqnConfig {
+    fn default() -> Self {
+        DqnConfig { lr: 1e-3, gamma: 0.99, target_every: 100, double: true, hidden: vec![256, 256, 256] }
+    }
+}
+
+/// y = r + γ·(1 − terminated)·Q'(s', a*), a* = argmax of `next_online` (double) or of `next_target`.
+pub fn td_target(rewards: &Tensor, terminated: &Tensor, next_online: Option<&Tensor>, next_target: &Tensor, gamma: f64) -> Tensor {
+    let chosen = nets::greedy(next_online.unwrap_or(next_target));
+    let bootstrap = nets::q_taken(next_target, &chosen);
+    rewards + (1.0 - terminated) * bootstrap * gamma
+}
+
+/// An online Q-network, its target copy and their optimizer.
+pub struct QCritic {
+    pub store: nn::VarStore,
+    pub net: Mlp,
+    target_store: nn::VarStore,
+    pub target: Mlp,
+    pub optimizer: Adam,
+    pub updates: u64,
+    target_every: u64,
+    pub gamma: f64,
+    double: bool,
+}
+
+impl QCritic {
+    /// Weights from the run seed's "critic-init" stream: DQN, CQL and ExID with the same seed start
+    /// from the same network.
+    pub fn new(spec: &Spec, hidden: &[i64], lr: f64, gamma: f64, target_every: u64, double: bool) -> QCritic {
+        let mut rng = crate::seed::rng(spec.seed, "critic-init");
+        let store = nn::VarStore::new(Device::Cpu);
+        let net = Mlp::new(&(store.root() / "q"), spec.observation_dim, hidden, spec.actions, &mut rng);
+        let mut target_store = nn::VarStore::new(Device::Cpu);
+        let target = Mlp::new(&(target_store.root() / "q"), spec.observation_dim, hidden, spec.actions, &mut rng);
+        nets::hard_update(&mut target_store, &store);
+        let optimizer = Adam::new(&store, lr);
+        QCritic { store, net, target_store, target, optimizer, updates: 0, target_every: target_every.max(1), gamma, double }
+    }
+
+    pub fn q(&self, states: &Tensor) -> Tensor {
+        self.net.forward(states)
+    }
+
+    /// The TD target of a batch (no gradient).
+    pub fn target_of(&self, batch: &Batch) -> Tensor {
+        tch::no_grad(|| {
+            let next_target = self.target.forward(&batch.next_observations);
+            let next_online = self.double.then(|| self.net.forward(&batch.next_observations));
+            td_target(&batch.rewards, &batch.terminated, next_online.as_ref(), &next_target, self.gamma)
+        })
+    }
+
+    /// Backward, Adam step, and the target copy when due.
+    pub fn step(&mut self, loss: &Tensor) {
+        self.optimizer.backward_step(loss);
+        self.updates += 1;
+        if self.updates % self.target_every == 0 {
+            nets::hard_update(&mut self.target_store, &self.store);
+        }
+    }
+
+    pub fn state(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        let mut state = super::store_state(&format!("{prefix}.online"), &self.store);
+        state.extend(super::store_state(&format!("{prefix}.target"), &self.target_store));
+        state.extend(super::optimizer_state(&format!("{prefix}.adam"), &self.optimizer));
+        state.push((format!("{prefix}.updates"), Tensor::from(self.updates as i64)));
+        state
+    }
+
+    pub fn load_state(&mut self, prefix: &str, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        super::load_store(&format!("{prefix}.online"), &mut self.store, state)?;
+        super::load_store(&format!("{prefix}.target"), &mut self.target_store, state)?;
+        super::load_optimizer(&format!("{prefix}.adam"), &mut self.optimizer, state)?;
+        let updates = state.get(&format!("{prefix}.updates")).ok_or_else(|| anyhow::anyhow!("the checkpoint lacks {prefix}.updates"))?;
+        self.updates = i64::try_from(updates)? as u64;
+        Ok(())
+    }
+}
+
+pub struct Dqn {
+    critic: QCritic,
+}
+
+impl Dqn {
+    pub fn new(spec: &Spec, config: &DqnConfig) -> Dqn {
+        Dqn { critic: QCritic::new(spec, &config.hidden, config.lr, config.gamma, config.target_every, config.double) }
+    }
+}
+
+impl Learner for Dqn {
+    fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
+        let q = self.critic.q(&batch.observations);
+        let q_data = nets::q_taken(&q, &batch.actions);
+        let td = nets::huber(&q_data, &self.critic.target_of(batch));
+        self.critic.step(&td);
+        vec![("td_loss", td.detach()), ("q_mean", q_data.mean(tch::Kind::Float).detach())]
+    }
+
+    fn action_scores(&self, states: &Tensor) -> Tensor {
+        self.critic.q(states)
+    }
+
+    fn state(&self) -> Vec<(String, Tensor)> {
+        self.critic.state("critic")
+    }
+
+    fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        self.critic.load_state("critic", state)
+    }
+
+    fn streams(&self) -> serde_json::Value {
+        serde_json::json!({})
+    }
+
+    fn load_streams(&mut self, _streams: &serde_json::Value) -> Result<()> {
+        Ok(())
+    }
+
+    fn take_events(&mut self) -> Vec<serde_json::Value> {
+        Vec::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn double_and_plain_targets_by_hand() {
+        let rewards = Tensor::from_slice(&[1.0f32, 0.5]);
+        let terminated = Tensor::from_slice(&[0.0f32, 1.0]);
+        let next_target = Tensor::from_slice2(&[[2.0f32, 3.0], [4.0, 5.0]]);
+        let next_online = Tensor::from_slice2(&[[9.0f32, 1.0], [0.0, 1.0]]);
+        // Double: online picks action 0 in row 0 → Q' = 2; row 1 is terminal → r only.
+        let double = td_target(&rewards, &terminated, Some(&next_online), &next_target, 0.5);
+        assert_eq!(Vec::<f32>::try_from(&double).unwrap(), [1.0 + 0.5 * 2.0, 0.5]);
+        // Plain: max of the target → 3.
+        let plain = td_target(&rewards, &terminated, None, &next_target, 0.5);
+        assert_eq!(Vec::<f32>::try_from(&plain).unwrap(), [1.0 + 0.5 * 3.0, 0.5]);
+    }
+}

@@ -1,0 +1,152 @@
+//! QR-DQN (Dabney, Rowland, Bellemare & Munos 2018, "Distributional RL with Quantile
+//! Regression"), offline. Each action's return distribution is N quantiles at τ̂ᵢ = (2i+1)/(2N);
+//! the target distribution is r + γ(1 − terminated)·θ'(s', a*), a* = argmax_a mean_j θ'_j(s', a);
+//! the loss is the quantile Huber loss (κ = 1), summed over i and averaged over j and the batch.
+//! N = 50 as in the ExID port. The greedy action maximises the mean of the quantiles.
+
+use std::collections::BTreeMap;
+
+use anyhow::Result;
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, Module};
+use tch::{Device, Kind, Tensor};
+
+use super::{Learner, Progress, Spec, Stats};
+use crate::data::batch::Batch;
+use crate::nets::adam::Adam;
+use crate::nets::{self, Mlp};
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct QrDqnConfig {
+    /// Adam learning rate. Default 1e-3 (as the ExID critics).
+    pub lr: f64,
+    /// Discount γ. Default 0.99.
+    pub gamma: f64,
+    /// Gradient steps between hard target copies. Default 100 (as the ExID critics).
+    pub target_every: u64,
+    /// Number of quantiles N. Default 50 (ExID port).
+    pub quantiles: i64,
+    /// Huber threshold κ. Default 1 (Dabney et al.).
+    pub kappa: f64,
+    /// Hidden widths. Default [256, 256, 256].
+    pub hidden: Vec<i64>,
+}
+
+impl Default for QrDqnConfig {
+    fn default() -> Self {
+        QrDqnConfig { lr: 1e-3, gamma: 0.99, target_every: 100, quantiles: 50, kappa: 1.0, hidden: vec![256, 256, 256] }
+    }
+}
+
+/// Quantile Huber loss between current quantiles θ [B, N] and target samples T [B, N'].
+pub fn quantile_huber_loss(current: &Tensor, target: &Tensor, kappa: f64) -> Tensor {
+    let n = current.size()[1];
+    let taus = (Tensor::arange(n, (Kind::Float, Device::Cpu)) * 2.0 + 1.0) / (2.0 * n as f64);
+    let u = target.unsqueeze(1) - current.unsqueeze(2); // [B, N (i), N' (j)]
+    let abs = u.abs();
+    let huber = abs.le(kappa).where_self(&(&u * &u * 0.5), &((&abs - 0.5 * kappa) * kappa));
+    let weight = (taus.view([1, n, 1]) - u.lt(0.0).to_kind(Kind::Float)).abs();
+    (weight * huber / kappa).mean_dim([2].as_slice(), false, Kind::Float).sum_dim_intlist([1].as_slice(), false, Kind::Float).mean(Kind::Float)
+}
+
+pub struct QrDqn {
+    store: nn::VarStore,
+    net: Mlp,
+    target_store: nn::VarStore,
+    target: Mlp,
+    optimizer: Adam,
+    updates: u64,
+    config: QrDqnConfig,
+    actions: i64,
+}
+
+impl QrDqn {
+    pub fn new(spec: &Spec, config: &QrDqnConfig) -> QrDqn {
+        let mut rng = crate::seed::rng(spec.seed, "critic-init");
+        let outputs = spec.actions * config.quantiles;
+        let store = nn::VarStore::new(Device::Cpu);
+        let net = Mlp::new(&(store.root() / "q"), spec.observation_dim, &config.hidden, outputs, &mut rng);
+        let mut target_store = nn::VarStore::new(Device::Cpu);
+        let target = Mlp::new(&(target_store.root() / "q"), spec.observation_dim, &config.hidden, outputs, &mut rng);
+        nets::hard_update(&mut target_store, &store);
+        let optimizer = Adam::new(&store, config.lr);
+        QrDqn { store, net, target_store, target, optimizer, updates: 0, config: config.clone(), actions: spec.actions }
+    }
+
+    fn quantiles(&self, net: &Mlp, states: &Tensor) -> Tensor {
+        net.forward(states).view([-1, self.actions, self.config.quantiles])
+    }
+
+    /// θ(s, a) for each row's action: [B, N].
+    fn of_actions(quantiles: &Tensor, actions: &Tensor) -> Tensor {
+        let n = quantiles.size()[2];
+        quantiles.gather(1, &actions.view([-1, 1, 1]).expand([-1, 1, n], false), false).squeeze_dim(1)
+    }
+}
+
+impl Learner for QrDqn {
+    fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
+        let target = tch::no_grad(|| {
+            let next = self.quantiles(&self.target, &batch.next_observations);
+            let best = next.mean_dim([2].as_slice(), false, Kind::Float).argmax(1, false);
+            let not_done: Tensor = 1.0 - &batch.terminated;
+            batch.rewards.unsqueeze(1) + not_done.unsqueeze(1) * QrDqn::of_actions(&next, &best) * self.config.gamma
+        });
+        let current = QrDqn::of_actions(&self.quantiles(&self.net, &batch.observations), &batch.actions);
+        let loss = quantile_huber_loss(&current, &target, self.config.kappa);
+        self.optimizer.backward_step(&loss);
+        self.updates += 1;
+        if self.updates % self.config.target_every.max(1) == 0 {
+            nets::hard_update(&mut self.target_store, &self.store);
+        }
+        vec![("quantile_loss", loss.detach()), ("q_mean", current.mean(Kind::Float).detach())]
+    }
+
+    fn action_scores(&self, states: &Tensor) -> Tensor {
+        self.quantiles(&self.net, states).mean_dim([2].as_slice(), false, Kind::Float)
+    }
+
+    fn state(&self) -> Vec<(String, Tensor)> {
+        let mut state = super::store_state("qr.online", &self.store);
+        state.extend(super::store_state("qr.target", &self.target_store));
+        state.extend(super::optimizer_state("qr.adam", &self.optimizer));
+        state.push(("qr.updates".into(), Tensor::from(self.updates as i64)));
+        state
+    }
+
+    fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        super::load_store("qr.online", &mut self.store, state)?;
+        super::load_store("qr.target", &mut self.target_store, state)?;
+        super::load_optimizer("qr.adam", &mut self.optimizer, state)?;
+        self.updates = i64::try_from(state.get("qr.updates").ok_or_else(|| anyhow::anyhow!("the checkpoint lacks qr.updates"))?)? as u64;
+        Ok(())
+    }
+
+    fn streams(&self) -> serde_json::Value {
+        serde_json::json!({})
+    }
+
+    fn load_streams(&mut self, _streams: &serde_json::Value) -> Result<()> {
+        Ok(())
+    }
+
+    fn take_events(&mut self) -> Vec<serde_json::Value> {
+        Vec::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantile_huber_loss_by_hand() {
+        // N = 2 (τ̂ = 0.25, 0.75), one target sample at 1, quantiles at 0 and 2, κ = 1.
+        let current = Tensor::from_slice2(&[[0.0f32, 2.0]]);
+        let target = Tensor::from_slice2(&[[1.0f32]]);
+        // i = 0: u = 1 ≥ 0 → |0.25 − 0|·0.5 = 0.125; i = 1: u = −1 < 0 → |0.75 − 1|·0.5 = 0.125.
+        let loss = quantile_huber_loss(&current, &target, 1.0).double_value(&[]);
+        assert!((loss - 0.25).abs() < 1e-7, "{loss}");
+    }
+}

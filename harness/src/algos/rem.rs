@@ -1,0 +1,140 @@
+//! REM, Random Ensemble Mixture (Agarwal, Schuurmans & Norouzi 2020, "An Optimistic Perspective
+//! on Offline RL"). K Q-heads on one torso; each minibatch draws a random convex combination
+//! α ~ Uniform(0,1)^K / Σ, and both the estimate and the target use the mixture:
+//! L = Huber(Σₖ αₖ Qₖ(s,a), r + γ(1 − terminated)·maxₐ' Σₖ αₖ Q'ₖ(s',a')).
+//! K = 200 as in the ExID port. The greedy action maximises the mean over heads.
+
+use std::collections::BTreeMap;
+
+use anyhow::Result;
+use rand::RngExt;
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, Module};
+use tch::{Device, Kind, Tensor};
+
+use super::{Learner, Progress, Spec, Stats};
+use crate::data::batch::Batch;
+use crate::nets::adam::Adam;
+use crate::nets::{self, Mlp};
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct RemConfig {
+    /// Adam learning rate. Default 1e-3 (as the ExID critics).
+    pub lr: f64,
+    /// Discount γ. Default 0.99.
+    pub gamma: f64,
+    /// Gradient steps between hard target copies. Default 100 (as the ExID critics).
+    pub target_every: u64,
+    /// Number of heads K. Default 200 (ExID port).
+    pub heads: i64,
+    /// Hidden widths of the shared torso. Default [256, 256, 256].
+    pub hidden: Vec<i64>,
+}
+
+impl Default for RemConfig {
+    fn default() -> Self {
+        RemConfig { lr: 1e-3, gamma: 0.99, target_every: 100, heads: 200, hidden: vec![256, 256, 256] }
+    }
+}
+
+pub struct Rem {
+    store: nn::VarStore,
+    net: Mlp,
+    target_store: nn::VarStore,
+    target: Mlp,
+    optimizer: Adam,
+    updates: u64,
+    mixtures: rand_pcg::Pcg64,
+    config: RemConfig,
+    actions: i64,
+}
+
+impl Rem {
+    pub fn new(spec: &Spec, config: &RemConfig) -> Rem {
+        let mut rng = crate::seed::rng(spec.seed, "critic-init");
+        let outputs = spec.actions * config.heads;
+        let store = nn::VarStore::new(Device::Cpu);
+        let net = Mlp::new(&(store.root() / "q"), spec.observation_dim, &config.hidden, outputs, &mut rng);
+        let mut target_store = nn::VarStore::new(Device::Cpu);
+        let target = Mlp::new(&(target_store.root() / "q"), spec.observation_dim, &config.hidden, outputs, &mut rng);
+        nets::hard_update(&mut target_store, &store);
+        let optimizer = Adam::new(&store, config.lr);
+        let mixtures = crate::seed::rng(spec.seed, "rem-mixtures");
+        Rem { store, net, target_store, target, optimizer, updates: 0, mixtures, config: config.clone(), actions: spec.actions }
+    }
+
+    /// Q-values of every head: [B, K, |A|].
+    fn heads(&self, net: &Mlp, states: &Tensor) -> Tensor {
+        net.forward(states).view([-1, self.config.heads, self.actions])
+    }
+}
+
+/// Σₖ αₖ Qₖ: [B, K, A] mixed by α [K] into [B, A].
+pub fn mix(heads: &Tensor, alpha: &Tensor) -> Tensor {
+    (heads * alpha.view([1, -1, 1])).sum_dim_intlist([1].as_slice(), false, Kind::Float)
+}
+
+impl Learner for Rem {
+    fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
+        let weights: Vec<f32> = (0..self.config.heads).map(|_| self.mixtures.random::<f32>()).collect();
+        let alpha = Tensor::from_slice(&weights);
+        let alpha = &alpha / alpha.sum(Kind::Float);
+        let target = tch::no_grad(|| {
+            let next = mix(&self.heads(&self.target, &batch.next_observations), &alpha);
+            &batch.rewards + (1.0 - &batch.terminated) * next.amax([1], false) * self.config.gamma
+        });
+        let q_data = nets::q_taken(&mix(&self.heads(&self.net, &batch.observations), &alpha), &batch.actions);
+        let loss = nets::huber(&q_data, &target);
+        self.optimizer.backward_step(&loss);
+        self.updates += 1;
+        if self.updates % self.config.target_every.max(1) == 0 {
+            nets::hard_update(&mut self.target_store, &self.store);
+        }
+        vec![("td_loss", loss.detach()), ("q_mean", q_data.mean(Kind::Float).detach())]
+    }
+
+    fn action_scores(&self, states: &Tensor) -> Tensor {
+        self.heads(&self.net, states).mean_dim([1].as_slice(), false, Kind::Float)
+    }
+
+    fn state(&self) -> Vec<(String, Tensor)> {
+        let mut state = super::store_state("rem.online", &self.store);
+        state.extend(super::store_state("rem.target", &self.target_store));
+        state.extend(super::optimizer_state("rem.adam", &self.optimizer));
+        state.push(("rem.updates".into(), Tensor::from(self.updates as i64)));
+        state
+    }
+
+    fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        super::load_store("rem.online", &mut self.store, state)?;
+        super::load_store("rem.target", &mut self.target_store, state)?;
+        super::load_optimizer("rem.adam", &mut self.optimizer, state)?;
+        self.updates = i64::try_from(state.get("rem.updates").ok_or_else(|| anyhow::anyhow!("the checkpoint lacks rem.updates"))?)? as u64;
+        Ok(())
+    }
+
+    fn streams(&self) -> serde_json::Value {
+        serde_json::json!({ "mixtures": super::stream_json(&self.mixtures) })
+    }
+
+    fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
+        self.mixtures = super::stream_from(streams, "mixtures")?;
+        Ok(())
+    }
+
+    fn take_events(&mut self) -> Vec<serde_json::Value> {
+        Vec::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn mixture_by_hand() {
+        let heads = tch::Tensor::from_slice(&[1.0f32, 2.0, 3.0, 4.0]).view([1, 2, 2]);
+        let alpha = tch::Tensor::from_slice(&[0.25f32, 0.75]);
+        // action 0: 0.25·1 + 0.75·3 = 2.5; action 1: 0.25·2 + 0.75·4 = 3.5
+        assert_eq!(Vec::<f32>::try_from(super::mix(&heads, &alpha).view([-1])).unwrap(), [2.5, 3.5]);
+    }
+}

@@ -1,0 +1,187 @@
+//! `exid train`: one learner on one dataset, in a run folder (resumed if it exists).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use sha2::{Digest, Sha256};
+
+use crate::algos::teacher::{Teacher, TeacherConfig};
+use crate::algos::{self, Algo, Learner, Spec};
+use crate::data::Dataset;
+use crate::data::batch::TensorDataset;
+use crate::envs::{Env, EnvSpec, Registry};
+use crate::input_error;
+use crate::knowledge::RuleSet;
+use crate::printer::Printer;
+use crate::run::settings::{Protocol, SettingsFile};
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// The algorithm.
+    #[arg(long, value_enum)]
+    pub algo: Algo,
+    /// The (reduced) dataset to learn from.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// ExID: the teacher folder made by `exid teacher` (its rules give the coverage).
+    #[arg(long)]
+    pub teacher: Option<PathBuf>,
+    /// ExID: the rule file for coverage (default: the teacher's own).
+    #[arg(long)]
+    pub rules: Option<PathBuf>,
+    /// A settings file: `[train]` and `[algo.NAME]` tables (see envs/*/settings/).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Run seed: network initialisation, minibatches and the learner's own streams.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Override [train] steps (fair protocol).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Override [train] episodes (interleaved protocol).
+    #[arg(long)]
+    pub episodes: Option<u64>,
+    /// Override [train] protocol.
+    #[arg(long, value_enum)]
+    pub protocol: Option<ProtocolArg>,
+    /// The run folder (resumed when it holds a checkpoint of the same run).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum ProtocolArg {
+    Fair,
+    Interleaved,
+}
+
+/// ExID's knowledge from a teacher folder: its rules (or `rules`) and its weights.
+pub fn load_knowledge(teacher_dir: &Path, rules: Option<&Path>, spec: &EnvSpec) -> Result<(algos::exid::Knowledge, serde_json::Value)> {
+    let record_path = teacher_dir.join("teacher.json");
+    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&record_path).map_err(|e| input_error!("{}: cannot read the teacher record: {e}", record_path.display()))?)
+        .map_err(|e| input_error!("{}: not a teacher record: {e}", record_path.display()))?;
+    if record["env"].as_str() != Some(spec.id.as_str()) {
+        return Err(input_error!("{}: the teacher is for {}, the dataset for {}", record_path.display(), record["env"], spec.id));
+    }
+    let rules_file = match rules {
+        Some(file) => file.to_path_buf(),
+        None => PathBuf::from(record["rules"]["file"].as_str().context("the teacher record names no rules file")?),
+    };
+    let rule_set = RuleSet::load(&rules_file, spec)?;
+    let config: TeacherConfig = serde_json::from_value(record["config"].clone()).context("the teacher record's config")?;
+    let mut teacher = Teacher::new(spec.features.len(), &rule_set.program.action, None, &config, &mut crate::seed::rng(0, "unused"));
+    teacher.load(&teacher_dir.join("teacher.safetensors"))?;
+    let weights_sha = hex::encode(Sha256::digest(std::fs::read(teacher_dir.join("teacher.safetensors"))?));
+    let identity = serde_json::json!({ "teacher": teacher_dir, "teacher_sha256": weights_sha, "rules": rules_file, "rules_sha256": hex::encode(Sha256::digest(std::fs::read(&rules_file)?)) });
+    Ok((algos::exid::Knowledge { rules: rule_set.program, teacher }, identity))
+}
+
+pub fn run(args: TrainArgs, printer: &Printer) -> Result<()> {
+    let registry = Registry::load_default()?;
+    let data = Dataset::load(&args.dataset)?;
+    let spec = registry.get(&data.manifest.env.id)?;
+    if spec.action_type != crate::envs::ActionType::Discrete {
+        return Err(input_error!("{} has continuous actions; the discrete learners need discrete ones", spec.id));
+    }
+    let file = match &args.config {
+        Some(path) => SettingsFile::load(path)?,
+        None => SettingsFile::default(),
+    };
+    let path = args.config.clone().unwrap_or_default();
+    let mut settings = file.train(&path)?;
+    if let Some(steps) = args.steps {
+        settings.steps = steps;
+    }
+    if let Some(episodes) = args.episodes {
+        settings.episodes = episodes;
+    }
+    match args.protocol {
+        Some(ProtocolArg::Fair) => settings.protocol = Protocol::Fair,
+        Some(ProtocolArg::Interleaved) => settings.protocol = Protocol::Interleaved,
+        None => {}
+    }
+    if args.algo != Algo::Exid {
+        settings.pause_above = None; // the threshold pause is ExID's alone (authors' protocol)
+        if args.teacher.is_some() {
+            return Err(input_error!("--teacher is for --algo exid only (for rules at evaluation, use `exid eval --run RUN --with-rules FILE`)"));
+        }
+    }
+    settings.validate()?;
+    let (knowledge, knowledge_identity) = match (&args.algo, &args.teacher) {
+        (Algo::Exid, Some(dir)) => {
+            let (knowledge, identity) = load_knowledge(dir, args.rules.as_deref(), spec)?;
+            (Some(knowledge), identity)
+        }
+        (Algo::Exid, None) => return Err(input_error!("--algo exid needs --teacher DIR (made by `exid teacher`)")),
+        _ => (None, serde_json::Value::Null),
+    };
+    let algo_table = file.algo(args.algo.name(), &path)?;
+    let spec_for_learner = Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed: args.seed, config: algo_table, knowledge };
+    let (mut learner, config) = algos::build(args.algo, spec_for_learner)?;
+
+    let identity = serde_json::json!({
+        "algo": args.algo, "config": config, "settings": settings, "seed": args.seed,
+        "dataset": { "dir": args.dataset, "key": data.manifest.key }, "env": spec.id, "knowledge": knowledge_identity,
+        "protocol_note": match settings.protocol {
+            Protocol::Fair => "fair: fixed gradient budget, frozen-policy evaluations",
+            Protocol::Interleaved => "interleaved (authors' code): one gradient step per evaluation step; online information leaks into training",
+        },
+    });
+    let run_file = args.out.join("run.json");
+    if let Ok(text) = std::fs::read_to_string(&run_file) {
+        let existing: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("reading {}", run_file.display()))?;
+        if existing["identity"] != identity {
+            return Err(input_error!("{} holds a different run (algorithm, settings, dataset, seed or knowledge differ); choose another --out", args.out.display()));
+        }
+    } else {
+        std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+        let record = serde_json::json!({ "identity": identity, "provenance": crate::provenance::Provenance::collect() });
+        crate::fsio::write_atomic(&run_file, serde_json::to_string_pretty(&record)?.as_bytes())?;
+    }
+    let mut env = Env::make(spec)?;
+    let tensors = TensorDataset::new(&data.transitions);
+    let summary = crate::run::train(&args.out, learner.as_mut() as &mut dyn Learner, &tensors, &mut env, &settings, args.seed, printer)?;
+    printer.result(format!(
+        "{} on {} ({:?} protocol, seed {}): final return {:.2} ± {:.2}{}{} after {} gradient steps ({:.0} s); run in {}",
+        args.algo.name(),
+        crate::paths::shown(&args.dataset),
+        summary.protocol,
+        args.seed,
+        summary.final_return,
+        summary.final_std,
+        summary.best.map(|(at, best)| format!(", best {best:.2} at {at}")).unwrap_or_default(),
+        if args.algo == Algo::Exid { format!(", {} teacher updates", summary.teacher_updates) } else { String::new() },
+        summary.steps,
+        summary.seconds,
+        args.out.display()
+    ));
+    Ok(())
+}
+
+/// Rebuild a run's learner from its run.json and checkpoint (for `exid eval --run`).
+pub fn restore(run: &Path) -> Result<(Box<dyn Learner>, EnvSpec)> {
+    let run_file = run.join("run.json");
+    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&run_file).map_err(|e| input_error!("{}: cannot read: {e}", run_file.display()))?)
+        .map_err(|e| input_error!("{}: not a run record: {e}", run_file.display()))?;
+    let identity = &record["identity"];
+    let registry = Registry::load_default()?;
+    let spec = registry.get(identity["env"].as_str().context("run.json names no env")?)?.clone();
+    let algo: Algo = serde_json::from_value(identity["algo"].clone())?;
+    let config: toml::Table = toml::Table::try_from(&identity["config"]).context("run.json's config")?;
+    let knowledge = match algo {
+        Algo::Exid => {
+            let dir = PathBuf::from(identity["knowledge"]["teacher"].as_str().context("run.json names no teacher")?);
+            let rules = identity["knowledge"]["rules"].as_str().map(PathBuf::from);
+            Some(load_knowledge(&dir, rules.as_deref(), &spec)?.0)
+        }
+        _ => None,
+    };
+    let seed = identity["seed"].as_u64().unwrap_or(0);
+    let (mut learner, _) = algos::build(algo, Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed, config, knowledge })?;
+    let checkpoint = run.join("checkpoint/state.safetensors");
+    let state: std::collections::BTreeMap<String, tch::Tensor> =
+        tch::Tensor::read_safetensors(&checkpoint).map_err(|e| input_error!("{}: no readable checkpoint ({e})", checkpoint.display()))?.into_iter().collect();
+    learner.load_state(&state)?;
+    Ok((learner, spec))
+}

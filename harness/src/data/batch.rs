@@ -1,0 +1,70 @@
+//! Dataset columns as tensors (made once, at load) and seeded minibatches: a Rust-RNG draw of
+//! row indices and one `index_select` per column.
+
+use tch::{Kind, Tensor};
+
+use super::format::{Actions, Transitions};
+
+/// The columns a learner trains on.
+pub struct TensorDataset {
+    pub observations: Tensor,
+    /// i64 [N] (discrete) or f32 [N, dims] (continuous).
+    pub actions: Tensor,
+    pub rewards: Tensor,
+    pub next_observations: Tensor,
+    /// 1.0 where the episode ended inside the MDP (no bootstrap), else 0.0; f32 [N].
+    pub terminated: Tensor,
+    pub len: i64,
+}
+
+/// One minibatch (named fields, never a tuple).
+pub struct Batch {
+    pub observations: Tensor,
+    pub actions: Tensor,
+    pub rewards: Tensor,
+    pub next_observations: Tensor,
+    pub terminated: Tensor,
+}
+
+impl TensorDataset {
+    pub fn new(t: &Transitions) -> TensorDataset {
+        let rows = t.len() as i64;
+        let d = t.observation_dim as i64;
+        let actions = match &t.actions {
+            Actions::Discrete(a) => Tensor::from_slice(a),
+            Actions::Continuous { values, dims } => Tensor::from_slice(values).view([rows, *dims as i64]),
+        };
+        let terminated: Vec<f32> = t.terminated.iter().map(|&x| if x { 1.0 } else { 0.0 }).collect();
+        TensorDataset {
+            observations: Tensor::from_slice(&t.observations).view([rows, d]),
+            actions,
+            rewards: Tensor::from_slice(&t.rewards),
+            next_observations: Tensor::from_slice(&t.next_observations).view([rows, d]),
+            terminated: Tensor::from_slice(&terminated),
+            len: rows,
+        }
+    }
+
+    /// A uniform minibatch of `size` rows (with replacement), indices from `rng`.
+    pub fn sample(&self, rng: &mut impl rand::Rng, size: i64) -> Batch {
+        self.rows(&crate::nets::sample_indices(rng, self.len, size))
+    }
+
+    pub fn rows(&self, index: &Tensor) -> Batch {
+        Batch {
+            observations: self.observations.index_select(0, index),
+            actions: self.actions.index_select(0, index),
+            rewards: self.rewards.index_select(0, index),
+            next_observations: self.next_observations.index_select(0, index),
+            terminated: self.terminated.index_select(0, index),
+        }
+    }
+
+    pub fn observation_dim(&self) -> i64 {
+        self.observations.size()[1]
+    }
+
+    pub fn kind(&self) -> Kind {
+        self.actions.kind()
+    }
+}
