@@ -45,7 +45,7 @@ pub fn quantile_huber_loss(current: &Tensor, target: &Tensor, kappa: f64) -> Ten
     let taus = (Tensor::arange(n, (Kind::Float, Device::Cpu)) * 2.0 + 1.0) / (2.0 * n as f64);
     let u = target.unsqueeze(1) - current.unsqueeze(2); // [B, N (i), N' (j)]
     let abs = u.abs();
-    let huber = abs.le(kappa).where_self(&(&u * &u * 0.5), &((&abs - 0.5 * kappa) * kappa));
+    let huber = (&u * &u * 0.5).where_self(&abs.le(kappa), &((&abs - 0.5 * kappa) * kappa));
     let weight = (taus.view([1, n, 1]) - u.lt(0.0).to_kind(Kind::Float)).abs();
     (weight * huber / kappa).mean_dim([2].as_slice(), false, Kind::Float).sum_dim_intlist([1].as_slice(), false, Kind::Float).mean(Kind::Float)
 }

@@ -1,0 +1,324 @@
+//! The discrete learners: correctness on an MDP whose optimal Q is known, ExID's relation to
+//! CQL, one shared tester every algorithm passes, and exact resume after a SIGKILL.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use exid::algos::exid::Knowledge;
+use exid::algos::teacher::{Teacher, TeacherConfig};
+use exid::algos::{self, Algo, Learner, Progress, Spec};
+use exid::data::Transitions;
+use exid::data::batch::TensorDataset;
+use exid::envs::{Action, ActionType, CollectDefaults, EnvSpec};
+use exid::knowledge::RuleSet;
+use tch::Tensor;
+
+const STATES: usize = 5;
+const GAMMA: f64 = 0.9;
+
+/// A chain: one-hot states 0..4, actions left (0) and right (1); reaching state 4 pays 1 and ends
+/// the episode. Every (state, action) pair of states 0..3 appears `copies` times.
+fn chain(copies: usize) -> Transitions {
+    let one_hot = |s: usize| (0..STATES).map(|i| if i == s { 1.0 } else { 0.0 }).collect::<Vec<f32>>();
+    let mut t = Transitions::empty(STATES, None);
+    for _ in 0..copies {
+        for s in 0..STATES - 1 {
+            for a in 0..2 {
+                let next = if a == 1 { s + 1 } else { s.saturating_sub(1) };
+                let end = next == STATES - 1;
+                t.push(&one_hot(s), &Action::Discrete(a as i64), if end { 1.0 } else { 0.0 }, &one_hot(next), end, false, true);
+            }
+        }
+    }
+    t
+}
+
+/// Q* of the chain (γ = 0.9): right is optimal everywhere.
+fn optimal_q(s: usize, a: usize) -> f64 {
+    let v = |s: usize| GAMMA.powi(3 - s as i32); // V*(s) for s ≤ 3
+    match a {
+        1 if s == 3 => 1.0,
+        1 => GAMMA * v(s + 1),
+        _ => GAMMA * v(s.saturating_sub(1)),
+    }
+}
+
+fn table(text: &str) -> toml::Table {
+    toml::from_str(text).unwrap()
+}
+
+fn chain_spec() -> EnvSpec {
+    EnvSpec {
+        id: "Chain-v0".into(),
+        family: "test".into(),
+        family_dir: PathBuf::new(),
+        adapter: PathBuf::new(),
+        factory: "make".into(),
+        features: (0..STATES).map(|i| format!("s{i}")).collect(),
+        actions: vec!["left".into(), "right".into()],
+        action_type: ActionType::Discrete,
+        config: serde_json::json!({}),
+        rules: Vec::new(),
+        check_steps: 0,
+        collect: CollectDefaults::default(),
+        description: String::new(),
+    }
+}
+
+/// Knowledge for the chain: "in state 1 or 2, go left" (wrong on purpose: a teacher to disagree with).
+fn chain_knowledge(seed: u64) -> Knowledge {
+    let rules = RuleSet::parse("if s1 > 0.5 or s2 > 0.5 { left }", Path::new("chain.rules"), &chain_spec()).unwrap();
+    let config = TeacherConfig { hidden: vec![32, 32], ..TeacherConfig::default() };
+    let teacher = Teacher::new(STATES, &rules.program.action, None, &config, &mut exid::seed::rng(seed, "teacher"));
+    Knowledge { rules: rules.program, teacher }
+}
+
+fn build(algo: Algo, config: &str, seed: u64) -> Box<dyn Learner> {
+    let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(seed));
+    let spec = Spec { observation_dim: STATES as i64, actions: 2, seed, config: table(config), knowledge };
+    algos::build(algo, spec).unwrap().0
+}
+
+fn train(learner: &mut dyn Learner, data: &TensorDataset, steps: u64, seed: u64) -> Vec<f64> {
+    let mut sampler = exid::seed::rng(seed, "test-minibatches");
+    let mut first_stat = Vec::new();
+    for step in 0..steps {
+        let stats = learner.update(&data.sample(&mut sampler, 32), Progress { step, unit: step / 10, step_in_unit: step % 10 });
+        first_stat.push(stats[0].1.double_value(&[]));
+    }
+    first_stat
+}
+
+fn states() -> Tensor {
+    Tensor::eye(STATES as i64, (tch::Kind::Float, tch::Device::Cpu))
+}
+
+#[test]
+fn dqn_and_cql_recover_the_optimal_policy_and_dqn_the_optimal_values() {
+    let data = TensorDataset::new(&chain(50));
+    let small = "hidden = [64, 64]\nlr = 1e-3\ngamma = 0.9\ntarget_every = 50\n";
+    for (algo, config) in [(Algo::Dqn, small.to_string()), (Algo::Cql, format!("{small}alpha = 0.01\n"))] {
+        let mut learner = build(algo, &config, 3);
+        train(learner.as_mut(), &data, 3000, 3);
+        let q = tch::no_grad(|| learner.action_scores(&states()));
+        for s in 0..STATES - 1 {
+            let (left, right) = (q.double_value(&[s as i64, 0]), q.double_value(&[s as i64, 1]));
+            assert!(right > left, "{algo:?}: state {s} prefers left ({left:.3} vs {right:.3})");
+            if algo == Algo::Dqn {
+                for (a, value) in [(0, left), (1, right)] {
+                    assert!((value - optimal_q(s, a)).abs() < 0.05, "DQN Q({s},{a}) = {value:.3}, Q* = {:.3}", optimal_q(s, a));
+                }
+            }
+        }
+    }
+}
+
+fn critic_state(learner: &dyn Learner) -> BTreeMap<String, Tensor> {
+    learner.state().into_iter().filter(|(name, _)| name.starts_with("critic.")).collect()
+}
+
+#[test]
+fn exid_with_lambda_zero_is_cql_bit_for_bit_and_with_lambda_not() {
+    let data = TensorDataset::new(&chain(20));
+    // warm start 2 units and checks every unit: the gates, MC dropout and teacher updates all run.
+    let common = "hidden = [32, 32]\nlr = 1e-3\ngamma = 0.9\n";
+    let gates = "warm_start = 2\nupdate_every = 1\nchecks_per_unit = 10\n";
+    let mut cql = build(Algo::Cql, common, 7);
+    let mut exid0 = build(Algo::Exid, &format!("{common}{gates}lambda = 0.0\n"), 7);
+    let mut exid = build(Algo::Exid, &format!("{common}{gates}lambda = 0.5\n"), 7);
+    let cql_loss = train(cql.as_mut(), &data, 300, 1);
+    let exid0_loss = train(exid0.as_mut(), &data, 300, 1);
+    train(exid.as_mut(), &data, 300, 1);
+    assert_eq!(cql_loss, exid0_loss, "identical TD losses at every step");
+    let (a, b, c) = (critic_state(cql.as_ref()), critic_state(exid0.as_ref()), critic_state(exid.as_ref()));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (name, tensor) in &a {
+        assert!(tensor.equal(&b[name]), "λ = 0: {name} differs from CQL");
+    }
+    assert!(a.iter().any(|(name, t)| !t.equal(&c[name])), "λ = 0.5 must change the critic");
+    let updates = exid.state().into_iter().find(|(n, _)| n == "exid.teacher_updates").unwrap().1.int64_value(&[]);
+    let events = exid.take_events();
+    assert_eq!(events.len() as i64, updates, "every teacher update is an event");
+}
+
+#[test]
+fn the_regularizer_gradient_matches_a_hand_computation() {
+    use exid::algos::exid::regularizer;
+    // Two covered states, one uncovered; critic prefers action 1 in rows 0 and 2, action 0 in row 1.
+    let q = Tensor::from_slice2(&[[1.0f32, 3.0], [2.0, 0.5], [0.0, 4.0]]).set_requires_grad(true);
+    let covered = Tensor::from_slice(&[true, true, false]);
+    let teacher = Tensor::from_slice(&[0i64, 0, 0]);
+    // M = {row 0} (row 1 agrees, row 2 uncovered): L_r = c·(3 − 1)² / 1.
+    for (detach, factor) in [(true, 1.0), (false, 2.0)] {
+        let q = q.detach().set_requires_grad(true);
+        let reg = regularizer(&q, &covered, &teacher, detach, factor);
+        assert!((reg.value.double_value(&[]) - factor * 4.0).abs() < 1e-6);
+        reg.value.backward();
+        let grad = Vec::<f32>::try_from(q.grad().view([-1])).unwrap();
+        // d/dQ(0,a_s=1) = 2c(3 − 1) = 4c; d/dQ(0,a_t=0) = −4c without detach, 0 with it.
+        let teacher_grad = if detach { 0.0 } else { -4.0 * factor as f32 };
+        assert_eq!(grad, [teacher_grad, 4.0 * factor as f32, 0.0, 0.0, 0.0, 0.0], "detach {detach}");
+    }
+    let empty = regularizer(&q, &Tensor::from_slice(&[false, false, false]), &teacher, true, 1.0);
+    assert_eq!(empty.value.double_value(&[]), 0.0, "an empty mismatch set gives 0");
+}
+
+/// Every algorithm: finite statistics, parameters that move, an exact save/load round trip, the
+/// same seed giving the same result, another seed another one, and every config field mattering.
+#[test]
+fn every_algorithm_passes_the_shared_tester() {
+    let data = TensorDataset::new(&chain(10));
+    let base = "hidden = [16, 16]\n";
+    for algo in [Algo::Dqn, Algo::Bc, Algo::Cql, Algo::Bcq, Algo::QrDqn, Algo::Rem, Algo::Exid] {
+        let config = match algo {
+            Algo::QrDqn => format!("{base}quantiles = 8\n"),
+            Algo::Rem => format!("{base}heads = 4\n"),
+            Algo::Exid => format!("{base}warm_start = 1\nupdate_every = 1\nchecks_per_unit = 10\n"),
+            _ => base.to_string(),
+        };
+        let mut learner = build(algo, &config, 11);
+        let before: BTreeMap<String, Tensor> = learner.state().into_iter().map(|(n, t)| (n, t.copy())).collect();
+        let stats = train(learner.as_mut(), &data, 40, 2);
+        assert!(stats.iter().all(|v| v.is_finite()), "{algo:?}: non-finite statistics");
+        let after: BTreeMap<String, Tensor> = learner.state().into_iter().map(|(n, t)| (n, t.copy())).collect();
+        assert!(after.iter().any(|(n, t)| t.is_floating_point() && !t.equal(&before[n])), "{algo:?}: parameters did not change");
+
+        let mut restored = build(algo, &config, 99);
+        restored.load_state(&after).unwrap();
+        restored.load_streams(&learner.streams()).unwrap();
+        let scores = |l: &dyn Learner| tch::no_grad(|| l.action_scores(&states()));
+        assert!(scores(restored.as_ref()).equal(&scores(learner.as_ref())), "{algo:?}: load_state is not exact");
+        // Continuing both for a few steps keeps them identical (optimizer moments and streams too).
+        train(learner.as_mut(), &data, 5, 3);
+        train(restored.as_mut(), &data, 5, 3);
+        assert!(scores(restored.as_ref()).equal(&scores(learner.as_ref())), "{algo:?}: the restored learner diverges");
+
+        let mut same = build(algo, &config, 11);
+        train(same.as_mut(), &data, 40, 2);
+        train(same.as_mut(), &data, 5, 3);
+        assert!(scores(same.as_ref()).equal(&scores(learner.as_ref())), "{algo:?}: same seed, different result");
+        let mut other = build(algo, &config, 12);
+        train(other.as_mut(), &data, 40, 2);
+        train(other.as_mut(), &data, 5, 3);
+        assert!(!scores(other.as_ref()).equal(&scores(learner.as_ref())), "{algo:?}: another seed, same result");
+    }
+}
+
+/// A config value changed so that it must matter within a short run.
+fn perturb(name: &str, value: &serde_json::Value) -> serde_json::Value {
+    use serde_json::json;
+    match (name, value) {
+        ("hidden", _) => json!([16, 8]),
+        ("target_every", _) => json!(1),
+        ("dropout", _) => json!(0.1),
+        ("threshold", _) => json!(0.9),
+        ("checks_per_unit", _) => json!(10),
+        (_, serde_json::Value::Bool(b)) => json!(!b),
+        (_, v) if v.is_u64() => json!(if v.as_u64() == Some(1) { 3 } else { v.as_u64().unwrap() / 2 + 1 }),
+        (_, v) if v.is_f64() => json!(v.as_f64().unwrap() * 4.0 + 0.05),
+        (_, v) => panic!("no perturbation for {name} = {v}"),
+    }
+}
+
+#[test]
+fn every_config_field_changes_behaviour() {
+    let data = TensorDataset::new(&chain(10));
+    // ExID with sparse checks, so that both branches of every gate are reached.
+    let bases = [
+        (Algo::Dqn, "hidden = [16, 16]\ntarget_every = 10\n"),
+        (Algo::Bc, "hidden = [16, 16]\n"),
+        (Algo::Cql, "hidden = [16, 16]\ntarget_every = 10\n"),
+        (Algo::Bcq, "hidden = [16, 16]\n"),
+        (Algo::QrDqn, "hidden = [16, 16]\nquantiles = 8\ntarget_every = 10\n"),
+        (Algo::Rem, "hidden = [16, 16]\nheads = 4\ntarget_every = 10\n"),
+        // A nearly fixed teacher keeps the mismatch set non-empty, so the gates stay in play.
+        (Algo::Exid, "hidden = [16, 16]\ntarget_every = 10\nwarm_start = 1\nupdate_every = 3\nchecks_per_unit = 4\nmc_passes = 4\nteacher_lr = 1e-6\n"),
+    ];
+    for (algo, base) in bases {
+        let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(5));
+        let (_, resolved) = algos::build(algo, Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: table(base), knowledge }).unwrap();
+        let run = |config: &toml::Table| {
+            let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(5));
+            let mut learner = algos::build(algo, Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: config.clone(), knowledge }).unwrap().0;
+            train(learner.as_mut(), &data, 150, 4);
+            let state: Vec<Tensor> = learner.state().into_iter().map(|(_, t)| t).collect();
+            state
+        };
+        let reference = run(&table(base));
+        for (field, value) in resolved.as_object().unwrap() {
+            let mut changed = resolved.clone();
+            changed[field] = perturb(field, value);
+            let config: toml::Table = toml::Table::try_from(&changed).unwrap();
+            let result = run(&config);
+            let same = result.len() == reference.len() && result.iter().zip(&reference).all(|(a, b)| a.size() == b.size() && a.equal(b));
+            assert!(!same, "{algo:?}: changing `{field}` from {value} to {} changed nothing", changed[field]);
+        }
+    }
+}
+
+fn exid_cli(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_exid")).args(args).output().unwrap()
+}
+
+fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+#[test]
+fn a_run_killed_and_resumed_equals_an_uninterrupted_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = |name: &str| tmp.path().join(name).to_str().unwrap().to_string();
+    let ok = |output: std::process::Output| assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    ok(exid_cli(&["-q", "collect", "--env", "CartPole-v1", "--out", &path("data"), "--steps", "600", "--kinds", "random,replay"]));
+    let rules = exid::paths::envs_dir().join("classic/rules/cartpole-teacher.rules");
+    ok(exid_cli(&["-q", "teacher", "--rules", rules.to_str().unwrap(), "--dataset", &path("data/random"), "--out", &path("teacher"), "--epochs", "2", "--episodes", "1"]));
+    std::fs::write(
+        tmp.path().join("settings.toml"),
+        "[train]\nsteps = 3000\nlog_every = 50\neval_every = 1000\neval_episodes = 2\ncheckpoint_every = 250\nunit_steps = 20\n\
+         [algo.exid]\nhidden = [64, 64]\nwarm_start = 5\nupdate_every = 3\n",
+    )
+    .unwrap();
+    let coverage = exid::paths::envs_dir().join("classic/rules/cartpole-coverage.rules");
+    let train = |out: &str, seed: &str| {
+        let args: Vec<String> = ["train", "--algo", "exid", "--dataset", &path("data/replay"), "--teacher", &path("teacher"), "--rules", coverage.to_str().unwrap(), "--config", &path("settings.toml"), "--seed", seed, "--out", &path(out)]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        args
+    };
+    ok(Command::new(env!("CARGO_BIN_EXE_exid")).arg("-q").args(train("straight", "1")).output().unwrap());
+
+    let mut child = Command::new(env!("CARGO_BIN_EXE_exid")).arg("-q").args(train("killed", "1")).spawn().unwrap();
+    let position = tmp.path().join("killed/checkpoint/position.json");
+    let started = std::time::Instant::now();
+    while !position.exists() && started.elapsed().as_secs() < 120 {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    assert!(position.exists(), "no checkpoint appeared");
+    assert!(!tmp.path().join("killed/final.json").exists(), "the run finished before it could be killed");
+    ok(Command::new(env!("CARGO_BIN_EXE_exid")).arg("-q").args(train("killed", "1")).output().unwrap());
+
+    for file in ["metrics.csv", "evaluations.csv", "events.jsonl", "final.json"] {
+        let (a, b) = (tmp.path().join("straight").join(file), tmp.path().join("killed").join(file));
+        if file == "events.jsonl" && !a.exists() {
+            assert!(!b.exists());
+            continue;
+        }
+        assert_eq!(read(&a), read(&b), "{file} differs after the resume");
+    }
+    let straight: BTreeMap<String, Tensor> = Tensor::read_safetensors(tmp.path().join("straight/checkpoint/state.safetensors")).unwrap().into_iter().collect();
+    let resumed: BTreeMap<String, Tensor> = Tensor::read_safetensors(tmp.path().join("killed/checkpoint/state.safetensors")).unwrap().into_iter().collect();
+    assert_eq!(straight.keys().collect::<Vec<_>>(), resumed.keys().collect::<Vec<_>>());
+    assert!(straight.iter().all(|(k, t)| t.equal(&resumed[k])), "final weights differ after the resume");
+
+    // Same seed, same metrics; another seed, other metrics.
+    ok(Command::new(env!("CARGO_BIN_EXE_exid")).arg("-q").args(train("seed2", "2")).output().unwrap());
+    assert_ne!(read(&tmp.path().join("straight/metrics.csv")), read(&tmp.path().join("seed2/metrics.csv")));
+    // The same folder with other settings is refused, not overwritten.
+    let output = Command::new(env!("CARGO_BIN_EXE_exid")).args(train("straight", "3")).output().unwrap();
+    assert_eq!(output.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("holds a different run"));
+}
