@@ -5,6 +5,7 @@ mod data;
 mod envs;
 mod eval;
 mod rules;
+mod runs;
 mod teacher;
 pub mod train;
 
@@ -53,6 +54,9 @@ pub enum Command {
     /// Train a learner (dqn, bc, cql, bcq, qr-dqn, rem, exid) on a dataset, in a run folder;
     /// running it again on the same folder resumes from the checkpoint.
     Train(train::TrainArgs),
+    /// Summarise finished runs.
+    #[command(subcommand)]
+    Runs(runs::RunsCommand),
     /// Evaluate a policy in an environment: a rule file (`--policy rules:FILE`) or a trained run
     /// (`--run RUN`, optionally `--with-rules FILE` for the "+DK" ensemble).
     Eval(eval::EvalArgs),
@@ -74,6 +78,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(args) => eval::run(args, &printer),
         Command::Teacher(args) => teacher::run(args, &printer),
         Command::Train(args) => train::run(args, &printer),
+        Command::Runs(command) => runs::run(command, &printer),
         Command::Bench(command) => bench::run(command, cli.threads, &printer),
     }
 }

@@ -1,0 +1,116 @@
+//! `exid runs table`: the finished runs under a folder, grouped by protocol, environment,
+//! dataset and algorithm, as a Markdown table (mean ± std over seeds).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Subcommand;
+
+use crate::printer::Printer;
+
+#[derive(Debug, Subcommand)]
+pub enum RunsCommand {
+    /// Summarise every finished run under a folder (and any `with-rules.json` evaluations beside
+    /// them, as "+DK" rows) into a Markdown table.
+    Table {
+        /// The folder holding run folders (searched recursively for run.json).
+        runs: PathBuf,
+        /// The Markdown file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+#[derive(Default)]
+struct Group {
+    seeds: Vec<u64>,
+    finals: Vec<f64>,
+    bests: Vec<f64>,
+    teacher_updates: Vec<u64>,
+    steps: Vec<u64>,
+}
+
+fn find_runs(dir: &Path, found: &mut Vec<PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let mut entries: Vec<PathBuf> = entries.filter_map(|e| e.ok()).map(|e| e.path()).collect();
+    entries.sort();
+    for path in entries {
+        if path.is_dir() {
+            if path.join("run.json").is_file() {
+                found.push(path.clone());
+            }
+            find_runs(&path, found);
+        }
+    }
+}
+
+pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
+    let RunsCommand::Table { runs, out } = command;
+    let mut dirs = Vec::new();
+    find_runs(&runs, &mut dirs);
+    if dirs.is_empty() {
+        return Err(crate::input_error!("no run folders (run.json) under {}", runs.display()));
+    }
+    let mut groups: BTreeMap<(String, String, String, String), Group> = BTreeMap::new();
+    let mut unfinished = Vec::new();
+    for dir in &dirs {
+        let read = |name: &str| -> Result<serde_json::Value> {
+            let path = dir.join(name);
+            serde_json::from_str(&std::fs::read_to_string(&path)?).with_context(|| format!("reading {}", path.display()))
+        };
+        let Ok(summary) = read("final.json") else {
+            unfinished.push(crate::paths::shown(dir));
+            continue;
+        };
+        let identity = read("run.json")?["identity"].clone();
+        let protocol = identity["settings"]["protocol"].as_str().unwrap_or("?").to_string();
+        let env = identity["env"].as_str().unwrap_or("?").to_string();
+        let dataset = identity["dataset"]["dir"].as_str().map(|d| crate::paths::shown(Path::new(d))).unwrap_or_default();
+        let algo = identity["algo"].as_str().unwrap_or("?").to_string();
+        let seed = identity["seed"].as_u64().unwrap_or(0);
+        let mut add = |algo: String, final_return: f64, best: Option<f64>, updates: u64| {
+            let group = groups.entry((protocol.clone(), env.clone(), dataset.clone(), algo)).or_default();
+            group.seeds.push(seed);
+            group.finals.push(final_return);
+            if let Some(best) = best {
+                group.bests.push(best);
+            }
+            group.teacher_updates.push(updates);
+            group.steps.push(summary["steps"].as_u64().unwrap_or(0));
+        };
+        let best = summary["best"].as_array().and_then(|b| b.get(1)).and_then(|v| v.as_f64());
+        add(algo.clone(), summary["final_return"].as_f64().unwrap_or(f64::NAN), best, summary["teacher_updates"].as_u64().unwrap_or(0));
+        if let Ok(with_rules) = read("with-rules.json") {
+            add(format!("{algo}+DK"), with_rules["report"]["mean_return"].as_f64().unwrap_or(f64::NAN), None, 0);
+        }
+    }
+    let ms = |values: &[f64]| {
+        let (mean, std) = crate::eval::mean_std(values);
+        if values.is_empty() { "–".to_string() } else { format!("{mean:.1} ± {std:.1}") }
+    };
+    let mut text = String::from("# Discrete learners\n\n");
+    text.push_str(
+        "Mean ± standard deviation over run seeds. **fair**: the same fixed budget of gradient steps for every \
+         algorithm; *final* is the last frozen-policy evaluation (10 episodes with the same fixed reset seeds for \
+         every algorithm), *best* the best of the evaluations made every `eval_every` steps (reported, never used \
+         to stop). **interleaved**: the ExID authors' protocol, one gradient step before every step of a greedy \
+         evaluation episode (online information leaks into training; ExID alone pauses above a return \
+         threshold); *final* is the average of the last 10 episodes, *best* the best such average. \"+DK\": the \
+         agent acting by the rules wherever they fire. Teacher updates are per seed.\n\n",
+    );
+    text.push_str("| protocol | env | dataset | algorithm | seeds | final return | best | gradient steps | teacher updates |\n|---|---|---|---|---|---|---|---|---|\n");
+    for ((protocol, env, dataset, algo), g) in &groups {
+        let updates = if algo == "exid" { g.teacher_updates.iter().map(|u| u.to_string()).collect::<Vec<_>>().join(", ") } else { "–".into() };
+        let steps = if algo.ends_with("+DK") { "–".into() } else { format!("{:.0}", g.steps.iter().sum::<u64>() as f64 / g.steps.len().max(1) as f64) };
+        text.push_str(&format!("| {protocol} | {env} | `{dataset}` | {algo} | {} | {} | {} | {steps} | {updates} |\n", g.seeds.len(), ms(&g.finals), ms(&g.bests)));
+    }
+    if !unfinished.is_empty() {
+        text.push_str(&format!("\nUnfinished runs left out: {}.\n", unfinished.join(", ")));
+    }
+    text.push_str("\n## Made by\n\n");
+    text.push_str(&crate::provenance::Provenance::collect().markdown());
+    crate::fsio::write_atomic(&out, text.as_bytes())?;
+    printer.result(text.trim_end());
+    Ok(())
+}
