@@ -64,16 +64,4 @@ impl Learner for Bc {
         super::load_store("policy", &mut self.store, state)?;
         super::load_optimizer("policy.adam", &mut self.optimizer, state)
     }
-
-    fn streams(&self) -> serde_json::Value {
-        serde_json::json!({})
-    }
-
-    fn load_streams(&mut self, _streams: &serde_json::Value) -> Result<()> {
-        Ok(())
-    }
-
-    fn take_events(&mut self) -> Vec<serde_json::Value> {
-        Vec::new()
-    }
 }

@@ -119,18 +119,6 @@ impl Learner for Bcq {
         super::load_store("bcq.target", &mut self.target_store, state)?;
         super::load_optimizer("bcq.adam", &mut self.optimizer, state)
     }
-
-    fn streams(&self) -> serde_json::Value {
-        serde_json::json!({})
-    }
-
-    fn load_streams(&mut self, _streams: &serde_json::Value) -> Result<()> {
-        Ok(())
-    }
-
-    fn take_events(&mut self) -> Vec<serde_json::Value> {
-        Vec::new()
-    }
 }
 
 #[cfg(test)]

@@ -100,18 +100,6 @@ impl Learner for Cql {
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
         self.critic.load_state("critic", state)
     }
-
-    fn streams(&self) -> serde_json::Value {
-        serde_json::json!({})
-    }
-
-    fn load_streams(&mut self, _streams: &serde_json::Value) -> Result<()> {
-        Ok(())
-    }
-
-    fn take_events(&mut self) -> Vec<serde_json::Value> {
-        Vec::new()
-    }
 }
 
 #[cfg(test)]

@@ -66,11 +66,16 @@ impl QCritic {
     /// Weights from the run seed's "critic-init" stream: DQN, CQL and ExID with the same seed start
     /// from the same network.
     pub fn new(spec: &Spec, hidden: &[i64], lr: f64, gamma: f64, target_every: u64, double: bool) -> QCritic {
+        QCritic::with_outputs(spec, hidden, spec.actions, lr, gamma, target_every, double)
+    }
+
+    /// A critic whose network has `outputs` values per state (QR-DQN's quantiles, REM's heads).
+    pub fn with_outputs(spec: &Spec, hidden: &[i64], outputs: i64, lr: f64, gamma: f64, target_every: u64, double: bool) -> QCritic {
         let mut rng = crate::seed::rng(spec.seed, "critic-init");
         let store = nn::VarStore::new(Device::Cpu);
-        let net = Mlp::new(&(store.root() / "q"), spec.observation_dim, hidden, spec.actions, &mut rng);
+        let net = Mlp::new(&(store.root() / "q"), spec.observation_dim, hidden, outputs, &mut rng);
         let mut target_store = nn::VarStore::new(Device::Cpu);
-        let target = Mlp::new(&(target_store.root() / "q"), spec.observation_dim, hidden, spec.actions, &mut rng);
+        let target = Mlp::new(&(target_store.root() / "q"), spec.observation_dim, hidden, outputs, &mut rng);
         nets::hard_update(&mut target_store, &store);
         let optimizer = Adam::new(&store, lr);
         QCritic { store, net, target_store, target, optimizer, updates: 0, target_every: target_every.max(1), gamma, double }
@@ -145,18 +150,6 @@ impl Learner for Dqn {
 
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
         self.critic.load_state("critic", state)
-    }
-
-    fn streams(&self) -> serde_json::Value {
-        serde_json::json!({})
-    }
-
-    fn load_streams(&mut self, _streams: &serde_json::Value) -> Result<()> {
-        Ok(())
-    }
-
-    fn take_events(&mut self) -> Vec<serde_json::Value> {
-        Vec::new()
     }
 }
 

@@ -44,11 +44,18 @@ pub trait Learner {
     /// Networks, targets and optimizer moments, by name.
     fn state(&self) -> Vec<(String, Tensor)>;
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()>;
-    /// The learner's own random streams (serialisable).
-    fn streams(&self) -> serde_json::Value;
-    fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()>;
+    /// The learner's own random streams (serialisable). Learners without any keep the default;
+    /// the shared tester catches one that forgets a stream (its restored copy diverges).
+    fn streams(&self) -> serde_json::Value {
+        serde_json::json!({})
+    }
+    fn load_streams(&mut self, _streams: &serde_json::Value) -> Result<()> {
+        Ok(())
+    }
     /// Events worth a log line (ExID's teacher updates) since the last call.
-    fn take_events(&mut self) -> Vec<serde_json::Value>;
+    fn take_events(&mut self) -> Vec<serde_json::Value> {
+        Vec::new()
+    }
 }
 
 /// A network's variables under `prefix.` (for a checkpoint).

@@ -8,13 +8,13 @@ use std::collections::BTreeMap;
 
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
-use tch::nn::{self, Module};
+use tch::nn::Module;
 use tch::{Device, Kind, Tensor};
 
+use super::dqn::QCritic;
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
-use crate::nets::adam::Adam;
-use crate::nets::{self, Mlp};
+use crate::nets::Mlp;
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -51,27 +51,17 @@ pub fn quantile_huber_loss(current: &Tensor, target: &Tensor, kappa: f64) -> Ten
 }
 
 pub struct QrDqn {
-    store: nn::VarStore,
-    net: Mlp,
-    target_store: nn::VarStore,
-    target: Mlp,
-    optimizer: Adam,
-    updates: u64,
+    /// Online and target networks with |A|·N outputs, their optimizer and copy schedule.
+    critic: QCritic,
     config: QrDqnConfig,
     actions: i64,
 }
 
 impl QrDqn {
     pub fn new(spec: &Spec, config: &QrDqnConfig) -> QrDqn {
-        let mut rng = crate::seed::rng(spec.seed, "critic-init");
         let outputs = spec.actions * config.quantiles;
-        let store = nn::VarStore::new(Device::Cpu);
-        let net = Mlp::new(&(store.root() / "q"), spec.observation_dim, &config.hidden, outputs, &mut rng);
-        let mut target_store = nn::VarStore::new(Device::Cpu);
-        let target = Mlp::new(&(target_store.root() / "q"), spec.observation_dim, &config.hidden, outputs, &mut rng);
-        nets::hard_update(&mut target_store, &store);
-        let optimizer = Adam::new(&store, config.lr);
-        QrDqn { store, net, target_store, target, optimizer, updates: 0, config: config.clone(), actions: spec.actions }
+        let critic = QCritic::with_outputs(spec, &config.hidden, outputs, config.lr, config.gamma, config.target_every, false);
+        QrDqn { critic, config: config.clone(), actions: spec.actions }
     }
 
     fn quantiles(&self, net: &Mlp, states: &Tensor) -> Tensor {
@@ -88,51 +78,27 @@ impl QrDqn {
 impl Learner for QrDqn {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
         let target = tch::no_grad(|| {
-            let next = self.quantiles(&self.target, &batch.next_observations);
+            let next = self.quantiles(&self.critic.target, &batch.next_observations);
             let best = next.mean_dim([2].as_slice(), false, Kind::Float).argmax(1, false);
             let not_done: Tensor = 1.0 - &batch.terminated;
             batch.rewards.unsqueeze(1) + not_done.unsqueeze(1) * QrDqn::of_actions(&next, &best) * self.config.gamma
         });
-        let current = QrDqn::of_actions(&self.quantiles(&self.net, &batch.observations), &batch.actions);
+        let current = QrDqn::of_actions(&self.quantiles(&self.critic.net, &batch.observations), &batch.actions);
         let loss = quantile_huber_loss(&current, &target, self.config.kappa);
-        self.optimizer.backward_step(&loss);
-        self.updates += 1;
-        if self.updates % self.config.target_every.max(1) == 0 {
-            nets::hard_update(&mut self.target_store, &self.store);
-        }
+        self.critic.step(&loss);
         vec![("quantile_loss", loss.detach()), ("q_mean", current.mean(Kind::Float).detach())]
     }
 
     fn action_scores(&self, states: &Tensor) -> Tensor {
-        self.quantiles(&self.net, states).mean_dim([2].as_slice(), false, Kind::Float)
+        self.quantiles(&self.critic.net, states).mean_dim([2].as_slice(), false, Kind::Float)
     }
 
     fn state(&self) -> Vec<(String, Tensor)> {
-        let mut state = super::store_state("qr.online", &self.store);
-        state.extend(super::store_state("qr.target", &self.target_store));
-        state.extend(super::optimizer_state("qr.adam", &self.optimizer));
-        state.push(("qr.updates".into(), Tensor::from(self.updates as i64)));
-        state
+        self.critic.state("critic")
     }
 
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
-        super::load_store("qr.online", &mut self.store, state)?;
-        super::load_store("qr.target", &mut self.target_store, state)?;
-        super::load_optimizer("qr.adam", &mut self.optimizer, state)?;
-        self.updates = i64::try_from(state.get("qr.updates").ok_or_else(|| anyhow::anyhow!("the checkpoint lacks qr.updates"))?)? as u64;
-        Ok(())
-    }
-
-    fn streams(&self) -> serde_json::Value {
-        serde_json::json!({})
-    }
-
-    fn load_streams(&mut self, _streams: &serde_json::Value) -> Result<()> {
-        Ok(())
-    }
-
-    fn take_events(&mut self) -> Vec<serde_json::Value> {
-        Vec::new()
+        self.critic.load_state("critic", state)
     }
 }
 

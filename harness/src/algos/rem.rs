@@ -9,12 +9,12 @@ use std::collections::BTreeMap;
 use anyhow::Result;
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
-use tch::nn::{self, Module};
-use tch::{Device, Kind, Tensor};
+use tch::nn::Module;
+use tch::{Kind, Tensor};
 
+use super::dqn::QCritic;
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
-use crate::nets::adam::Adam;
 use crate::nets::{self, Mlp};
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -39,12 +39,8 @@ impl Default for RemConfig {
 }
 
 pub struct Rem {
-    store: nn::VarStore,
-    net: Mlp,
-    target_store: nn::VarStore,
-    target: Mlp,
-    optimizer: Adam,
-    updates: u64,
+    /// Online and target networks with K·|A| outputs, their optimizer and copy schedule.
+    critic: QCritic,
     mixtures: rand_pcg::Pcg64,
     config: RemConfig,
     actions: i64,
@@ -52,16 +48,10 @@ pub struct Rem {
 
 impl Rem {
     pub fn new(spec: &Spec, config: &RemConfig) -> Rem {
-        let mut rng = crate::seed::rng(spec.seed, "critic-init");
         let outputs = spec.actions * config.heads;
-        let store = nn::VarStore::new(Device::Cpu);
-        let net = Mlp::new(&(store.root() / "q"), spec.observation_dim, &config.hidden, outputs, &mut rng);
-        let mut target_store = nn::VarStore::new(Device::Cpu);
-        let target = Mlp::new(&(target_store.root() / "q"), spec.observation_dim, &config.hidden, outputs, &mut rng);
-        nets::hard_update(&mut target_store, &store);
-        let optimizer = Adam::new(&store, config.lr);
+        let critic = QCritic::with_outputs(spec, &config.hidden, outputs, config.lr, config.gamma, config.target_every, false);
         let mixtures = crate::seed::rng(spec.seed, "rem-mixtures");
-        Rem { store, net, target_store, target, optimizer, updates: 0, mixtures, config: config.clone(), actions: spec.actions }
+        Rem { critic, mixtures, config: config.clone(), actions: spec.actions }
     }
 
     /// Q-values of every head: [B, K, |A|].
@@ -81,37 +71,25 @@ impl Learner for Rem {
         let alpha = Tensor::from_slice(&weights);
         let alpha = &alpha / alpha.sum(Kind::Float);
         let target = tch::no_grad(|| {
-            let next = mix(&self.heads(&self.target, &batch.next_observations), &alpha);
+            let next = mix(&self.heads(&self.critic.target, &batch.next_observations), &alpha);
             &batch.rewards + (1.0 - &batch.terminated) * next.amax([1], false) * self.config.gamma
         });
-        let q_data = nets::q_taken(&mix(&self.heads(&self.net, &batch.observations), &alpha), &batch.actions);
+        let q_data = nets::q_taken(&mix(&self.heads(&self.critic.net, &batch.observations), &alpha), &batch.actions);
         let loss = nets::huber(&q_data, &target);
-        self.optimizer.backward_step(&loss);
-        self.updates += 1;
-        if self.updates % self.config.target_every.max(1) == 0 {
-            nets::hard_update(&mut self.target_store, &self.store);
-        }
+        self.critic.step(&loss);
         vec![("td_loss", loss.detach()), ("q_mean", q_data.mean(Kind::Float).detach())]
     }
 
     fn action_scores(&self, states: &Tensor) -> Tensor {
-        self.heads(&self.net, states).mean_dim([1].as_slice(), false, Kind::Float)
+        self.heads(&self.critic.net, states).mean_dim([1].as_slice(), false, Kind::Float)
     }
 
     fn state(&self) -> Vec<(String, Tensor)> {
-        let mut state = super::store_state("rem.online", &self.store);
-        state.extend(super::store_state("rem.target", &self.target_store));
-        state.extend(super::optimizer_state("rem.adam", &self.optimizer));
-        state.push(("rem.updates".into(), Tensor::from(self.updates as i64)));
-        state
+        self.critic.state("critic")
     }
 
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
-        super::load_store("rem.online", &mut self.store, state)?;
-        super::load_store("rem.target", &mut self.target_store, state)?;
-        super::load_optimizer("rem.adam", &mut self.optimizer, state)?;
-        self.updates = i64::try_from(state.get("rem.updates").ok_or_else(|| anyhow::anyhow!("the checkpoint lacks rem.updates"))?)? as u64;
-        Ok(())
+        self.critic.load_state("critic", state)
     }
 
     fn streams(&self) -> serde_json::Value {
@@ -121,10 +99,6 @@ impl Learner for Rem {
     fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
         self.mixtures = super::stream_from(streams, "mixtures")?;
         Ok(())
-    }
-
-    fn take_events(&mut self) -> Vec<serde_json::Value> {
-        Vec::new()
     }
 }
 

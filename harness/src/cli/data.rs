@@ -95,15 +95,8 @@ pub enum DataCommand {
     /// omitted by the predicate, kept but not drawn by the fraction, and kept.
     Plot {
         dataset: PathBuf,
-        /// Feature on the horizontal axis.
-        #[arg(long)]
-        x: String,
-        /// Feature on the vertical axis.
-        #[arg(long)]
-        y: String,
-        /// The PNG to write.
-        #[arg(long)]
-        out: PathBuf,
+        #[command(flatten)]
+        axes: super::Axes,
     },
 }
 
@@ -212,7 +205,7 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
             printer.result(format!("imported {id}: {} transitions in {} episodes into {}", manifest.counts.transitions, manifest.counts.episodes, out.display()));
             Ok(())
         }
-        DataCommand::Plot { dataset, x, y, out } => plot(&dataset, &x, &y, &out, printer),
+        DataCommand::Plot { dataset, axes } => plot(&dataset, &axes.x, &axes.y, &axes.out, printer),
         DataCommand::Verify { datasets } => {
             if datasets.is_empty() {
                 return Err(crate::input_error!("name at least one dataset folder"));
@@ -231,10 +224,7 @@ fn plot(dataset: &std::path::Path, x: &str, y: &str, out: &std::path::Path, prin
     use crate::plot::{GREY, PALETTE, Series, scatter_png};
     let data = Dataset::load(dataset)?;
     let features = &data.manifest.env.features;
-    let column = |name: &str| {
-        features.iter().position(|f| f == name).ok_or_else(|| crate::error::unknown_name("feature", name, features.iter().map(String::as_str)))
-    };
-    let (cx, cy) = (column(x)?, column(y)?);
+    let (cx, cy) = (crate::envs::feature_index(features, x)?, crate::envs::feature_index(features, y)?);
     let point = |t: &crate::data::Transitions, row: usize| (t.observation(row)[cx], t.observation(row)[cy]);
     let env = &data.manifest.env.id;
     let reduction = data.manifest.origin.get("reduction").cloned();

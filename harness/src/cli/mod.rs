@@ -65,6 +65,20 @@ pub enum Command {
     Bench(bench::BenchCommand),
 }
 
+/// The two features and the output file of a state plot.
+#[derive(Debug, clap::Args)]
+pub struct Axes {
+    /// Feature on the horizontal axis.
+    #[arg(long)]
+    pub x: String,
+    /// Feature on the vertical axis.
+    #[arg(long)]
+    pub y: String,
+    /// The PNG to write.
+    #[arg(long)]
+    pub out: std::path::PathBuf,
+}
+
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     let printer = Printer::new(cli.quiet, cli.verbose);
     tch::set_num_threads(cli.threads);

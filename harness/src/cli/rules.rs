@@ -39,15 +39,8 @@ pub enum RulesCommand {
         /// The dataset folder whose states are drawn.
         #[arg(long)]
         dataset: PathBuf,
-        /// Feature on the horizontal axis.
-        #[arg(long)]
-        x: String,
-        /// Feature on the vertical axis.
-        #[arg(long)]
-        y: String,
-        /// The PNG to write.
-        #[arg(long)]
-        out: PathBuf,
+        #[command(flatten)]
+        axes: super::Axes,
     },
     /// Check a rule file against an environment's features and actions; with no file, check
     /// every shipped rule file (of --env, or of all environments).
@@ -79,12 +72,12 @@ pub fn run(command: RulesCommand, printer: &Printer) -> Result<()> {
             Ok(())
         }
         RulesCommand::Report { episodes, seed, out } => report(&registry, episodes, seed, &out, printer),
-        RulesCommand::Plot { file, dataset, x, y, out } => {
+        RulesCommand::Plot { file, dataset, axes } => {
             let data = crate::data::Dataset::load(&dataset)?;
             let spec = registry.get(&data.manifest.env.id)?;
             let rules = RuleSet::load(&file, spec)?;
-            plot(&rules, spec, &data.transitions, &x, &y, &out)?;
-            printer.result(format!("wrote {}", out.display()));
+            plot(&rules, spec, &data.transitions, &axes.x, &axes.y, &axes.out)?;
+            printer.result(format!("wrote {}", axes.out.display()));
             Ok(())
         }
         RulesCommand::Check { file: Some(file), env } => {
@@ -207,8 +200,7 @@ pub fn coverage(rules: &RuleSet, t: &crate::data::Transitions) -> Result<Coverag
 
 fn plot(rules: &RuleSet, spec: &EnvSpec, t: &crate::data::Transitions, x: &str, y: &str, out: &std::path::Path) -> Result<()> {
     use crate::plot::{GREY, PALETTE, Series, scatter_png};
-    let column = |name: &str| spec.features.iter().position(|f| f == name).ok_or_else(|| crate::error::unknown_name("feature", name, spec.features.iter().map(String::as_str)));
-    let (cx, cy) = (column(x)?, column(y)?);
+    let (cx, cy) = (crate::envs::feature_index(&spec.features, x)?, crate::envs::feature_index(&spec.features, y)?);
     let states = crate::nets::states_tensor(&t.observations, t.observation_dim);
     let prescription = rules.program.evaluate(&states);
     let covered = Vec::<bool>::try_from(&prescription.covered)?;

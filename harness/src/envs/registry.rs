@@ -88,6 +88,11 @@ struct EnvEntry {
     description: Option<String>,
 }
 
+/// The column of feature `name`, or an error listing the features.
+pub fn feature_index(features: &[String], name: &str) -> Result<usize, InputError> {
+    features.iter().position(|f| f == name).ok_or_else(|| crate::error::unknown_name("feature", name, features.iter().map(String::as_str)))
+}
+
 #[derive(Debug, Clone)]
 pub struct Registry {
     specs: BTreeMap<String, EnvSpec>,
