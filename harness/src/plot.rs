@@ -25,6 +25,31 @@ pub const PALETTE: [RGBColor; 7] = [
 ];
 pub const GREY: RGBColor = RGBColor(190, 190, 190);
 
+/// Spread points of a feature that takes few distinct values (MiniGrid's image codes), so that
+/// stacked points become visible clouds: a deterministic offset of up to ±30% of the smallest gap.
+/// Returns whether any axis was jittered (the caller says so in the title).
+pub fn jitter_discrete(series: &mut [Series]) -> bool {
+    let mut jittered = false;
+    for axis in 0..2 {
+        let mut values: Vec<f32> = series.iter().flat_map(|s| s.points.iter().map(move |p| if axis == 0 { p.0 } else { p.1 })).collect();
+        values.sort_by(f32::total_cmp);
+        values.dedup();
+        if values.len() < 2 || values.len() > 12 {
+            continue;
+        }
+        let gap = values.windows(2).map(|w| w[1] - w[0]).fold(f32::INFINITY, f32::min);
+        let mut rng = crate::seed::rng(axis as u64, "plot-jitter");
+        for s in series.iter_mut() {
+            for p in &mut s.points {
+                let offset = (rand::RngExt::random::<f32>(&mut rng) - 0.5) * 0.6 * gap;
+                if axis == 0 { p.0 += offset } else { p.1 += offset }
+            }
+        }
+        jittered = true;
+    }
+    jittered
+}
+
 pub fn scatter_png(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Result<()> {
     let all = series.iter().flat_map(|s| s.points.iter());
     let (mut x0, mut x1, mut y0, mut y1) = (f32::INFINITY, f32::NEG_INFINITY, f32::INFINITY, f32::NEG_INFINITY);
@@ -48,8 +73,10 @@ pub fn scatter_png(path: &Path, title: &str, x_label: &str, y_label: &str, serie
     {
         let root = BitMapBackend::new(staging.path(), (1000, 800)).into_drawing_area();
         root.fill(&WHITE)?;
+        // Long titles (a highway predicate) shrink to fit the width.
+        let title_size = (1900 / title.chars().count().max(1) as u32).clamp(13, 24);
         let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 24))
+            .caption(title, ("sans-serif", title_size))
             .margin(20)
             .x_label_area_size(50)
             .y_label_area_size(70)

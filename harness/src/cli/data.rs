@@ -261,6 +261,8 @@ fn plot(dataset: &std::path::Path, x: &str, y: &str, out: &std::path::Path, prin
             (title, vec![Series { label: "states".into(), color: PALETTE[0], points: (0..t.len()).map(|r| point(t, r)).collect() }])
         }
     };
+    let mut series = series;
+    let title = if crate::plot::jitter_discrete(&mut series) { format!("{title} (discrete values jittered)") } else { title };
     scatter_png(out, &title, x, y, &series)?;
     printer.result(format!("wrote {}", out.display()));
     Ok(())

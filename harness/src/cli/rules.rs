@@ -220,7 +220,8 @@ fn plot(rules: &RuleSet, spec: &EnvSpec, t: &crate::data::Transitions, x: &str, 
     let mut series = vec![uncovered];
     series.extend(by_action.into_iter().filter(|s| !s.points.is_empty()));
     let name = rules.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    scatter_png(out, &format!("{}: coverage of {name}", spec.id), x, y, &series)
+    let jittered = if crate::plot::jitter_discrete(&mut series) { " (discrete values jittered)" } else { "" };
+    scatter_png(out, &format!("{}: coverage of {name}{jittered}", spec.id), x, y, &series)
 }
 
 fn show(rules: &RuleSet, spec: &EnvSpec, printer: &Printer) {
