@@ -52,7 +52,7 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
     if dirs.is_empty() {
         return Err(crate::input_error!("no run folders (run.json) under {}", runs.display()));
     }
-    let mut groups: BTreeMap<(String, String, String, String), Group> = BTreeMap::new();
+    let mut groups: BTreeMap<(String, String, String, String, String), Group> = BTreeMap::new();
     let mut unfinished = Vec::new();
     for dir in &dirs {
         let read = |name: &str| -> Result<serde_json::Value> {
@@ -69,8 +69,10 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
         let dataset = identity["dataset"]["dir"].as_str().map(|d| crate::paths::shown(Path::new(d))).unwrap_or_default();
         let algo = identity["algo"].as_str().unwrap_or("?").to_string();
         let seed = identity["seed"].as_u64().unwrap_or(0);
+        // The suite: the first folder under the runs root (e.g. fair, fair-authors-regularizer).
+        let suite = dir.strip_prefix(&runs).ok().and_then(|p| p.components().next()).map(|c| c.as_os_str().to_string_lossy().into_owned()).unwrap_or_default();
         let mut add = |algo: String, final_return: f64, best: Option<f64>, updates: u64| {
-            let group = groups.entry((protocol.clone(), env.clone(), dataset.clone(), algo)).or_default();
+            let group = groups.entry((suite.clone(), protocol.clone(), env.clone(), dataset.clone(), algo)).or_default();
             group.seeds.push(seed);
             group.finals.push(final_return);
             if let Some(best) = best {
@@ -97,13 +99,16 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
          to stop). **interleaved**: the ExID authors' protocol, one gradient step before every step of a greedy \
          evaluation episode (online information leaks into training; ExID alone pauses above a return \
          threshold); *final* is the average of the last 10 episodes, *best* the best such average. \"+DK\": the \
-         agent acting by the rules wherever they fire. Teacher updates are per seed.\n\n",
+         agent acting by the rules wherever they fire. Teacher updates are per seed. The suite is the folder of \
+         `scripts/learners` that holds the runs: *full* (unreduced data), *fair*, *fair-authors-regularizer* (ExID \
+         under the fair protocol with the authors' regulariser: no stop-gradient on Q(s, a_t), factor 2), \
+         *interleaved* (the authors' protocol and regulariser).\n\n",
     );
-    text.push_str("| protocol | env | dataset | algorithm | seeds | final return | best | gradient steps | teacher updates |\n|---|---|---|---|---|---|---|---|---|\n");
-    for ((protocol, env, dataset, algo), g) in &groups {
+    text.push_str("| suite | protocol | env | dataset | algorithm | seeds | final return | best | gradient steps | teacher updates |\n|---|---|---|---|---|---|---|---|---|---|\n");
+    for ((suite, protocol, env, dataset, algo), g) in &groups {
         let updates = if algo == "exid" { g.teacher_updates.iter().map(|u| u.to_string()).collect::<Vec<_>>().join(", ") } else { "–".into() };
         let steps = if algo.ends_with("+DK") { "–".into() } else { format!("{:.0}", g.steps.iter().sum::<u64>() as f64 / g.steps.len().max(1) as f64) };
-        text.push_str(&format!("| {protocol} | {env} | `{dataset}` | {algo} | {} | {} | {} | {steps} | {updates} |\n", g.seeds.len(), ms(&g.finals), ms(&g.bests)));
+        text.push_str(&format!("| {suite} | {protocol} | {env} | `{dataset}` | {algo} | {} | {} | {} | {steps} | {updates} |\n", g.seeds.len(), ms(&g.finals), ms(&g.bests)));
     }
     if !unfinished.is_empty() {
         text.push_str(&format!("\nUnfinished runs left out: {}.\n", unfinished.join(", ")));
