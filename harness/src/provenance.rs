@@ -94,7 +94,8 @@ fn command_line() -> String {
 
 fn git_commit() -> String {
     let output = Command::new("git").args(["rev-parse", "--short=12", "HEAD"]).current_dir(crate::paths::project_root()).output();
-    let dirty = Command::new("git").args(["status", "--porcelain", "--untracked-files=no"]).current_dir(crate::paths::project_root()).output();
+    // Outputs under results/ are what the commands write, not changes to what made them.
+    let dirty = Command::new("git").args(["status", "--porcelain", "--untracked-files=no", "--", ".", ":!results"]).current_dir(crate::paths::project_root()).output();
     match (output, dirty) {
         (Ok(out), Ok(dirty)) if out.status.success() => {
             let commit = String::from_utf8_lossy(&out.stdout).trim().to_string();
