@@ -30,7 +30,7 @@ pub enum BenchCommand {
         out: PathBuf,
     },
     /// Rule evaluation speed: batched tensor ops versus the per-state interpreter, on the same
-    /// random states; writes rules.md and rules.json.
+    /// random states; writes rules-bench.md and rules-bench.json.
     Rules {
         /// The rule file (default: the CartPole teacher tree).
         #[arg(long)]
@@ -98,9 +98,9 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
             let bench = crate::bench::rules::run(&rule_set, states, repeats, 0)?;
             let provenance = Provenance::collect();
             let report = crate::bench::rules::markdown(&bench, threads, &provenance);
-            write_atomic(&out.join("rules.md"), report.as_bytes())?;
+            write_atomic(&out.join("rules-bench.md"), report.as_bytes())?;
             let json = serde_json::json!({ "result": bench, "threads": threads, "provenance": provenance });
-            write_atomic(&out.join("rules.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
+            write_atomic(&out.join("rules-bench.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
             printer.result(report.trim_end());
             Ok(())
         }
