@@ -118,7 +118,10 @@ pub fn run(args: TrainArgs, printer: &Printer) -> Result<()> {
     };
     let algo_table = file.algo(args.algo.name(), &path)?;
     let spec_for_learner = Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed: args.seed, config: algo_table, knowledge };
-    let (mut learner, config) = algos::build(args.algo, spec_for_learner)?;
+    let (mut learner, config) = algos::build(args.algo, spec_for_learner).with_context(|| match &args.config {
+        Some(file) => file.display().to_string(),
+        None => "the algorithm's defaults".to_string(),
+    })?;
 
     let identity = serde_json::json!({
         "algo": args.algo, "config": config, "settings": settings, "seed": args.seed,

@@ -27,15 +27,18 @@ fn array<'py, T: bytemuck::Pod>(py: Python<'py>, numpy: &Bound<'py, PyAny>, valu
     if shape.1 == 0 { flat.call_method1("copy", ()) } else { flat.call_method1("reshape", ((shape.0, shape.1),))?.call_method0("copy") }
 }
 
+/// Point Minari at `root` (its MINARI_DATASETS_PATH) for the calls that follow.
+fn use_root(py: Python<'_>, root: &Path) -> PyResult<()> {
+    py.import("os")?.getattr("environ")?.set_item("MINARI_DATASETS_PATH", root.to_string_lossy().as_ref())
+}
+
 /// Write `t` as Minari dataset `id` under `root` (MINARI_DATASETS_PATH for this call).
 pub fn export(t: &Transitions, action_type: ActionType, action_bounds: Option<(Vec<f32>, Vec<f32>)>, actions: usize, id: &str, root: &Path) -> Result<()> {
     python::start()?;
     std::fs::create_dir_all(root).with_context(|| format!("creating {}", root.display()))?;
     Python::attach(|py| {
         let fail = |call| py_error(py, call);
-        py.import("os")
-            .and_then(|os| os.getattr("environ")?.set_item("MINARI_DATASETS_PATH", root.to_string_lossy().as_ref()))
-            .map_err(fail("setup"))?;
+        use_root(py, root).map_err(fail("setup"))?;
         let numpy = py.import("numpy").map_err(fail("import numpy"))?;
         let minari = py.import("minari").map_err(fail("import"))?;
         let gym = py.import("gymnasium.spaces").map_err(fail("import gymnasium"))?;
@@ -103,9 +106,7 @@ pub fn import(id: &str, root: &Path, observation_dim: usize, action_type: Action
     python::start()?;
     Python::attach(|py| {
         let fail = |call| py_error(py, call);
-        py.import("os")
-            .and_then(|os| os.getattr("environ")?.set_item("MINARI_DATASETS_PATH", root.to_string_lossy().as_ref()))
-            .map_err(fail("setup"))?;
+        use_root(py, root).map_err(fail("setup"))?;
         let numpy = py.import("numpy").map_err(fail("import numpy"))?;
         let dataset = py.import("minari").and_then(|m| m.call_method1("load_dataset", (id,))).map_err(fail("load_dataset"))?;
         let as_vec_f32 = |value: Bound<'_, PyAny>| -> PyResult<Vec<f32>> {
