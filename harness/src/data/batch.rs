@@ -1,7 +1,7 @@
 //! Dataset columns as tensors (made once, at load) and seeded minibatches: a Rust-RNG draw of
 //! row indices and one `index_select` per column.
 
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 use super::format::{Actions, Transitions};
 
@@ -58,13 +58,5 @@ impl TensorDataset {
             next_observations: self.next_observations.index_select(0, index),
             terminated: self.terminated.index_select(0, index),
         }
-    }
-
-    pub fn observation_dim(&self) -> i64 {
-        self.observations.size()[1]
-    }
-
-    pub fn kind(&self) -> Kind {
-        self.actions.kind()
     }
 }

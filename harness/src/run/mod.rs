@@ -26,7 +26,7 @@ use tch::Tensor;
 use crate::algos::{Learner, Progress, Stats};
 use crate::data::batch::TensorDataset;
 use crate::envs::Env;
-use crate::eval::{EvalReport, EvalSettings, evaluate};
+use crate::eval::{EvalSettings, evaluate};
 use crate::printer::Printer;
 use policy::Greedy;
 use settings::{Protocol, TrainSettings};
@@ -41,6 +41,9 @@ struct Position {
     sampler: serde_json::Value,
     learner: serde_json::Value,
     best: Option<(u64, f64)>,
+    /// The latest evaluation's (mean, std): the fair protocol's final figure.
+    #[serde(default)]
+    last: Option<(f64, f64)>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -182,6 +185,7 @@ pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &
             sampler: crate::algos::stream_json(&crate::seed::rng(seed, "minibatches")),
             learner: serde_json::json!({}),
             best: None,
+            last: None,
         },
     };
     let mark = match settings.protocol {
@@ -197,19 +201,19 @@ pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &
         Protocol::Fair => train_fair(dir, learner, data, env, settings, &eval, &mut sampler, &mut position, printer)?,
         Protocol::Interleaved => train_interleaved(dir, learner, data, env, settings, &eval, &mut sampler, &mut position, printer)?,
     }
-    let last = match settings.protocol {
-        Protocol::Fair => evaluate(env, &mut Greedy { learner: &*learner }, &eval)?,
+    // The fair loop always evaluates at its last step; that evaluation is the final one.
+    let (final_return, final_std) = match settings.protocol {
+        Protocol::Fair => position.last.context("the fair loop evaluates at its last step")?,
         Protocol::Interleaved => {
             let tail: Vec<f64> = position.returns.iter().rev().take(10).copied().collect();
-            let (mean, std) = crate::eval::mean_std(&tail);
-            EvalReport { episodes: Vec::new(), mean_return: mean, std_return: std }
+            crate::eval::mean_std(&tail)
         }
     };
     let summary = Summary {
         protocol: settings.protocol,
         steps: position.step,
-        final_return: last.mean_return,
-        final_std: last.std_return,
+        final_return,
+        final_std,
         best: position.best,
         teacher_updates: teacher_updates(&dir.join("events.jsonl")),
         seconds: started.elapsed().as_secs_f64(),
@@ -247,6 +251,7 @@ fn train_fair(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: 
             if position.best.is_none_or(|(_, best)| report.mean_return > best) {
                 position.best = Some((step, report.mean_return));
             }
+            position.last = Some((report.mean_return, report.std_return));
             bar.set_message(format!("return {:.1}", report.mean_return));
         }
         if step % settings.checkpoint_every == 0 || step == settings.steps {
