@@ -3,7 +3,8 @@
 //! Exit codes (documented in the README and in `exid --help`):
 //! - 0: success;
 //! - 1: the run failed (an environment raised, a check found a difference, I/O failed);
-//! - 2: the input is invalid (usage, an unknown name, a malformed file); nothing was written.
+//! - 2: the input is invalid (usage, an unknown name, a malformed file); nothing was written;
+//! - 75: stopped by a signal after writing a checkpoint; the same command resumes.
 
 /// Invalid user input: an unknown name, a malformed file, a value out of range.
 /// The message names what was given, where, and what was expected.
@@ -22,9 +23,16 @@ macro_rules! input_error {
 pub const EXIT_FAILURE: i32 = 1;
 pub const EXIT_INPUT: i32 = 2;
 
-/// The exit code for an error chain: 2 when any link is an [`InputError`], else 1.
+/// The exit code for an error chain: 2 when any link is an [`InputError`], 75 for a checkpointed
+/// stop, else 1.
 pub fn exit_code(error: &anyhow::Error) -> i32 {
-    if error.chain().any(|cause| cause.is::<InputError>()) { EXIT_INPUT } else { EXIT_FAILURE }
+    if error.chain().any(|cause| cause.is::<InputError>()) {
+        EXIT_INPUT
+    } else if error.chain().any(|cause| cause.is::<crate::interrupt::Interrupted>()) {
+        crate::interrupt::EXIT_INTERRUPTED
+    } else {
+        EXIT_FAILURE
+    }
 }
 
 /// "did you mean" for an unknown name: the closest known names by Jaro-Winkler similarity.

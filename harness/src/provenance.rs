@@ -104,3 +104,8 @@ fn git_commit() -> String {
         _ => "unknown".to_string(),
     }
 }
+
+/// The current time in UTC, RFC 3339 to the second (for log headers).
+pub fn now_utc() -> String {
+    humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string()
+}

@@ -1,12 +1,13 @@
 //! The `exid` command line: clap types whose doc comments are the help, one module per verb.
 
 mod bench;
-mod data;
+pub mod data;
 mod envs;
 mod eval;
 mod rules;
 mod runs;
-mod teacher;
+mod sweep;
+pub mod teacher;
 pub mod train;
 
 use clap::{Parser, Subcommand};
@@ -16,7 +17,8 @@ use crate::printer::Printer;
 /// exid: offline reinforcement learning with domain knowledge.
 ///
 /// Exit codes: 0 success; 1 the run failed (an environment raised, a check found a difference);
-/// 2 invalid input (usage, an unknown name, a malformed file).
+/// 2 invalid input (usage, an unknown name, a malformed file); 75 stopped by a signal after
+/// checkpointing (the same command resumes).
 #[derive(Debug, Parser)]
 #[command(name = "exid", bin_name = "exid", version, propagate_version = true, max_term_width = 100)]
 pub struct Cli {
@@ -54,6 +56,9 @@ pub enum Command {
     /// Train a learner (dqn, bc, cql, bcq, qr-dqn, rem, exid) on a dataset, in a run folder;
     /// running it again on the same folder resumes from the checkpoint.
     Train(train::TrainArgs),
+    /// Run a sweep spec's grid of cells (env × dataset × algorithm × protocol × seed) on a local
+    /// process pool; finished cells are skipped, interrupted ones resume.
+    Sweep(sweep::SweepArgs),
     /// Summarise finished runs.
     #[command(subcommand)]
     Runs(runs::RunsCommand),
@@ -93,6 +98,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Teacher(args) => teacher::run(args, &printer),
         Command::Train(args) => train::run(args, &printer),
         Command::Runs(command) => runs::run(command, &printer),
+        Command::Sweep(args) => sweep::run(args, &printer),
         Command::Bench(command) => bench::run(command, cli.threads, &printer),
     }
 }

@@ -1,6 +1,6 @@
 //! `exid teacher`: distil a rule file into a teacher network on a dataset's states.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use clap::Args;
@@ -47,11 +47,32 @@ pub struct TeacherArgs {
 }
 
 pub fn run(args: TeacherArgs, printer: &Printer) -> Result<()> {
-    let registry = Registry::load_default()?;
-    let data = Dataset::load(&args.dataset)?;
-    let spec = registry.get(&data.manifest.env.id)?;
-    let rules = RuleSet::load(&args.rules, spec)?;
     let config = TeacherConfig { epochs: args.epochs, lr: args.lr, batch: args.batch, labels: args.labels, ..TeacherConfig::default() };
+    let made = train(&args.rules, &args.dataset, &config, args.seed, args.episodes, &args.out, printer)?;
+    printer.result(format!(
+        "teacher for {} from {}: agrees with the rules on {:.1}% of {} covered states{}; saved in {}",
+        made.env,
+        args.rules.display(),
+        100.0 * made.agreement.on_covered,
+        made.agreement.covered_states,
+        made.evaluation.map(|e| format!("; return {:.2} ± {:.2} over {} episodes", e.mean_return, e.std_return, e.episodes.len())).unwrap_or_default(),
+        args.out.display()
+    ));
+    Ok(())
+}
+
+pub struct Made {
+    pub env: String,
+    pub agreement: crate::algos::teacher::Agreement,
+    pub evaluation: Option<crate::eval::EvalReport>,
+}
+
+/// Distil `rules` on the states of `dataset` into a teacher folder `out` (written whole or not at all).
+pub fn train(rules: &Path, dataset: &Path, config: &TeacherConfig, seed: u64, episodes: usize, out: &Path, printer: &Printer) -> Result<Made> {
+    let registry = Registry::load_default()?;
+    let data = Dataset::load(dataset)?;
+    let spec = registry.get(&data.manifest.env.id)?;
+    let rules = RuleSet::load(rules, spec)?;
     if config.batch < 1 || config.epochs == 0 || !(config.lr > 0.0) {
         return Err(crate::input_error!("--epochs, --batch and --lr must be positive"));
     }
@@ -61,38 +82,29 @@ pub fn run(args: TeacherArgs, printer: &Printer) -> Result<()> {
         Space::Discrete { .. } => None,
     };
     let states = crate::nets::states_tensor(&data.transitions.observations, data.transitions.observation_dim);
-    let mut init = crate::seed::rng(args.seed, "teacher-init");
-    let mut teacher = Teacher::new(spec.features.len(), &rules.program.action, bounds, &config, &mut init);
-    printer.note(format!("training the teacher on {} states of {} ({} epochs)…", data.transitions.len(), args.dataset.display(), config.epochs));
-    teacher.train(&rules.program, &states, &config, args.seed)?;
+    let mut init = crate::seed::rng(seed, "teacher-init");
+    let mut teacher = Teacher::new(spec.features.len(), &rules.program.action, bounds, config, &mut init);
+    printer.note(format!("training the teacher on {} states of {} ({} epochs)…", data.transitions.len(), dataset.display(), config.epochs));
+    teacher.train(&rules.program, &states, config, seed)?;
     let agreement = teacher.agreement(&rules.program, &states)?;
-    let evaluation = match args.episodes {
+    let evaluation = match episodes {
         0 => None,
-        episodes => Some(evaluate(&mut env, &mut teacher, &EvalSettings { episodes, seed: args.seed })?),
+        episodes => Some(evaluate(&mut env, &mut teacher, &EvalSettings { episodes, seed })?),
     };
     let record = serde_json::json!({
         "env": spec.id,
         "rules": { "file": rules.path, "sha256": hex::encode(Sha256::digest(std::fs::read(&rules.path)?)) },
-        "dataset": { "dir": args.dataset, "key": data.manifest.key },
+        "dataset": { "dir": dataset, "key": data.manifest.key },
         "config": config,
-        "seed": args.seed,
+        "seed": seed,
         "agreement": agreement,
         "evaluation": evaluation,
         "provenance": crate::provenance::Provenance::collect(),
     });
-    crate::fsio::publish_dir(&args.out, |staging| {
+    crate::fsio::publish_dir(out, |staging| {
         teacher.save(&staging.join("teacher.safetensors"))?;
         std::fs::write(staging.join("teacher.json"), serde_json::to_string_pretty(&record)?)?;
         Ok(())
     })?;
-    printer.result(format!(
-        "teacher for {} from {}: agrees with the rules on {:.1}% of {} covered states{}; saved in {}",
-        spec.id,
-        rules.path.display(),
-        100.0 * agreement.on_covered,
-        agreement.covered_states,
-        evaluation.map(|e| format!("; return {:.2} ± {:.2} over {} episodes", e.mean_return, e.std_return, e.episodes.len())).unwrap_or_default(),
-        args.out.display()
-    ));
-    Ok(())
+    Ok(Made { env: spec.id.clone(), agreement, evaluation })
 }

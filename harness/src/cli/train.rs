@@ -14,7 +14,7 @@ use crate::envs::{Env, EnvSpec, Registry};
 use crate::input_error;
 use crate::knowledge::RuleSet;
 use crate::printer::Printer;
-use crate::run::settings::{Protocol, SettingsFile};
+use crate::run::settings::{Protocol, SettingsFile, TrainSettings};
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
@@ -45,6 +45,10 @@ pub struct TrainArgs {
     /// Override [train] protocol.
     #[arg(long, value_enum)]
     pub protocol: Option<ProtocolArg>,
+    /// Also evaluate the "+DK" ensemble (these rules where they fire, the agent elsewhere) at
+    /// every evaluation (fair protocol).
+    #[arg(long)]
+    pub with_rules: Option<PathBuf>,
     /// The run folder (resumed when it holds a checkpoint of the same run).
     #[arg(long)]
     pub out: PathBuf,
@@ -77,13 +81,25 @@ pub fn load_knowledge(teacher_dir: &Path, rules: Option<&Path>, spec: &EnvSpec) 
     Ok((algos::exid::Knowledge { rules: rule_set.program, teacher }, identity))
 }
 
+/// One training run, resolved: what `exid train` and a sweep cell both execute.
+#[derive(Debug, Clone)]
+pub struct TrainJob {
+    pub algo: Algo,
+    pub dataset: PathBuf,
+    pub teacher: Option<PathBuf>,
+    /// Coverage rules for ExID (default: the teacher's own).
+    pub rules: Option<PathBuf>,
+    /// Rules for the "+DK" evaluation beside the agent's.
+    pub with_rules: Option<PathBuf>,
+    pub settings: TrainSettings,
+    /// `[algo.NAME]` of the settings, and where it came from (for error messages).
+    pub algo_table: toml::Table,
+    pub config_source: String,
+    pub seed: u64,
+    pub out: PathBuf,
+}
+
 pub fn run(args: TrainArgs, printer: &Printer) -> Result<()> {
-    let registry = Registry::load_default()?;
-    let data = Dataset::load(&args.dataset)?;
-    let spec = registry.get(&data.manifest.env.id)?;
-    if spec.action_type != crate::envs::ActionType::Discrete {
-        return Err(input_error!("{} has continuous actions; the discrete learners need discrete ones", spec.id));
-    }
     let file = match &args.config {
         Some(path) => SettingsFile::load(path)?,
         None => SettingsFile::default(),
@@ -101,65 +117,94 @@ pub fn run(args: TrainArgs, printer: &Printer) -> Result<()> {
         Some(ProtocolArg::Interleaved) => settings.protocol = Protocol::Interleaved,
         None => {}
     }
-    if args.algo != Algo::Exid {
+    let job = TrainJob {
+        algo: args.algo,
+        dataset: args.dataset,
+        teacher: args.teacher,
+        rules: args.rules,
+        with_rules: args.with_rules,
+        settings,
+        algo_table: file.algo(args.algo.name(), &path)?,
+        config_source: args.config.as_ref().map_or("the algorithm's defaults".to_string(), |f| f.display().to_string()),
+        seed: args.seed,
+        out: args.out,
+    };
+    let summary = execute(&job, printer)?;
+    printer.result(format!(
+        "{} on {} ({:?} protocol, seed {}): final return {:.2} ± {:.2}{}{}{} after {} gradient steps ({:.0} s); run in {}",
+        job.algo.name(),
+        crate::paths::shown(&job.dataset),
+        summary.protocol,
+        job.seed,
+        summary.final_return,
+        summary.final_std,
+        summary.best.map(|(at, best)| format!(", best {best:.2} at {at}")).unwrap_or_default(),
+        summary.with_rules.as_ref().map(|r| format!(", with rules {:.2} ± {:.2}", r.final_return, r.final_std)).unwrap_or_default(),
+        if job.algo == Algo::Exid { format!(", {} teacher updates", summary.teacher_updates) } else { String::new() },
+        summary.steps,
+        summary.seconds,
+        job.out.display()
+    ));
+    Ok(())
+}
+
+/// Train (or resume) one run folder.
+pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary> {
+    let registry = Registry::load_default()?;
+    let data = Dataset::load(&job.dataset)?;
+    let spec = registry.get(&data.manifest.env.id)?;
+    if spec.action_type != crate::envs::ActionType::Discrete {
+        return Err(input_error!("{} has continuous actions; the discrete learners need discrete ones", spec.id));
+    }
+    let mut settings = job.settings.clone();
+    if job.algo != Algo::Exid {
         settings.pause_above = None; // the threshold pause is ExID's alone (authors' protocol)
-        if args.teacher.is_some() {
-            return Err(input_error!("--teacher is for --algo exid only (for rules at evaluation, use `exid eval --run RUN --with-rules FILE`)"));
+        if job.teacher.is_some() {
+            return Err(input_error!("--teacher is for --algo exid only (for rules at evaluation, use --with-rules FILE)"));
         }
     }
     settings.validate()?;
-    let (knowledge, knowledge_identity) = match (&args.algo, &args.teacher) {
+    let (knowledge, knowledge_identity) = match (&job.algo, &job.teacher) {
         (Algo::Exid, Some(dir)) => {
-            let (knowledge, identity) = load_knowledge(dir, args.rules.as_deref(), spec)?;
+            let (knowledge, identity) = load_knowledge(dir, job.rules.as_deref(), spec)?;
             (Some(knowledge), identity)
         }
         (Algo::Exid, None) => return Err(input_error!("--algo exid needs --teacher DIR (made by `exid teacher`)")),
         _ => (None, serde_json::Value::Null),
     };
-    let algo_table = file.algo(args.algo.name(), &path)?;
-    let spec_for_learner = Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed: args.seed, config: algo_table, knowledge };
-    let (mut learner, config) = algos::build(args.algo, spec_for_learner).with_context(|| match &args.config {
-        Some(file) => file.display().to_string(),
-        None => "the algorithm's defaults".to_string(),
-    })?;
+    let dk_rules = job.with_rules.as_deref().map(|file| RuleSet::load(file, spec)).transpose()?;
+    let dk_identity = match &job.with_rules {
+        Some(file) => serde_json::json!({ "file": file, "sha256": hex::encode(Sha256::digest(std::fs::read(file)?)) }),
+        None => serde_json::Value::Null,
+    };
+    let spec_for_learner = Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed: job.seed, config: job.algo_table.clone(), knowledge };
+    let (mut learner, config) = algos::build(job.algo, spec_for_learner).with_context(|| job.config_source.clone())?;
 
-    let identity = serde_json::json!({
-        "algo": args.algo, "config": config, "settings": settings, "seed": args.seed,
-        "dataset": { "dir": args.dataset, "key": data.manifest.key }, "env": spec.id, "knowledge": knowledge_identity,
+    let mut identity = serde_json::json!({
+        "algo": job.algo, "config": config, "settings": settings, "seed": job.seed,
+        "dataset": { "dir": job.dataset, "key": data.manifest.key }, "env": spec.id, "knowledge": knowledge_identity,
         "protocol_note": match settings.protocol {
             Protocol::Fair => "fair: fixed gradient budget, frozen-policy evaluations",
             Protocol::Interleaved => "interleaved (authors' code): one gradient step per evaluation step; online information leaks into training",
         },
     });
-    let run_file = args.out.join("run.json");
+    if !dk_identity.is_null() {
+        identity["with_rules"] = dk_identity;
+    }
+    let run_file = job.out.join("run.json");
     if let Ok(text) = std::fs::read_to_string(&run_file) {
         let existing: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("reading {}", run_file.display()))?;
         if existing["identity"] != identity {
-            return Err(input_error!("{} holds a different run (algorithm, settings, dataset, seed or knowledge differ); choose another --out", args.out.display()));
+            return Err(input_error!("{} holds a different run (algorithm, settings, dataset, seed or knowledge differ); choose another --out", job.out.display()));
         }
     } else {
-        std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+        std::fs::create_dir_all(&job.out).with_context(|| format!("creating {}", job.out.display()))?;
         let record = serde_json::json!({ "identity": identity, "provenance": crate::provenance::Provenance::collect() });
         crate::fsio::write_atomic(&run_file, serde_json::to_string_pretty(&record)?.as_bytes())?;
     }
     let mut env = Env::make(spec)?;
     let tensors = TensorDataset::new(&data.transitions);
-    let summary = crate::run::train(&args.out, learner.as_mut() as &mut dyn Learner, &tensors, &mut env, &settings, args.seed, printer)?;
-    printer.result(format!(
-        "{} on {} ({:?} protocol, seed {}): final return {:.2} ± {:.2}{}{} after {} gradient steps ({:.0} s); run in {}",
-        args.algo.name(),
-        crate::paths::shown(&args.dataset),
-        summary.protocol,
-        args.seed,
-        summary.final_return,
-        summary.final_std,
-        summary.best.map(|(at, best)| format!(", best {best:.2} at {at}")).unwrap_or_default(),
-        if args.algo == Algo::Exid { format!(", {} teacher updates", summary.teacher_updates) } else { String::new() },
-        summary.steps,
-        summary.seconds,
-        args.out.display()
-    ));
-    Ok(())
+    crate::run::train(&job.out, learner.as_mut() as &mut dyn Learner, &tensors, &mut env, &settings, job.seed, dk_rules.as_ref().map(|r| &r.program), printer)
 }
 
 /// Rebuild a run's learner from its run.json and checkpoint (for `exid eval --run`).

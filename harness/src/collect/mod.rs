@@ -24,7 +24,7 @@ use crate::envs::{Env, EnvSpec, Policy, RandomPolicy};
 use crate::printer::Printer;
 use crate::{input_error, seed};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Kind {
     Replay,

@@ -11,6 +11,12 @@ use super::metrics::{self, Grid};
 use super::omission::OmissionSpec;
 use crate::input_error;
 
+/// The reduced dataset's content key: its parent's key and the reduction's settings.
+pub fn key(parent_key: &str, spec: &OmissionSpec) -> String {
+    let settings = (spec.keep.as_ref().map(|(text, _)| text), spec.fraction, spec.mode, spec.seed);
+    hex::encode(Sha256::new().chain_update(parent_key).chain_update(serde_json::to_vec(&settings).expect("plain values serialise")).finalize())
+}
+
 pub fn reduce(parent: &Dataset, spec: &OmissionSpec, out: &Path) -> Result<(Manifest, Transitions)> {
     if spec.env != parent.manifest.env.id {
         return Err(input_error!(
@@ -27,7 +33,7 @@ pub fn reduce(parent: &Dataset, spec: &OmissionSpec, out: &Path) -> Result<(Mani
     }
     let reduced = parent.transitions.select(&rows);
     let record = spec.record(kept_by_predicate);
-    let key = hex::encode(Sha256::new().chain_update(&parent.manifest.key).chain_update(serde_json::to_vec(&(&record.keep, record.fraction, record.mode, record.seed))?).finalize());
+    let key = key(&parent.manifest.key, spec);
 
     let grid: Grid = serde_json::from_value(parent.manifest.metrics["grid"].clone())
         .unwrap_or_else(|_| Grid::spanning(&[&parent.transitions], Grid::DEFAULT_BINS));

@@ -4,13 +4,15 @@
 //!                   settings, dataset, knowledge, seed, command, versions, machine)
 //! RUN/metrics.csv   per-step statistics, averaged over log intervals (or per episode)
 //! RUN/evaluations.csv  frozen-policy evaluations (fair) or the interleaved episodes' returns
+//! RUN/evaluations-with-rules.csv  the same evaluations of the "+DK" ensemble, when asked for
 //! RUN/events.jsonl  ExID's teacher updates, one JSON object per line
 //! RUN/checkpoint/   networks, targets, optimizer moments, every random stream, the position
 //! RUN/final.json    the summary, once the run is complete
 //!
 //! Running the same command on an existing RUN resumes from its checkpoint; the rows logged after
 //! the checkpoint are dropped and recomputed, so a resumed run ends bit-identical to one that was
-//! never interrupted.
+//! never interrupted. A stop signal (see `interrupt`) is honoured at the next logged step (fair) or
+//! episode end (interleaved): the run checkpoints there and returns `Interrupted`.
 
 pub mod policy;
 pub mod settings;
@@ -27,8 +29,10 @@ use crate::algos::{Learner, Progress, Stats};
 use crate::data::batch::TensorDataset;
 use crate::envs::Env;
 use crate::eval::{EvalSettings, evaluate};
+use crate::interrupt::Interrupted;
+use crate::knowledge::Program;
 use crate::printer::Printer;
-use policy::Greedy;
+use policy::{Greedy, WithKnowledge};
 use settings::{Protocol, TrainSettings};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -44,6 +48,11 @@ struct Position {
     /// The latest evaluation's (mean, std): the fair protocol's final figure.
     #[serde(default)]
     last: Option<(f64, f64)>,
+    /// The same for the "+DK" ensemble, when the run evaluates one.
+    #[serde(default)]
+    rules_best: Option<(u64, f64)>,
+    #[serde(default)]
+    rules_last: Option<(f64, f64)>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -55,7 +64,18 @@ pub struct Summary {
     /// (step or episode, mean return) of the best evaluation.
     pub best: Option<(u64, f64)>,
     pub teacher_updates: u64,
+    /// The "+DK" ensemble (rule action where the rules fire, the agent's elsewhere), evaluated
+    /// beside the agent at every evaluation, when the run was asked to.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub with_rules: Option<RulesSummary>,
     pub seconds: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RulesSummary {
+    pub final_return: f64,
+    pub final_std: f64,
+    pub best: Option<(u64, f64)>,
 }
 
 /// Averages of statistics over a log interval, kept as tensors until the row is written.
@@ -169,9 +189,25 @@ fn teacher_updates(events_file: &Path) -> u64 {
     std::fs::read_to_string(events_file).map_or(0, |text| text.lines().filter(|l| l.contains("\"teacher_update\"")).count() as u64)
 }
 
-/// Train `learner` on `data` under `settings`, in run folder `dir` (resuming if it holds a checkpoint).
-pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &mut Env, settings: &TrainSettings, seed: u64, printer: &Printer) -> Result<Summary> {
+fn checkpoint_now(dir: &Path, learner: &dyn Learner, sampler: &rand_pcg::Pcg64, position: &mut Position) -> Result<()> {
+    position.sampler = crate::algos::stream_json(sampler);
+    position.learner = learner.streams();
+    save_checkpoint(dir, learner, position)
+}
+
+fn interrupted(dir: &Path, position: &Position) -> anyhow::Error {
+    anyhow::Error::new(Interrupted(format!("checkpoint of {} written at step {} (episode {}); run the same command again to resume", dir.display(), position.step, position.episode)))
+}
+
+/// Train `learner` on `data` under `settings`, in run folder `dir` (resuming if it holds a
+/// checkpoint). With `rules`, every fair evaluation also evaluates the "+DK" ensemble.
+#[allow(clippy::too_many_arguments)]
+pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &mut Env, settings: &TrainSettings, seed: u64, rules: Option<&Program>, printer: &Printer) -> Result<Summary> {
     settings.validate()?;
+    if rules.is_some() && settings.protocol == Protocol::Interleaved {
+        return Err(crate::input_error!("the \"+DK\" evaluation (rules at evaluation) is made under the fair protocol; the interleaved one evaluates while it trains"));
+    }
+    crate::interrupt::install();
     let started = std::time::Instant::now();
     let mut position = match load_checkpoint(dir, learner)? {
         Some(position) => {
@@ -186,6 +222,8 @@ pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &
             learner: serde_json::json!({}),
             best: None,
             last: None,
+            rules_best: None,
+            rules_last: None,
         },
     };
     let mark = match settings.protocol {
@@ -194,11 +232,12 @@ pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &
     };
     truncate_after(&dir.join("metrics.csv"), mark)?;
     truncate_after(&dir.join("evaluations.csv"), mark)?;
+    truncate_after(&dir.join("evaluations-with-rules.csv"), mark)?;
     truncate_events(&dir.join("events.jsonl"), position.step)?;
     let mut sampler: rand_pcg::Pcg64 = crate::algos::stream_from(&serde_json::json!({ "s": position.sampler }), "s")?;
     let eval = EvalSettings { episodes: settings.eval_episodes, seed: settings.eval_seed };
     match settings.protocol {
-        Protocol::Fair => train_fair(dir, learner, data, env, settings, &eval, &mut sampler, &mut position, printer)?,
+        Protocol::Fair => train_fair(dir, learner, data, env, settings, &eval, rules, &mut sampler, &mut position, printer)?,
         Protocol::Interleaved => train_interleaved(dir, learner, data, env, settings, &eval, &mut sampler, &mut position, printer)?,
     }
     // The fair loop always evaluates at its last step; that evaluation is the final one.
@@ -216,6 +255,10 @@ pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &
         final_std,
         best: position.best,
         teacher_updates: teacher_updates(&dir.join("events.jsonl")),
+        with_rules: match (rules, position.rules_last) {
+            (Some(_), Some((final_return, final_std))) => Some(RulesSummary { final_return, final_std, best: position.rules_best }),
+            _ => None,
+        },
         seconds: started.elapsed().as_secs_f64(),
     };
     let mut record = serde_json::to_value(&summary)?;
@@ -225,7 +268,7 @@ pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &
 }
 
 #[allow(clippy::too_many_arguments)]
-fn train_fair(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &mut Env, settings: &TrainSettings, eval: &EvalSettings, sampler: &mut rand_pcg::Pcg64, position: &mut Position, printer: &Printer) -> Result<()> {
+fn train_fair(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &mut Env, settings: &TrainSettings, eval: &EvalSettings, rules: Option<&Program>, sampler: &mut rand_pcg::Pcg64, position: &mut Position, printer: &Printer) -> Result<()> {
     let bar = printer.progress(settings.steps, "training");
     bar.set_position(position.step);
     let mut accumulator = Accumulator::default();
@@ -253,12 +296,30 @@ fn train_fair(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: 
             }
             position.last = Some((report.mean_return, report.std_return));
             bar.set_message(format!("return {:.1}", report.mean_return));
+            if let Some(rules) = rules {
+                let mut ensemble = WithKnowledge { rules, agent: Greedy { learner: &*learner }, seen: 0, ruled: 0 };
+                let report = evaluate(env, &mut ensemble, eval)?;
+                let returns: Vec<String> = report.episodes.iter().map(|e| format!("{}", e.return_)).collect();
+                let fired = ensemble.ruled as f64 / ensemble.seen.max(1) as f64;
+                append(
+                    &dir.join("evaluations-with-rules.csv"),
+                    "step,mean_return,std_return,rule_share,returns",
+                    &format!("{step},{},{},{fired},{}", report.mean_return, report.std_return, returns.join(";")),
+                )?;
+                if position.rules_best.is_none_or(|(_, best)| report.mean_return > best) {
+                    position.rules_best = Some((step, report.mean_return));
+                }
+                position.rules_last = Some((report.mean_return, report.std_return));
+            }
         }
-        if step % settings.checkpoint_every == 0 || step == settings.steps {
-            position.sampler = crate::algos::stream_json(sampler);
-            position.learner = learner.streams();
-            save_checkpoint(dir, learner, position)?;
+        let stop = crate::interrupt::requested() && step % settings.log_every == 0 && step < settings.steps;
+        if step % settings.checkpoint_every == 0 || step == settings.steps || stop {
+            checkpoint_now(dir, learner, sampler, position)?;
             last_checkpoint = Some(step);
+        }
+        if stop {
+            bar.finish_and_clear();
+            return Err(interrupted(dir, position));
         }
     }
     bar.finish_and_clear();
@@ -311,10 +372,13 @@ fn train_interleaved(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset
         }
         bar.inc(1);
         bar.set_message(format!("average10 {avg:.1}"));
-        if done % settings.checkpoint_every == 0 || done == settings.episodes {
-            position.sampler = crate::algos::stream_json(sampler);
-            position.learner = learner.streams();
-            save_checkpoint(dir, learner, position)?;
+        let stop = crate::interrupt::requested() && done < settings.episodes;
+        if done % settings.checkpoint_every == 0 || done == settings.episodes || stop {
+            checkpoint_now(dir, learner, sampler, position)?;
+        }
+        if stop {
+            bar.finish_and_clear();
+            return Err(interrupted(dir, position));
         }
     }
     bar.finish_and_clear();

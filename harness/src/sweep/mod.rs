@@ -1,0 +1,291 @@
+//! Sweeps: a grid of cells (env × dataset × algorithm × protocol × seed), each one training run
+//! in its own process, sharing datasets and teachers that are built once.
+//!
+//! DIR/datasets/ENV/sSEED-nSTEPS/KIND      collected data (content-keyed by `exid collect`)
+//! DIR/datasets/ENV/sSEED-nSTEPS/LABEL-H   reduced data (reused while parent and spec match)
+//! DIR/teachers/ENV/LABELS-H               ExID teachers
+//! DIR/cells/KEY/cell.json                 what the cell is (labels, settings, reference returns)
+//! DIR/cells/KEY/run/                      the run folder of `exid train`
+//! DIR/cells/KEY/log.txt, failed.json      its output, and why it failed if it did
+//! DIR/locks/                              exclusive locks: one builder per env's data, one runner per cell
+//!
+//! A cell is done when `run/final.json` exists. Running a cell again resumes its checkpoint, so a
+//! sweep killed at any point and restarted ends with the same results as one run straight.
+
+pub mod pool;
+pub mod spec;
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use sha2::{Digest, Sha256};
+
+use crate::algos::teacher::TeacherConfig;
+use crate::cli::train::{TrainJob, execute};
+use crate::collect;
+use crate::data::{self, Dataset};
+use crate::envs::Registry;
+use crate::printer::Printer;
+pub use spec::{Cell, DatasetPlan, Sweep, TeacherPlan};
+
+/// The folder layout of a sweep (see the module docs).
+#[derive(Debug, Clone)]
+pub struct Layout {
+    pub root: PathBuf,
+}
+
+fn short_hash(value: &serde_json::Value) -> String {
+    hex::encode(&Sha256::digest(value.to_string().as_bytes())[..4])
+}
+
+impl Layout {
+    /// The layout under `root`, created if missing; paths are absolute so that records made by
+    /// different invocations (relative or absolute `--out`) agree.
+    pub fn create(root: &Path) -> Result<Layout> {
+        std::fs::create_dir_all(root).with_context(|| format!("creating {}", root.display()))?;
+        Ok(Layout { root: root.canonicalize()? })
+    }
+
+    pub fn collect_dir(&self, env: &str, seed: u64, steps: usize) -> PathBuf {
+        self.root.join("datasets").join(env).join(format!("s{seed}-n{steps}"))
+    }
+
+    pub fn dataset_dir(&self, plan: &DatasetPlan) -> PathBuf {
+        let collected = self.collect_dir(&plan.env, plan.behaviour_seed, plan.behaviour_steps);
+        match plan.omission {
+            None => collected.join(plan.kind.name()),
+            Some(_) => collected.join(format!("{}-{}", plan.label, short_hash(&plan.identity))),
+        }
+    }
+
+    pub fn teacher_dir(&self, plan: &TeacherPlan) -> PathBuf {
+        let labels = serde_json::to_value(plan.labels).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default();
+        self.root.join("teachers").join(&plan.env).join(format!("{labels}-{}", short_hash(&plan.identity)))
+    }
+
+    pub fn cell_dir(&self, key: &str) -> PathBuf {
+        self.root.join("cells").join(key)
+    }
+
+    fn lock(&self, name: &str) -> Result<File> {
+        let dir = self.root.join("locks");
+        std::fs::create_dir_all(&dir)?;
+        let path = dir.join(format!("{name}.lock"));
+        File::options().create(true).truncate(false).write(true).open(&path).with_context(|| format!("opening {}", path.display()))
+    }
+}
+
+/// Collect, reduce and distil what `cells` need, each env under its own lock (two processes never
+/// build the same files; the second finds them done).
+pub fn prepare(layout: &Layout, cells: &[&Cell], registry: &Registry, printer: &Printer) -> Result<()> {
+    let mut by_env: BTreeMap<&str, Vec<&Cell>> = BTreeMap::new();
+    for cell in cells {
+        by_env.entry(cell.env.as_str()).or_default().push(cell);
+    }
+    for (env, cells) in by_env {
+        let lock = layout.lock(&format!("prepare-{env}"))?;
+        lock.lock().with_context(|| format!("locking the data of {env}"))?;
+        let mut kinds: BTreeMap<(u64, usize), Vec<collect::Kind>> = BTreeMap::new();
+        for cell in &cells {
+            let entry = kinds.entry((cell.dataset.behaviour_seed, cell.dataset.behaviour_steps)).or_default();
+            entry.push(cell.dataset.kind);
+            if let Some(teacher) = &cell.teacher {
+                entry.push(teacher.config.kind);
+            }
+        }
+        for ((seed, steps), mut wanted) in kinds {
+            wanted.sort();
+            wanted.dedup();
+            let settings = collect::Settings { env: env.to_string(), out: layout.collect_dir(env, seed, steps), steps: Some(steps), seed, kinds: wanted };
+            for line in collect::describe_collected(&collect::collect(registry, &settings, printer)?) {
+                printer.note(line);
+            }
+        }
+        let mut done: Vec<PathBuf> = Vec::new();
+        for cell in &cells {
+            let dir = layout.dataset_dir(&cell.dataset);
+            if cell.dataset.omission.is_some() && !done.contains(&dir) {
+                ensure_reduced(layout, &cell.dataset, &dir, registry, printer)?;
+                done.push(dir);
+            }
+        }
+        for cell in &cells {
+            if let Some(teacher) = &cell.teacher {
+                let dir = layout.teacher_dir(teacher);
+                if !done.contains(&dir) {
+                    ensure_teacher(layout, teacher, &dir, printer)?;
+                    done.push(dir);
+                }
+            }
+        }
+        drop(lock);
+    }
+    Ok(())
+}
+
+fn ensure_reduced(layout: &Layout, plan: &DatasetPlan, dir: &Path, registry: &Registry, printer: &Printer) -> Result<()> {
+    let omission = plan.omission.as_ref().expect("only reduced datasets are reduced");
+    let mut spec = data::omission::OmissionSpec::load(omission, |id| Ok(registry.get(id)?.features.clone()))?;
+    if let Some(fraction) = plan.fraction {
+        spec.fraction = fraction;
+    }
+    let parent_dir = layout.collect_dir(&plan.env, plan.behaviour_seed, plan.behaviour_steps).join(plan.kind.name());
+    let parent_manifest = data::read_manifest(&parent_dir)?;
+    let expected = data::reduce::key(&parent_manifest.key, &spec);
+    if let Ok(manifest) = data::read_manifest(dir) {
+        if manifest.key == expected && data::verify_files(dir, &manifest).is_ok() {
+            return Ok(());
+        }
+    }
+    let parent = Dataset::load(&parent_dir)?;
+    let (manifest, _) = data::reduce::reduce(&parent, &spec, dir)?;
+    printer.note(format!("reduced {} to {} transitions in {}", parent_dir.display(), manifest.counts.transitions, dir.display()));
+    Ok(())
+}
+
+fn teacher_config(plan: &TeacherPlan) -> TeacherConfig {
+    TeacherConfig { epochs: plan.config.epochs, lr: plan.config.lr, batch: plan.config.batch, labels: plan.labels, ..TeacherConfig::default() }
+}
+
+fn ensure_teacher(layout: &Layout, plan: &TeacherPlan, dir: &Path, printer: &Printer) -> Result<()> {
+    let data_dir = layout.collect_dir(&plan.env, plan.behaviour_seed, plan.behaviour_steps).join(plan.config.kind.name());
+    let data_key = data::read_manifest(&data_dir)?.key;
+    let rules_sha = hex::encode(Sha256::digest(std::fs::read(&plan.rules)?));
+    let config = teacher_config(plan);
+    if let Ok(text) = std::fs::read_to_string(dir.join("teacher.json")) {
+        let record: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+        let same = record["dataset"]["key"].as_str() == Some(data_key.as_str())
+            && record["rules"]["sha256"].as_str() == Some(rules_sha.as_str())
+            && record["config"] == serde_json::to_value(&config)?
+            && record["seed"].as_u64() == Some(plan.config.seed);
+        if same && dir.join("teacher.safetensors").is_file() {
+            return Ok(());
+        }
+    }
+    let made = crate::cli::teacher::train(&plan.rules, &data_dir, &config, plan.config.seed, 10, dir, printer)?;
+    printer.note(format!("teacher for {} in {}: agreement {:.3} on covered states", plan.env, dir.display(), made.agreement.on_covered));
+    Ok(())
+}
+
+/// Where a cell stands.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Status {
+    Done,
+    /// Another process holds the cell's lock.
+    Running,
+    /// The last attempt failed; its log.
+    Failed(PathBuf),
+    /// Not started, or interrupted (resumes from the checkpoint at this step).
+    Pending(Option<u64>),
+}
+
+impl Status {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Status::Done => "done",
+            Status::Running => "running",
+            Status::Failed(_) => "failed",
+            Status::Pending(None) => "pending",
+            Status::Pending(Some(_)) => "interrupted",
+        }
+    }
+}
+
+pub fn status(layout: &Layout, cell: &Cell) -> Result<Status> {
+    let dir = layout.cell_dir(&cell.key);
+    if dir.join("run/final.json").is_file() {
+        return Ok(Status::Done);
+    }
+    if dir.exists() {
+        let lock = layout.lock(&format!("cell-{}", cell.key))?;
+        match lock.try_lock_shared() {
+            Ok(()) => drop(lock),
+            Err(std::fs::TryLockError::WouldBlock) => return Ok(Status::Running),
+            Err(std::fs::TryLockError::Error(e)) => return Err(e.into()),
+        }
+    }
+    if dir.join("failed.json").is_file() {
+        return Ok(Status::Failed(dir.join("log.txt")));
+    }
+    let at = std::fs::read_to_string(dir.join("run/checkpoint/position.json"))
+        .ok()
+        .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
+        .and_then(|position| position["step"].as_u64());
+    Ok(Status::Pending(at))
+}
+
+/// Run (or resume, or find done) one cell in this process: what `exid sweep SPEC --cell KEY` does.
+pub fn run_cell(layout: &Layout, cell: &Cell, registry: &Registry, printer: &Printer) -> Result<crate::run::Summary> {
+    let dir = layout.cell_dir(&cell.key);
+    std::fs::create_dir_all(&dir)?;
+    let lock = layout.lock(&format!("cell-{}", cell.key))?;
+    let mut tries = 0;
+    loop {
+        match lock.try_lock() {
+            Ok(()) => break,
+            // A status check holds the shared lock for an instant; another runner holds it for good.
+            Err(std::fs::TryLockError::WouldBlock) if tries < 20 => {
+                tries += 1;
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+            Err(std::fs::TryLockError::WouldBlock) => anyhow::bail!("cell {} ({}) is running in another process", cell.key, cell.label()),
+            Err(std::fs::TryLockError::Error(e)) => return Err(e.into()),
+        }
+    }
+    if let Ok(text) = std::fs::read_to_string(dir.join("run/final.json")) {
+        return serde_json::from_str(&text).with_context(|| format!("reading {}", dir.join("run/final.json").display()));
+    }
+    let _ = std::fs::remove_file(dir.join("failed.json"));
+    let outcome = prepare(layout, &[cell], registry, printer).and_then(|()| {
+        let record = cell_record(layout, cell)?;
+        crate::fsio::write_atomic(&dir.join("cell.json"), serde_json::to_string_pretty(&record)?.as_bytes())?;
+        let job = TrainJob {
+            algo: cell.learner,
+            dataset: layout.dataset_dir(&cell.dataset),
+            teacher: cell.teacher.as_ref().map(|t| layout.teacher_dir(t)),
+            rules: cell.coverage.clone(),
+            with_rules: cell.with_rules.clone(),
+            settings: cell.settings.clone(),
+            algo_table: cell.algo_table.clone(),
+            config_source: cell.settings_file.display().to_string(),
+            seed: cell.seed,
+            out: dir.join("run"),
+        };
+        execute(&job, printer)
+    });
+    match outcome {
+        Ok(summary) => Ok(summary),
+        Err(error) => {
+            if !error.chain().any(|c| c.is::<crate::interrupt::Interrupted>()) {
+                let record = serde_json::json!({ "error": format!("{error:#}"), "exit_code": crate::error::exit_code(&error) });
+                crate::fsio::write_atomic(&dir.join("failed.json"), serde_json::to_string_pretty(&record)?.as_bytes())?;
+            }
+            Err(error)
+        }
+    }
+}
+
+/// cell.json: the cell's labels and settings, the data's reference returns (for normalised
+/// scores) and the teacher's, for `exid report`.
+fn cell_record(layout: &Layout, cell: &Cell) -> Result<serde_json::Value> {
+    let collected = layout.collect_dir(&cell.env, cell.dataset.behaviour_seed, cell.dataset.behaviour_steps).join(cell.dataset.kind.name());
+    let reference = data::read_manifest(&collected)?.metrics["tq_reference"].clone();
+    let dataset = data::read_manifest(&layout.dataset_dir(&cell.dataset))?;
+    let teacher = cell.teacher.as_ref().map(|t| layout.teacher_dir(t));
+    let teacher_return = teacher
+        .as_ref()
+        .and_then(|dir| std::fs::read_to_string(dir.join("teacher.json")).ok())
+        .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
+        .map(|record| record["evaluation"]["mean_return"].clone());
+    Ok(serde_json::json!({
+        "cell": cell,
+        "dataset_dir": layout.dataset_dir(&cell.dataset),
+        "dataset_transitions": dataset.counts.transitions,
+        "dataset_return": dataset.metrics["returns"]["mean"],
+        "reference": reference,
+        "teacher_dir": teacher,
+        "teacher_return": teacher_return,
+    }))
+}

@@ -1,0 +1,230 @@
+//! The local pool: every cell runs as its own `exid sweep SPEC --cell KEY` process (one
+//! interpreter and one libtorch thread each), at most `jobs` at a time, after a preparation
+//! process per environment has built the shared datasets and teachers.
+//!
+//! Stopping: SIGINT or SIGTERM makes the pool stop launching and forward SIGTERM once to its
+//! children, which checkpoint at their next safe point and exit; a second signal ends everything
+//! at once. Children run in their own process group (a terminal's Ctrl-C reaches only the pool)
+//! and die with it (PR_SET_PDEATHSIG), so a pool killed with SIGKILL leaves no orphan writing
+//! into the sweep; rerunning it resumes every cell from its checkpoint.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use super::{Cell, Layout, Status};
+use crate::printer::{Printer, Verbosity};
+use crate::run::settings::Protocol;
+
+#[derive(Debug, Clone)]
+enum Task {
+    Prepare(String),
+    Cell(usize),
+}
+
+struct Running {
+    task: Task,
+    child: Child,
+    bar: ProgressBar,
+    log: PathBuf,
+}
+
+#[derive(Debug, Default)]
+pub struct Outcome {
+    pub done: usize,
+    pub already_done: usize,
+    pub failed: Vec<(String, PathBuf)>,
+    pub interrupted: usize,
+}
+
+/// The arguments a child gets besides `--cell` / `--prepare`: the same spec, folder and filter.
+pub struct ChildArgs<'a> {
+    pub spec: &'a Path,
+    pub only: &'a [String],
+}
+
+fn spawn(args: &ChildArgs, layout: &Layout, extra: &[&str], log: &Path) -> Result<Child> {
+    let exe = std::env::current_exe().context("finding the exid executable")?;
+    if let Some(dir) = log.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let mut file = std::fs::OpenOptions::new().create(true).append(true).open(log).with_context(|| format!("opening {}", log.display()))?;
+    use std::io::Write;
+    writeln!(file, "== exid sweep {} {} ==", extra.join(" "), crate::provenance::now_utc())?;
+    let mut command = Command::new(exe);
+    command.args(["--quiet", "--threads", "1", "sweep"]).arg(args.spec).arg("--out").arg(&layout.root);
+    for only in args.only {
+        command.arg("--only").arg(only);
+    }
+    command.args(extra).stdin(Stdio::null()).stdout(file.try_clone()?).stderr(file).process_group(0);
+    let parent = std::process::id() as libc::pid_t;
+    // SAFETY: prctl and getppid are async-signal-safe; nothing else runs between fork and exec.
+    unsafe {
+        command.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 || libc::getppid() != parent {
+                return Err(std::io::Error::other("the sweep process ended before its child started"));
+            }
+            Ok(())
+        });
+    }
+    command.spawn().context("starting a sweep child process")
+}
+
+/// Progress of a running cell from its run folder: (done, total) in steps or episodes.
+fn cell_progress(layout: &Layout, cell: &Cell) -> (u64, u64) {
+    let run = layout.cell_dir(&cell.key).join("run");
+    match cell.settings.protocol {
+        Protocol::Fair => {
+            let step = std::fs::read_to_string(run.join("metrics.csv"))
+                .ok()
+                .and_then(|text| text.lines().last().and_then(|l| l.split(',').next()).and_then(|v| v.parse().ok()))
+                .unwrap_or(0);
+            (step, cell.settings.steps)
+        }
+        Protocol::Interleaved => {
+            let episodes = std::fs::read_to_string(run.join("evaluations.csv")).map_or(0, |text| text.lines().count().saturating_sub(1) as u64);
+            (episodes, cell.settings.episodes)
+        }
+    }
+}
+
+pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, printer: &Printer) -> Result<Outcome> {
+    crate::interrupt::install();
+    let mut outcome = Outcome::default();
+    let mut pending = Vec::new();
+    for (index, cell) in cells.iter().enumerate() {
+        match super::status(layout, cell)? {
+            Status::Done => outcome.already_done += 1,
+            Status::Running => anyhow::bail!("cell {} ({}) is running in another process; wait for it or stop it first", cell.key, cell.label()),
+            _ => pending.push(index),
+        }
+    }
+    let mut envs: Vec<String> = pending.iter().map(|&i| cells[i].env.clone()).collect();
+    envs.dedup();
+    envs.sort();
+    envs.dedup();
+    let mut prepared: BTreeMap<String, Option<bool>> = envs.iter().map(|e| (e.clone(), None)).collect();
+    let mut queue: VecDeque<Task> = envs.iter().cloned().map(Task::Prepare).chain(pending.iter().map(|&i| Task::Cell(i))).collect();
+
+    let multi = MultiProgress::with_draw_target(if printer.verbosity == Verbosity::Quiet { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr() });
+    let total = multi.add(ProgressBar::new(cells.len() as u64));
+    total.set_style(ProgressStyle::with_template("{prefix:>12} [{bar:30}] {pos}/{len} cells, {elapsed} elapsed, eta {eta}").expect("a valid template").progress_chars("=> "));
+    total.set_prefix("sweep");
+    total.set_position(outcome.already_done as u64);
+    total.reset_eta();
+    let cell_style = ProgressStyle::with_template("{prefix:>12} [{bar:30}] {pos}/{len} {msg}").expect("a valid template").progress_chars("=> ");
+    let say = |line: String| multi.suspend(|| printer.note(line));
+    if outcome.already_done > 0 {
+        say(format!("{} of {} cells already done; {} to run", outcome.already_done, cells.len(), pending.len()));
+    }
+
+    let mut running: Vec<Running> = Vec::new();
+    let mut stopping = false;
+    let started = Instant::now();
+    loop {
+        if crate::interrupt::requested() && !stopping {
+            stopping = true;
+            say(format!("stopping: {} running task(s) checkpoint and exit; rerun the same command to resume", running.len()));
+            for task in &running {
+                // SAFETY: kill on a child's pid we still own (not yet reaped).
+                unsafe { libc::kill(task.child.id() as libc::pid_t, libc::SIGTERM) };
+            }
+        }
+        let mut index = 0;
+        while index < running.len() {
+            let Some(exit) = running[index].child.try_wait()? else {
+                index += 1;
+                continue;
+            };
+            let task = running.swap_remove(index);
+            task.bar.finish_and_clear();
+            multi.remove(&task.bar);
+            let code = exit.code();
+            match &task.task {
+                Task::Prepare(env) => {
+                    let ok = exit.success();
+                    prepared.insert(env.clone(), Some(ok));
+                    if !ok && code != Some(crate::interrupt::EXIT_INTERRUPTED) && !stopping {
+                        say(format!("preparing {env} failed (log: {})", task.log.display()));
+                    }
+                }
+                Task::Cell(i) => {
+                    let cell = &cells[*i];
+                    if exit.success() {
+                        outcome.done += 1;
+                        total.inc(1);
+                        let summary = std::fs::read_to_string(layout.cell_dir(&cell.key).join("run/final.json"))
+                            .ok()
+                            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+                            .map(|s| format!(": final return {:.2}", s["final_return"].as_f64().unwrap_or(f64::NAN)))
+                            .unwrap_or_default();
+                        say(format!("done {} ({}){summary}", cell.label(), cell.key));
+                    } else if code == Some(crate::interrupt::EXIT_INTERRUPTED) || (stopping && code.is_none()) {
+                        outcome.interrupted += 1;
+                    } else {
+                        say(format!("FAILED {} ({}), exit {}: log {}", cell.label(), cell.key, code.map_or("by signal".to_string(), |c| c.to_string()), task.log.display()));
+                        outcome.failed.push((cell.label(), task.log.clone()));
+                    }
+                }
+            }
+        }
+        if !stopping {
+            while running.len() < jobs.max(1) {
+                // The first task that can start: a preparation, or a cell whose environment is ready.
+                let ready = queue.iter().position(|task| match task {
+                    Task::Prepare(_) => true,
+                    Task::Cell(i) => prepared.get(&cells[*i].env).copied().flatten().is_some(),
+                });
+                let Some(position) = ready else { break };
+                let task = queue.remove(position).expect("a found position");
+                let (extra, log, label) = match &task {
+                    Task::Prepare(env) => (vec!["--prepare".to_string(), env.clone()], layout.root.join("logs").join(format!("prepare-{env}.log")), format!("data {env}")),
+                    Task::Cell(i) => {
+                        let cell = &cells[*i];
+                        if prepared.get(&cell.env).copied().flatten() == Some(false) {
+                            let log = layout.root.join("logs").join(format!("prepare-{}.log", cell.env));
+                            say(format!("FAILED {} ({}): its data could not be prepared (log {})", cell.label(), cell.key, log.display()));
+                            outcome.failed.push((cell.label(), log));
+                            continue;
+                        }
+                        (vec!["--cell".to_string(), cell.key.clone()], layout.cell_dir(&cell.key).join("log.txt"), cell.label())
+                    }
+                };
+                let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
+                let child = spawn(args, layout, &extra, &log)?;
+                let bar = multi.insert_before(&total, ProgressBar::new(1));
+                bar.set_style(cell_style.clone());
+                bar.set_prefix(match &task {
+                    Task::Prepare(_) => "preparing".to_string(),
+                    Task::Cell(i) => cells[*i].key.clone(),
+                });
+                bar.set_message(label);
+                running.push(Running { task, child, bar, log });
+            }
+        }
+        if running.is_empty() && (stopping || queue.is_empty()) {
+            break;
+        }
+        for task in &running {
+            if let Task::Cell(i) = task.task {
+                let (position, length) = cell_progress(layout, &cells[i]);
+                task.bar.set_length(length.max(1));
+                task.bar.set_position(position);
+            } else {
+                task.bar.tick();
+            }
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    total.finish_and_clear();
+    if stopping {
+        outcome.interrupted += queue.iter().filter(|t| matches!(t, Task::Cell(_))).count();
+    }
+    printer.detail(format!("sweep pool ran for {:.0} s", started.elapsed().as_secs_f64()));
+    Ok(outcome)
+}

@@ -1,0 +1,410 @@
+//! Sweep specs: a TOML grid of environments × datasets × algorithms × protocols × seeds, expanded
+//! into cells. Each cell's key is a hash of everything that decides its result (file contents,
+//! not paths or labels), so editing a setting gives new cells and touching nothing keeps them.
+//!
+//! ```toml
+//! description = "what the sweep is for"
+//! seeds = [1, 42, 76]
+//! [data]      seed = 242, steps = 30000 (behaviour run; default: the registry's steps)
+//! [teacher]   epochs = 30, lr, batch, seed, kind = "random" (whose states the teacher learns on)
+//! [protocol.fair]     labels = "covered", train = { steps = 5000 }     (overrides of [train])
+//! [[env]]     id, coverage (rules), teacher (rules), settings = { fair = "…-fair.toml", … },
+//!             datasets = [{ kind = "replay", omission = "…toml", fraction = 0.1, label = "…" }]
+//! [[algo]]    name, learner (default: name), protocols (default ["fair"]), with_rules, config
+//! ```
+//! Relative paths are relative to the spec file's folder.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use toml::Spanned;
+
+use crate::algos::Algo;
+use crate::algos::teacher::Labels;
+use crate::collect::Kind;
+use crate::envs::Registry;
+use crate::input_error;
+use crate::run::settings::{SettingsFile, TrainSettings};
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSpec {
+    #[serde(default)]
+    description: String,
+    seeds: Spanned<Vec<u64>>,
+    #[serde(default)]
+    data: RawData,
+    #[serde(default)]
+    teacher: RawTeacher,
+    protocol: Spanned<BTreeMap<String, RawProtocol>>,
+    env: Spanned<Vec<RawEnv>>,
+    algo: Spanned<Vec<RawAlgo>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawData {
+    #[serde(default = "default_data_seed")]
+    seed: u64,
+    steps: Option<usize>,
+}
+
+fn default_data_seed() -> u64 {
+    242
+}
+
+impl Default for RawData {
+    fn default() -> Self {
+        RawData { seed: default_data_seed(), steps: None }
+    }
+}
+
+/// The teacher's training, as `exid teacher` takes it.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawTeacher {
+    pub epochs: usize,
+    pub lr: f64,
+    pub batch: i64,
+    pub seed: u64,
+    /// The collected kind whose states the teacher learns on (the authors: random-policy data).
+    pub kind: Kind,
+}
+
+impl Default for RawTeacher {
+    fn default() -> Self {
+        RawTeacher { epochs: 100, lr: 1e-4, batch: 128, seed: 0, kind: Kind::Random }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawProtocol {
+    /// Which states the teacher is trained on: `covered` (corrected) or `random-where-uncovered` (authors).
+    #[serde(default = "default_labels")]
+    labels: Labels,
+    /// Overrides of the settings files' `[train]` for cells of this protocol.
+    #[serde(default)]
+    train: toml::Table,
+}
+
+fn default_labels() -> Labels {
+    Labels::Covered
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawEnv {
+    id: Spanned<String>,
+    coverage: Option<Spanned<String>>,
+    teacher: Option<Spanned<String>>,
+    settings: BTreeMap<String, Spanned<String>>,
+    datasets: Spanned<Vec<RawDataset>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDataset {
+    kind: Kind,
+    omission: Option<Spanned<String>>,
+    fraction: Option<f64>,
+    label: Option<String>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawAlgo {
+    name: Spanned<String>,
+    learner: Option<Spanned<String>>,
+    protocols: Option<Vec<Spanned<String>>>,
+    #[serde(default)]
+    with_rules: bool,
+    #[serde(default)]
+    config: toml::Table,
+    /// Only these environments (default: all).
+    envs: Option<Vec<Spanned<String>>>,
+}
+
+/// One dataset a cell learns from: a collected kind, optionally reduced by an omission spec.
+#[derive(Debug, Clone, Serialize)]
+pub struct DatasetPlan {
+    pub env: String,
+    pub label: String,
+    pub kind: Kind,
+    pub behaviour_seed: u64,
+    pub behaviour_steps: usize,
+    pub omission: Option<PathBuf>,
+    pub fraction: Option<f64>,
+    /// What decides its content (hashed into keys).
+    pub identity: serde_json::Value,
+}
+
+/// An ExID teacher: rules distilled on a collected kind's states.
+#[derive(Debug, Clone, Serialize)]
+pub struct TeacherPlan {
+    pub env: String,
+    pub rules: PathBuf,
+    pub labels: Labels,
+    pub config: RawTeacher,
+    pub behaviour_seed: u64,
+    pub behaviour_steps: usize,
+    pub identity: serde_json::Value,
+}
+
+/// One run of the grid.
+#[derive(Debug, Clone, Serialize)]
+pub struct Cell {
+    pub key: String,
+    pub env: String,
+    pub dataset: DatasetPlan,
+    /// The algorithm's label in the spec (a learner may appear under several labels).
+    pub algo: String,
+    pub learner: Algo,
+    pub protocol: String,
+    pub seed: u64,
+    pub settings: TrainSettings,
+    pub algo_table: toml::Table,
+    pub settings_file: PathBuf,
+    pub teacher: Option<TeacherPlan>,
+    pub coverage: Option<PathBuf>,
+    pub with_rules: Option<PathBuf>,
+}
+
+impl Cell {
+    pub fn label(&self) -> String {
+        format!("{} {} {} {} seed {}", self.env, self.dataset.label, self.algo, self.protocol, self.seed)
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Sweep {
+    pub path: PathBuf,
+    pub description: String,
+    pub cells: Vec<Cell>,
+}
+
+/// The line of a byte offset, 1-based.
+fn line_of(text: &str, offset: usize) -> usize {
+    text[..offset.min(text.len())].matches('\n').count() + 1
+}
+
+fn sha256_file(path: &Path) -> Result<String> {
+    Ok(hex::encode(Sha256::digest(std::fs::read(path)?)))
+}
+
+fn merge(base: &mut toml::Table, overrides: &toml::Table) {
+    for (name, value) in overrides {
+        base.insert(name.clone(), value.clone());
+    }
+}
+
+impl Sweep {
+    pub fn load(path: &Path, registry: &Registry) -> Result<Sweep> {
+        let text = std::fs::read_to_string(path).map_err(|e| input_error!("{}: cannot read the sweep spec: {e}", path.display()))?;
+        Self::parse(&text, path, registry)
+    }
+
+    pub fn parse(text: &str, path: &Path, registry: &Registry) -> Result<Sweep> {
+        let raw: RawSpec = toml::from_str(text).map_err(|e| input_error!("{}: {}", path.display(), e.to_string().trim_end()))?;
+        let at = |offset: usize| format!("{}:{}", path.display(), line_of(text, offset));
+        let base = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let file = |value: &Spanned<String>, field: &str| -> Result<PathBuf> {
+            let resolved = base.join(value.get_ref());
+            if resolved.is_file() {
+                Ok(resolved)
+            } else {
+                Err(input_error!("{}: `{field}` = \"{}\": no such file ({})", at(value.span().start), value.get_ref(), resolved.display()))
+            }
+        };
+        if raw.seeds.get_ref().is_empty() {
+            return Err(input_error!("{}: `seeds` must list at least one seed", at(raw.seeds.span().start)));
+        }
+        if raw.env.get_ref().is_empty() || raw.algo.get_ref().is_empty() || raw.protocol.get_ref().is_empty() {
+            return Err(input_error!("{}: a sweep needs at least one [[env]], one [[algo]] and one [protocol.NAME]", path.display()));
+        }
+        let protocols = raw.protocol.get_ref();
+        let env_ids: Vec<&str> = raw.env.get_ref().iter().map(|e| e.id.get_ref().as_str()).collect();
+        let mut cells = Vec::new();
+        for env in raw.env.get_ref() {
+            let spec = registry.get(env.id.get_ref()).map_err(|e| input_error!("{}: `id`: {e:#}", at(env.id.span().start)))?;
+            let behaviour_steps = raw.data.steps.or(spec.collect.steps).unwrap_or(100_000);
+            let behaviour = serde_json::json!({ "env": spec.id, "seed": raw.data.seed, "steps": behaviour_steps });
+            for (name, _) in &env.settings {
+                if !protocols.contains_key(name) {
+                    return Err(input_error!("{}: settings for protocol '{name}', which no [protocol.{name}] declares", at(env.id.span().start)));
+                }
+            }
+            let mut datasets = Vec::new();
+            for dataset in env.datasets.get_ref() {
+                let omission = dataset.omission.as_ref().map(|o| file(o, "omission")).transpose()?;
+                if let Some(omission) = &omission {
+                    let loaded = crate::data::omission::OmissionSpec::load(omission, |id| Ok(registry.get(id)?.features.clone()))?;
+                    if loaded.env != spec.id {
+                        return Err(input_error!("{}: omission spec {} is for {}, not {}", at(env.datasets.span().start), omission.display(), loaded.env, spec.id));
+                    }
+                }
+                if let Some(fraction) = dataset.fraction {
+                    if omission.is_none() || !(fraction > 0.0 && fraction <= 1.0) {
+                        return Err(input_error!("{}: a dataset's `fraction` ({fraction}) must be in (0, 1] and come with an `omission` spec", at(env.datasets.span().start)));
+                    }
+                }
+                let label = dataset.label.clone().unwrap_or_else(|| match &omission {
+                    Some(_) => format!("reduced-{}", dataset.kind.name()),
+                    None => dataset.kind.name().to_string(),
+                });
+                let identity = serde_json::json!({
+                    "behaviour": behaviour, "kind": dataset.kind,
+                    "omission_sha256": omission.as_deref().map(sha256_file).transpose()?, "fraction": dataset.fraction,
+                });
+                if datasets.iter().any(|d: &DatasetPlan| d.label == label) {
+                    return Err(input_error!("{}: two datasets of {} are labelled '{label}'; give one a `label`", at(env.datasets.span().start), spec.id));
+                }
+                datasets.push(DatasetPlan { env: spec.id.clone(), label, kind: dataset.kind, behaviour_seed: raw.data.seed, behaviour_steps, omission, fraction: dataset.fraction, identity });
+            }
+            let coverage = env.coverage.as_ref().map(|c| file(c, "coverage")).transpose()?;
+            let teacher_rules = env.teacher.as_ref().map(|t| file(t, "teacher")).transpose()?;
+            for rules in coverage.iter().chain(teacher_rules.iter()) {
+                crate::knowledge::RuleSet::load(rules, spec)?;
+            }
+
+            for algo in raw.algo.get_ref() {
+                let name = algo.name.get_ref();
+                let learner_name = algo.learner.as_ref().unwrap_or(&algo.name);
+                let learner: Algo = <Algo as clap::ValueEnum>::from_str(learner_name.get_ref(), false).map_err(|_| {
+                    let known: Vec<&str> = <Algo as clap::ValueEnum>::value_variants().iter().map(|a| a.name()).collect();
+                    input_error!("{}: {}", at(learner_name.span().start), crate::error::unknown_name("learner", learner_name.get_ref(), known))
+                })?;
+                if let Some(only) = &algo.envs {
+                    if let Some(unknown) = only.iter().find(|e| !env_ids.contains(&e.get_ref().as_str())) {
+                        return Err(input_error!("{}: `envs` names '{}', which is not an [[env]] of this sweep", at(unknown.span().start), unknown.get_ref()));
+                    }
+                    if !only.iter().any(|e| e.get_ref() == spec.id.as_str()) {
+                        continue;
+                    }
+                }
+                let algo_protocols: Vec<&Spanned<String>> = match &algo.protocols {
+                    Some(list) => list.iter().collect(),
+                    None => Vec::new(),
+                };
+                let default_protocol = ["fair".to_string()];
+                let names: Vec<(&str, usize)> = if algo_protocols.is_empty() {
+                    vec![(default_protocol[0].as_str(), algo.name.span().start)]
+                } else {
+                    algo_protocols.iter().map(|p| (p.get_ref().as_str(), p.span().start)).collect()
+                };
+                for (protocol_name, offset) in names {
+                    let Some(protocol) = protocols.get(protocol_name) else {
+                        let known: Vec<&str> = protocols.keys().map(String::as_str).collect();
+                        return Err(input_error!("{}: algorithm '{name}': {}", at(offset), crate::error::unknown_name("protocol", protocol_name, known)));
+                    };
+                    let Some(settings_path) = env.settings.get(protocol_name) else {
+                        return Err(input_error!("{}: {} has no `settings` for protocol '{protocol_name}' (algorithm '{name}' runs under it)", at(env.id.span().start), spec.id));
+                    };
+                    let settings_file = file(settings_path, "settings")?;
+                    let loaded = SettingsFile::load(&settings_file)?;
+                    let mut train_table = loaded.train.clone();
+                    merge(&mut train_table, &protocol.train);
+                    let settings = TrainSettings::deserialize(toml::Value::Table(train_table))
+                        .map_err(|e| input_error!("{} with [protocol.{protocol_name}] train: {}", settings_file.display(), e.to_string().trim_end()))?;
+                    settings.validate().map_err(|e| input_error!("{} with [protocol.{protocol_name}] train: {e}", settings_file.display()))?;
+                    let mut algo_table = loaded.algo(learner.name(), &settings_file)?;
+                    merge(&mut algo_table, &algo.config);
+                    let teacher = match learner {
+                        Algo::Exid => {
+                            let Some(rules) = teacher_rules.clone().or_else(|| coverage.clone()) else {
+                                return Err(input_error!("{}: {} needs `teacher` (or `coverage`) rules for algorithm '{name}' (ExID)", at(env.id.span().start), spec.id));
+                            };
+                            let identity = serde_json::json!({
+                                "behaviour": behaviour, "rules_sha256": sha256_file(&rules)?, "labels": protocol.labels, "config": raw.teacher,
+                            });
+                            Some(TeacherPlan { env: spec.id.clone(), rules, labels: protocol.labels, config: raw.teacher.clone(), behaviour_seed: raw.data.seed, behaviour_steps, identity })
+                        }
+                        _ => None,
+                    };
+                    let coverage_for_cell = match learner {
+                        Algo::Exid => coverage.clone().or_else(|| teacher_rules.clone()),
+                        _ => None,
+                    };
+                    let with_rules = match (algo.with_rules, coverage.clone().or_else(|| teacher_rules.clone())) {
+                        (false, _) => None,
+                        (true, Some(rules)) => Some(rules),
+                        (true, None) => return Err(input_error!("{}: algorithm '{name}' asks for `with_rules`, but {} declares no `coverage` rules", at(algo.name.span().start), spec.id)),
+                    };
+                    if with_rules.is_some() && settings.protocol == crate::run::settings::Protocol::Interleaved {
+                        return Err(input_error!("{}: algorithm '{name}': `with_rules` evaluates \"+DK\" beside frozen-policy evaluations, which protocol '{protocol_name}' (interleaved) does not make", at(algo.name.span().start)));
+                    }
+                    for dataset in &datasets {
+                        for &seed in raw.seeds.get_ref() {
+                            let key_material = serde_json::json!({
+                                "env": spec.id, "dataset": dataset.identity, "learner": learner, "config": algo_table,
+                                "settings": settings, "seed": seed,
+                                "teacher": teacher.as_ref().map(|t| &t.identity),
+                                "coverage_sha256": coverage_for_cell.as_deref().map(sha256_file).transpose()?,
+                                "with_rules_sha256": with_rules.as_deref().map(sha256_file).transpose()?,
+                            });
+                            let key = hex::encode(&Sha256::digest(key_material.to_string().as_bytes())[..8]);
+                            cells.push(Cell {
+                                key,
+                                env: spec.id.clone(),
+                                dataset: dataset.clone(),
+                                algo: name.clone(),
+                                learner,
+                                protocol: protocol_name.to_string(),
+                                seed,
+                                settings: settings.clone(),
+                                algo_table: algo_table.clone(),
+                                settings_file: settings_file.clone(),
+                                teacher: teacher.clone(),
+                                coverage: coverage_for_cell.clone(),
+                                with_rules: with_rules.clone(),
+                            });
+                        }
+                    }
+                }
+            }
+        }
+        let mut seen: BTreeMap<&str, &Cell> = BTreeMap::new();
+        for cell in &cells {
+            if let Some(other) = seen.insert(&cell.key, cell) {
+                return Err(input_error!("{}: cells '{}' and '{}' have identical settings (key {}); remove one", path.display(), other.label(), cell.label(), cell.key));
+            }
+        }
+        Ok(Sweep { path: path.to_path_buf(), description: raw.description, cells })
+    }
+
+    pub fn cell(&self, key: &str) -> Result<&Cell> {
+        self.cells.iter().find(|c| c.key == key).ok_or_else(|| input_error!("{} has no cell with key '{key}' (the spec may have changed; `exid sweep {} --list` shows the keys)", self.path.display(), self.path.display()))
+    }
+}
+
+/// `--only FIELD=VALUE`: keep the cells whose env, dataset, algo, protocol or seed matches.
+pub fn filter(cells: Vec<Cell>, only: &[String]) -> Result<Vec<Cell>> {
+    let mut wanted: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
+    for item in only {
+        let Some((field, value)) = item.split_once('=') else {
+            return Err(input_error!("--only '{item}': expected FIELD=VALUE (fields: env, dataset, algo, protocol, seed)"));
+        };
+        if !["env", "dataset", "algo", "protocol", "seed"].contains(&field) {
+            return Err(input_error!("{}", crate::error::unknown_name("--only field", field, ["env", "dataset", "algo", "protocol", "seed"])));
+        }
+        wanted.entry(field).or_default().push(value);
+    }
+    Ok(cells
+        .into_iter()
+        .filter(|cell| {
+            wanted.iter().all(|(field, values)| {
+                let actual = match *field {
+                    "env" => cell.env.clone(),
+                    "dataset" => cell.dataset.label.clone(),
+                    "algo" => cell.algo.clone(),
+                    "protocol" => cell.protocol.clone(),
+                    _ => cell.seed.to_string(),
+                };
+                values.contains(&actual.as_str())
+            })
+        })
+        .collect())
+}
