@@ -19,6 +19,7 @@ pub mod nets;
 pub mod paths;
 pub mod plot;
 pub mod printer;
+pub mod report;
 pub mod run;
 pub mod provenance;
 pub mod python;

@@ -95,3 +95,150 @@ pub fn scatter_png(path: &Path, title: &str, x_label: &str, y_label: &str, serie
     staging.persist(path).map_err(|e| e.error).with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
+
+/// A curve with an optional confidence band: (x, y, band low, band high) per point.
+pub struct Curve {
+    pub label: String,
+    pub color: RGBColor,
+    pub points: Vec<(f64, f64, f64, f64)>,
+}
+
+/// One bar series of a grouped bar chart: per group, (value, interval low, interval high).
+pub struct Bars {
+    pub label: String,
+    pub color: RGBColor,
+    pub values: Vec<Option<(f64, f64, f64)>>,
+}
+
+fn padded(lo: f64, hi: f64) -> (f64, f64) {
+    let span = (hi - lo).abs().max(1e-6) * 0.05;
+    (lo - span, hi + span)
+}
+
+type Drawn = std::result::Result<(), Box<dyn std::error::Error>>;
+
+fn draw_curves<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, title: &str, x_label: &str, y_label: &str, curves: &[Curve], legend: SeriesLabelPosition) -> Drawn
+where
+    DB::ErrorType: 'static,
+{
+    let all = curves.iter().flat_map(|c| c.points.iter());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for &(x, y, lo, hi) in all {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y).min(lo);
+        y1 = y1.max(y).max(hi);
+    }
+    let ((x0, x1), (y0, y1)) = (padded(x0, x1), padded(y0, y1));
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", (1800 / title.chars().count().max(1) as u32).clamp(13, 24)))
+        .margin(20)
+        .x_label_area_size(50)
+        .y_label_area_size(80)
+        .build_cartesian_2d(x0..x1, y0..y1)?;
+    chart.configure_mesh().x_desc(x_label).y_desc(y_label).label_style(("sans-serif", 18)).draw()?;
+    for curve in curves {
+        let color = curve.color;
+        if curve.points.iter().any(|p| p.2 != p.1 || p.3 != p.1) {
+            let band: Vec<(f64, f64)> = curve.points.iter().map(|p| (p.0, p.3)).chain(curve.points.iter().rev().map(|p| (p.0, p.2))).collect();
+            chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.18).filled())))?;
+        }
+        chart
+            .draw_series(LineSeries::new(curve.points.iter().map(|p| (p.0, p.1)), color.stroke_width(3)))?
+            .label(curve.label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
+        // Markers show where evaluations were made; dense curves (profiles) need none.
+        if curve.points.len() <= 40 {
+            chart.draw_series(curve.points.iter().map(|p| Circle::new((p.0, p.1), 3, color.filled())))?;
+        }
+    }
+    chart.configure_series_labels().position(legend).background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 18)).draw()?;
+    root.present()?;
+    Ok(())
+}
+
+fn draw_bars<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, title: &str, y_label: &str, groups: &[String], bars: &[Bars]) -> Drawn
+where
+    DB::ErrorType: 'static,
+{
+    let values = bars.iter().flat_map(|b| b.values.iter().flatten());
+    let (mut y0, mut y1) = (0.0f64, f64::NEG_INFINITY);
+    for &(v, lo, hi) in values {
+        y0 = y0.min(v).min(lo);
+        y1 = y1.max(v).max(hi);
+    }
+    let (y0, y1) = padded(y0, y1.max(y0 + 1e-6));
+    let width = 1.0 / (bars.len() as f64 + 1.0);
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", (1800 / title.chars().count().max(1) as u32).clamp(13, 24)))
+        .margin(20)
+        .x_label_area_size(50)
+        .y_label_area_size(80)
+        .build_cartesian_2d(-0.1f64..groups.len() as f64 + 0.1, y0..y1)?;
+    let names = groups.to_vec();
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(groups.len() * 2 + 1)
+        .x_label_formatter(&move |x| {
+            let centre = x - 0.5;
+            let index = centre.round();
+            if (centre - index).abs() < 1e-6 && index >= 0.0 { names.get(index as usize).cloned().unwrap_or_default() } else { String::new() }
+        })
+        .y_desc(y_label)
+        .label_style(("sans-serif", 18))
+        .draw()?;
+    for (series_index, series) in bars.iter().enumerate() {
+        let color = series.color;
+        let left = |group: usize| group as f64 + width * (series_index as f64 + 0.5);
+        let drawn: Vec<(usize, (f64, f64, f64))> = series.values.iter().enumerate().filter_map(|(g, v)| v.map(|v| (g, v))).collect();
+        chart
+            .draw_series(drawn.iter().map(|&(g, (v, _, _))| Rectangle::new([(left(g), 0.0f64.max(y0)), (left(g) + width * 0.9, v)], color.filled())))?
+            .label(series.label.clone())
+            .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 16, y + 6)], color.filled()));
+        chart.draw_series(drawn.iter().map(|&(g, (_, lo, hi))| {
+            let x = left(g) + width * 0.45;
+            PathElement::new(vec![(x, lo), (x, hi)], BLACK.stroke_width(2))
+        }))?;
+    }
+    chart.configure_series_labels().position(SeriesLabelPosition::UpperRight).background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 18)).draw()?;
+    root.present()?;
+    Ok(())
+}
+
+/// Draw into `stem.png` and `stem.svg`, each written to a temporary file and renamed.
+fn both_formats(stem: &Path, draw: impl Fn(&Path, bool) -> Drawn) -> Result<()> {
+    let dir = stem.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir)?;
+    for svg in [false, true] {
+        let target = stem.with_extension(if svg { "svg" } else { "png" });
+        let staging = tempfile::Builder::new().suffix(if svg { ".svg" } else { ".png" }).tempfile_in(dir)?;
+        draw(staging.path(), svg).map_err(|e| anyhow!("drawing {}: {e}", target.display()))?;
+        staging.persist(&target).map_err(|e| e.error).with_context(|| format!("writing {}", target.display()))?;
+    }
+    Ok(())
+}
+
+const SIZE: (u32, u32) = (1000, 650);
+
+/// Line chart with bands; `legend_top` puts the legend in the upper right (for falling curves).
+pub fn curves(stem: &Path, title: &str, x_label: &str, y_label: &str, curves: &[Curve], legend_top: bool) -> Result<()> {
+    let legend = if legend_top { SeriesLabelPosition::UpperRight } else { SeriesLabelPosition::LowerRight };
+    if curves.iter().all(|c| c.points.is_empty()) {
+        return Err(anyhow!("nothing to plot for {}", stem.display()));
+    }
+    both_formats(stem, |file, svg| {
+        if svg { draw_curves(SVGBackend::new(file, SIZE).into_drawing_area(), title, x_label, y_label, curves, legend.clone()) } else { draw_curves(BitMapBackend::new(file, SIZE).into_drawing_area(), title, x_label, y_label, curves, legend.clone()) }
+    })
+}
+
+pub fn bars(stem: &Path, title: &str, y_label: &str, groups: &[String], bars: &[Bars]) -> Result<()> {
+    if bars.iter().all(|b| b.values.iter().all(Option::is_none)) {
+        return Err(anyhow!("nothing to plot for {}", stem.display()));
+    }
+    both_formats(stem, |file, svg| {
+        if svg { draw_bars(SVGBackend::new(file, SIZE).into_drawing_area(), title, y_label, groups, bars) } else { draw_bars(BitMapBackend::new(file, SIZE).into_drawing_area(), title, y_label, groups, bars) }
+    })
+}

@@ -205,7 +205,11 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
             printer.result(format!("imported {id}: {} transitions in {} episodes into {}", manifest.counts.transitions, manifest.counts.episodes, out.display()));
             Ok(())
         }
-        DataCommand::Plot { dataset, axes } => plot(&dataset, &axes.x, &axes.y, &axes.out, printer),
+        DataCommand::Plot { dataset, axes } => {
+            plot_states(&dataset, &axes.x, &axes.y, &axes.out)?;
+            printer.result(format!("wrote {}", axes.out.display()));
+            Ok(())
+        }
         DataCommand::Verify { datasets } => {
             if datasets.is_empty() {
                 return Err(crate::input_error!("name at least one dataset folder"));
@@ -220,7 +224,8 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
     }
 }
 
-fn plot(dataset: &std::path::Path, x: &str, y: &str, out: &std::path::Path, printer: &Printer) -> Result<()> {
+/// A dataset's states on two features; for a reduced dataset, beside the parent's omitted states.
+pub fn plot_states(dataset: &std::path::Path, x: &str, y: &str, out: &std::path::Path) -> Result<()> {
     use crate::plot::{GREY, PALETTE, Series, scatter_png};
     let data = Dataset::load(dataset)?;
     let features = &data.manifest.env.features;
@@ -263,9 +268,7 @@ fn plot(dataset: &std::path::Path, x: &str, y: &str, out: &std::path::Path, prin
     };
     let mut series = series;
     let title = if crate::plot::jitter_discrete(&mut series) { format!("{title} (discrete values jittered)") } else { title };
-    scatter_png(out, &title, x, y, &series)?;
-    printer.result(format!("wrote {}", out.display()));
-    Ok(())
+    scatter_png(out, &title, x, y, &series)
 }
 
 fn num(value: &serde_json::Value) -> f64 {

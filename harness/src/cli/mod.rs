@@ -5,6 +5,8 @@ pub mod data;
 mod envs;
 mod eval;
 mod rules;
+mod report;
+mod reproduce;
 mod runs;
 mod sweep;
 pub mod teacher;
@@ -59,6 +61,12 @@ pub enum Command {
     /// Run a sweep spec's grid of cells (env × dataset × algorithm × protocol × seed) on a local
     /// process pool; finished cells are skipped, interrupted ones resume.
     Sweep(sweep::SweepArgs),
+    /// Tables (Markdown, CSV, JSON) and figures (PNG, SVG) of a sweep folder: returns per
+    /// environment × dataset × algorithm, IQM with bootstrap CIs, ExID's improvement, profiles.
+    Report(report::ReportArgs),
+    /// Regenerate the whole comparison: a shipped suite (quick or paper) run as a sweep and
+    /// reported into results/SUITE/ (the README's main command).
+    Reproduce(reproduce::ReproduceArgs),
     /// Summarise finished runs.
     #[command(subcommand)]
     Runs(runs::RunsCommand),
@@ -99,6 +107,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(args) => train::run(args, &printer),
         Command::Runs(command) => runs::run(command, &printer),
         Command::Sweep(args) => sweep::run(args, &printer),
+        Command::Report(args) => report::run(args, &printer),
+        Command::Reproduce(args) => reproduce::run(args, &printer),
         Command::Bench(command) => bench::run(command, cli.threads, &printer),
     }
 }

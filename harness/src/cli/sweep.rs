@@ -89,13 +89,22 @@ pub fn run(args: SweepArgs, printer: &Printer) -> Result<()> {
         return Ok(());
     }
 
-    let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    printer.note(format!("{}: {} cells, {} at a time, in {}", args.spec.display(), cells.len(), jobs, layout.root.display()));
-    let outcome = sweep::pool::run(&layout, &cells, jobs, &sweep::pool::ChildArgs { spec: &spec_path, only: &args.only }, printer)?;
+    let outcome = pool(&spec_path, &layout, &cells, args.jobs, &args.only, printer)?;
+    conclude(&outcome, cells.len(), printer)
+}
+
+/// Run `cells` of the spec at `spec_path` on the local pool.
+pub fn pool(spec_path: &std::path::Path, layout: &Layout, cells: &[sweep::Cell], jobs: Option<usize>, only: &[String], printer: &Printer) -> Result<sweep::pool::Outcome> {
+    let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    printer.note(format!("{}: {} cells, {} at a time, in {}", crate::paths::shown(spec_path), cells.len(), jobs, layout.root.display()));
+    sweep::pool::run(layout, cells, jobs, &sweep::pool::ChildArgs { spec: spec_path, only }, printer)
+}
+
+/// Print the outcome; an error (exit 75 or 1) when cells are unfinished or failed.
+pub fn conclude(outcome: &sweep::pool::Outcome, total: usize, printer: &Printer) -> Result<()> {
     let finished = outcome.already_done + outcome.done;
     printer.result(format!(
-        "{finished} of {} cells done ({} now, {} before){}{}",
-        cells.len(),
+        "{finished} of {total} cells done ({} now, {} before){}{}",
         outcome.done,
         outcome.already_done,
         if outcome.failed.is_empty() { String::new() } else { format!(", {} failed", outcome.failed.len()) },
@@ -108,7 +117,7 @@ pub fn run(args: SweepArgs, printer: &Printer) -> Result<()> {
         return Err(anyhow::Error::new(crate::interrupt::Interrupted(format!("the sweep stopped; {} cells resume when the same command runs again", outcome.interrupted))));
     }
     if !outcome.failed.is_empty() {
-        anyhow::bail!("{} of {} cells failed (their logs are listed above)", outcome.failed.len(), cells.len());
+        anyhow::bail!("{} of {total} cells failed (their logs are listed above)", outcome.failed.len());
     }
     Ok(())
 }

@@ -10,7 +10,8 @@
 //! [protocol.fair]     labels = "covered", train = { steps = 5000 }     (overrides of [train])
 //! [[env]]     id, coverage (rules), teacher (rules), settings = { fair = "…-fair.toml", … },
 //!             datasets = [{ kind = "replay", omission = "…toml", fraction = 0.1, label = "…" }]
-//! [[algo]]    name, learner (default: name), protocols (default ["fair"]), with_rules, config
+//! [[algo]]    name, learner (default: name), protocols (default ["fair"]), with_rules (also
+//!             evaluate "+DK" in its fair-protocol cells), config (over the settings' [algo.NAME]), envs
 //! ```
 //! Relative paths are relative to the spec file's folder.
 
@@ -101,14 +102,21 @@ struct RawEnv {
     id: Spanned<String>,
     coverage: Option<Spanned<String>>,
     teacher: Option<Spanned<String>>,
+    /// Settings files per protocol (a dataset may override them).
+    #[serde(default)]
     settings: BTreeMap<String, Spanned<String>>,
     datasets: Spanned<Vec<RawDataset>>,
+    /// Two features for the report's coverage maps of this env's datasets.
+    map: Option<Spanned<[String; 2]>>,
 }
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawDataset {
     kind: Kind,
+    /// Settings files per protocol for this dataset, over the env's (CartPole's differ by kind).
+    #[serde(default)]
+    settings: BTreeMap<String, Spanned<String>>,
     omission: Option<Spanned<String>>,
     fraction: Option<f64>,
     label: Option<String>,
@@ -138,6 +146,9 @@ pub struct DatasetPlan {
     pub behaviour_steps: usize,
     pub omission: Option<PathBuf>,
     pub fraction: Option<f64>,
+    /// Settings files per protocol that override the env's for cells of this dataset.
+    #[serde(skip)]
+    pub settings: BTreeMap<String, PathBuf>,
     /// What decides its content (hashed into keys).
     pub identity: serde_json::Value,
 }
@@ -171,6 +182,8 @@ pub struct Cell {
     pub teacher: Option<TeacherPlan>,
     pub coverage: Option<PathBuf>,
     pub with_rules: Option<PathBuf>,
+    /// Features of the report's coverage map (not part of the key: it changes no result).
+    pub map: Option<[String; 2]>,
 }
 
 impl Cell {
@@ -232,11 +245,17 @@ impl Sweep {
             let spec = registry.get(env.id.get_ref()).map_err(|e| input_error!("{}: `id`: {e:#}", at(env.id.span().start)))?;
             let behaviour_steps = raw.data.steps.or(spec.collect.steps).unwrap_or(100_000);
             let behaviour = serde_json::json!({ "env": spec.id, "seed": raw.data.seed, "steps": behaviour_steps });
-            for (name, _) in &env.settings {
-                if !protocols.contains_key(name) {
-                    return Err(input_error!("{}: settings for protocol '{name}', which no [protocol.{name}] declares", at(env.id.span().start)));
+            let check_protocols = |settings: &BTreeMap<String, Spanned<String>>| -> Result<BTreeMap<String, PathBuf>> {
+                let mut resolved = BTreeMap::new();
+                for (name, value) in settings {
+                    if !protocols.contains_key(name) {
+                        return Err(input_error!("{}: settings for protocol '{name}', which no [protocol.{name}] declares", at(value.span().start)));
+                    }
+                    resolved.insert(name.clone(), file(value, "settings")?);
                 }
-            }
+                Ok(resolved)
+            };
+            let env_settings = check_protocols(&env.settings)?;
             let mut datasets = Vec::new();
             for dataset in env.datasets.get_ref() {
                 let omission = dataset.omission.as_ref().map(|o| file(o, "omission")).transpose()?;
@@ -262,13 +281,20 @@ impl Sweep {
                 if datasets.iter().any(|d: &DatasetPlan| d.label == label) {
                     return Err(input_error!("{}: two datasets of {} are labelled '{label}'; give one a `label`", at(env.datasets.span().start), spec.id));
                 }
-                datasets.push(DatasetPlan { env: spec.id.clone(), label, kind: dataset.kind, behaviour_seed: raw.data.seed, behaviour_steps, omission, fraction: dataset.fraction, identity });
+                let settings = check_protocols(&dataset.settings)?;
+                datasets.push(DatasetPlan { env: spec.id.clone(), label, kind: dataset.kind, behaviour_seed: raw.data.seed, behaviour_steps, omission, fraction: dataset.fraction, settings, identity });
             }
             let coverage = env.coverage.as_ref().map(|c| file(c, "coverage")).transpose()?;
             let teacher_rules = env.teacher.as_ref().map(|t| file(t, "teacher")).transpose()?;
             for rules in coverage.iter().chain(teacher_rules.iter()) {
                 crate::knowledge::RuleSet::load(rules, spec)?;
             }
+            if let Some(map) = &env.map {
+                for feature in map.get_ref() {
+                    crate::envs::feature_index(&spec.features, feature).map_err(|e| input_error!("{}: `map`: {e:#}", at(map.span().start)))?;
+                }
+            }
+            let map = env.map.as_ref().map(|m| m.get_ref().clone());
 
             for algo in raw.algo.get_ref() {
                 let name = algo.name.get_ref();
@@ -300,18 +326,6 @@ impl Sweep {
                         let known: Vec<&str> = protocols.keys().map(String::as_str).collect();
                         return Err(input_error!("{}: algorithm '{name}': {}", at(offset), crate::error::unknown_name("protocol", protocol_name, known)));
                     };
-                    let Some(settings_path) = env.settings.get(protocol_name) else {
-                        return Err(input_error!("{}: {} has no `settings` for protocol '{protocol_name}' (algorithm '{name}' runs under it)", at(env.id.span().start), spec.id));
-                    };
-                    let settings_file = file(settings_path, "settings")?;
-                    let loaded = SettingsFile::load(&settings_file)?;
-                    let mut train_table = loaded.train.clone();
-                    merge(&mut train_table, &protocol.train);
-                    let settings = TrainSettings::deserialize(toml::Value::Table(train_table))
-                        .map_err(|e| input_error!("{} with [protocol.{protocol_name}] train: {}", settings_file.display(), e.to_string().trim_end()))?;
-                    settings.validate().map_err(|e| input_error!("{} with [protocol.{protocol_name}] train: {e}", settings_file.display()))?;
-                    let mut algo_table = loaded.algo(learner.name(), &settings_file)?;
-                    merge(&mut algo_table, &algo.config);
                     let teacher = match learner {
                         Algo::Exid => {
                             let Some(rules) = teacher_rules.clone().or_else(|| coverage.clone()) else {
@@ -333,10 +347,20 @@ impl Sweep {
                         (true, Some(rules)) => Some(rules),
                         (true, None) => return Err(input_error!("{}: algorithm '{name}' asks for `with_rules`, but {} declares no `coverage` rules", at(algo.name.span().start), spec.id)),
                     };
-                    if with_rules.is_some() && settings.protocol == crate::run::settings::Protocol::Interleaved {
-                        return Err(input_error!("{}: algorithm '{name}': `with_rules` evaluates \"+DK\" beside frozen-policy evaluations, which protocol '{protocol_name}' (interleaved) does not make", at(algo.name.span().start)));
-                    }
                     for dataset in &datasets {
+                        let Some(settings_file) = dataset.settings.get(protocol_name).or_else(|| env_settings.get(protocol_name)).cloned() else {
+                            return Err(input_error!("{}: {} has no `settings` for protocol '{protocol_name}' (algorithm '{name}' runs under it, on dataset '{}')", at(env.id.span().start), spec.id, dataset.label));
+                        };
+                        let loaded = SettingsFile::load(&settings_file)?;
+                        let mut train_table = loaded.train.clone();
+                        merge(&mut train_table, &protocol.train);
+                        let settings = TrainSettings::deserialize(toml::Value::Table(train_table))
+                            .map_err(|e| input_error!("{} with [protocol.{protocol_name}] train: {}", settings_file.display(), e.to_string().trim_end()))?;
+                        settings.validate().map_err(|e| input_error!("{} with [protocol.{protocol_name}] train: {e}", settings_file.display()))?;
+                        let mut algo_table = loaded.algo(learner.name(), &settings_file)?;
+                        merge(&mut algo_table, &algo.config);
+                        // "+DK" rows come from frozen-policy evaluations, which the interleaved protocol does not make.
+                        let with_rules = if settings.protocol == crate::run::settings::Protocol::Interleaved { None } else { with_rules.clone() };
                         for &seed in raw.seeds.get_ref() {
                             let key_material = serde_json::json!({
                                 "env": spec.id, "dataset": dataset.identity, "learner": learner, "config": algo_table,
@@ -360,6 +384,7 @@ impl Sweep {
                                 teacher: teacher.clone(),
                                 coverage: coverage_for_cell.clone(),
                                 with_rules: with_rules.clone(),
+                                map: map.clone(),
                             });
                         }
                     }

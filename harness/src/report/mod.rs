@@ -1,0 +1,520 @@
+//! `exid report`: a sweep folder's finished cells as tables (Markdown, CSV, JSON) and figures
+//! (PNG and SVG), per environment × dataset × algorithm and protocol.
+//!
+//! Per group of seeds: final and best return (mean ± std), the IQM of the final returns with a
+//! bootstrap 95% CI, teacher-update counts. Across tasks (env × dataset): the IQM of normalised
+//! final returns, (R − R_random) / (R_expert − R_random) with the behaviour run's own random and
+//! expert returns, with stratified-bootstrap CIs; ExID's average improvement over each baseline
+//! as the paper computes it; performance profiles. Nothing here depends on wall time or on the
+//! order cells finished in, so two sweeps with the same results give identical reports.
+
+pub mod stats;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+
+use crate::plot::{self, Bars, Curve, PALETTE};
+use crate::printer::Printer;
+use crate::run::settings::Protocol;
+use stats::{REPLICATES, bootstrap_ci, iqm, mean};
+
+/// One finished cell (or its "+DK" evaluation) as the report sees it.
+#[derive(Debug, Clone)]
+struct Run {
+    env: String,
+    dataset: String,
+    protocol: String,
+    mode: Protocol,
+    algo: String,
+    exid: bool,
+    seed: u64,
+    final_return: f64,
+    best: Option<f64>,
+    teacher_updates: Option<u64>,
+    /// (step or episode, return): frozen-policy evaluations (fair) or the last-10 average (interleaved).
+    curve: Vec<(f64, f64)>,
+    reference: Option<(f64, f64)>,
+    dataset_dir: PathBuf,
+    map: Option<[String; 2]>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Group {
+    pub protocol: String,
+    pub mode: Protocol,
+    pub env: String,
+    pub dataset: String,
+    pub algo: String,
+    pub seeds: Vec<u64>,
+    pub final_returns: Vec<f64>,
+    pub final_mean: f64,
+    pub final_std: f64,
+    pub final_iqm: f64,
+    pub final_iqm_ci: (f64, f64),
+    pub best_mean: Option<f64>,
+    pub best_std: Option<f64>,
+    pub teacher_updates: Option<Vec<u64>>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Aggregate {
+    pub protocol: String,
+    pub algo: String,
+    pub tasks: usize,
+    pub runs: usize,
+    pub normalised_iqm: f64,
+    pub normalised_iqm_ci: (f64, f64),
+    pub normalised_mean: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Improvement {
+    pub protocol: String,
+    pub exid: String,
+    pub baseline: String,
+    /// Per task (env, dataset): 100 · (ExID − baseline) / |baseline| of the mean final returns.
+    pub per_task: Vec<(String, String, f64)>,
+    pub average_percent: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Report {
+    pub cells_found: usize,
+    pub cells_finished: usize,
+    pub groups: Vec<Group>,
+    pub aggregate: Vec<Aggregate>,
+    pub improvement: Vec<Improvement>,
+    pub figures: Vec<String>,
+}
+
+fn read_json(path: &Path) -> Result<serde_json::Value> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))
+}
+
+/// Rows of a CSV as (first column, column `name`).
+fn csv_column(path: &Path, name: &str) -> Result<Vec<(f64, f64)>> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(Vec::new()) };
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let column = header.iter().position(|h| *h == name).with_context(|| format!("{}: no column `{name}`", path.display()))?;
+    lines
+        .map(|line| {
+            let fields: Vec<&str> = line.split(',').collect();
+            let x = fields.first().and_then(|v| v.parse().ok());
+            let y = fields.get(column).and_then(|v| v.parse().ok());
+            x.zip(y).with_context(|| format!("{}: malformed row '{line}'", path.display()))
+        })
+        .collect()
+}
+
+fn load_runs(dir: &Path) -> Result<(usize, usize, Vec<Run>)> {
+    let cells_dir = dir.join("cells");
+    let entries = std::fs::read_dir(&cells_dir).map_err(|e| crate::input_error!("{}: not a sweep folder ({e}); `exid sweep SPEC --out DIR` makes one", dir.display()))?;
+    let mut cell_dirs: Vec<PathBuf> = entries.filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| p.join("cell.json").is_file()).collect();
+    cell_dirs.sort();
+    let mut runs = Vec::new();
+    let found = cell_dirs.len();
+    let mut finished = 0;
+    for cell_dir in cell_dirs {
+        let final_file = cell_dir.join("run/final.json");
+        if !final_file.is_file() {
+            continue;
+        }
+        finished += 1;
+        let record = read_json(&cell_dir.join("cell.json"))?;
+        let summary = read_json(&final_file)?;
+        let cell = &record["cell"];
+        let text = |value: &serde_json::Value| value.as_str().unwrap_or_default().to_string();
+        let mode: Protocol = serde_json::from_value(cell["settings"]["protocol"].clone()).context("cell.json's protocol")?;
+        let reference = match (record["reference"]["random"].as_f64(), record["reference"]["expert"].as_f64()) {
+            (Some(random), Some(expert)) if expert != random => Some((random, expert)),
+            _ => None,
+        };
+        let exid = cell["learner"].as_str() == Some("exid");
+        let run = cell_dir.join("run");
+        let curve = match mode {
+            Protocol::Fair => csv_column(&run.join("evaluations.csv"), "mean_return")?,
+            Protocol::Interleaved => csv_column(&run.join("evaluations.csv"), "average10")?,
+        };
+        let base = Run {
+            env: text(&cell["env"]),
+            dataset: text(&cell["dataset"]["label"]),
+            protocol: text(&cell["protocol"]),
+            mode,
+            algo: text(&cell["algo"]),
+            exid,
+            seed: cell["seed"].as_u64().unwrap_or_default(),
+            final_return: summary["final_return"].as_f64().context("final.json: final_return")?,
+            best: summary["best"][1].as_f64(),
+            teacher_updates: exid.then(|| summary["teacher_updates"].as_u64().unwrap_or(0)),
+            curve,
+            reference,
+            dataset_dir: PathBuf::from(text(&record["dataset_dir"])),
+            map: serde_json::from_value(cell["map"].clone()).ok(),
+        };
+        if let Some(with_rules) = summary.get("with_rules").filter(|v| !v.is_null()) {
+            runs.push(Run {
+                algo: format!("{}+DK", base.algo),
+                exid: false,
+                final_return: with_rules["final_return"].as_f64().context("final.json: with_rules.final_return")?,
+                best: with_rules["best"][1].as_f64(),
+                teacher_updates: None,
+                curve: csv_column(&run.join("evaluations-with-rules.csv"), "mean_return")?,
+                ..base.clone()
+            });
+        }
+        runs.push(base);
+    }
+    Ok((found, finished, runs))
+}
+
+type GroupKey = (String, String, String, String); // protocol, env, dataset, algo
+
+fn group(runs: &[Run]) -> BTreeMap<GroupKey, Vec<&Run>> {
+    let mut groups: BTreeMap<GroupKey, Vec<&Run>> = BTreeMap::new();
+    for run in runs {
+        groups.entry((run.protocol.clone(), run.env.clone(), run.dataset.clone(), run.algo.clone())).or_default().push(run);
+    }
+    for runs in groups.values_mut() {
+        runs.sort_by_key(|r| r.seed);
+    }
+    groups
+}
+
+fn seed_of(label: &str) -> u64 {
+    crate::seed::derive(0, label)
+}
+
+fn summarise(key: &GroupKey, runs: &[&Run]) -> Group {
+    let finals: Vec<f64> = runs.iter().map(|r| r.final_return).collect();
+    let (final_mean, final_std) = crate::eval::mean_std(&finals);
+    let bests: Vec<f64> = runs.iter().filter_map(|r| r.best).collect();
+    let (best_mean, best_std) = if bests.len() == runs.len() { let (m, s) = crate::eval::mean_std(&bests); (Some(m), Some(s)) } else { (None, None) };
+    let label = format!("{key:?}");
+    Group {
+        protocol: key.0.clone(),
+        mode: runs[0].mode,
+        env: key.1.clone(),
+        dataset: key.2.clone(),
+        algo: key.3.clone(),
+        seeds: runs.iter().map(|r| r.seed).collect(),
+        final_mean,
+        final_std,
+        final_iqm: iqm(&finals),
+        final_iqm_ci: bootstrap_ci(&[finals.clone()], iqm, REPLICATES, seed_of(&label)),
+        final_returns: finals,
+        best_mean,
+        best_std,
+        teacher_updates: runs[0].exid.then(|| runs.iter().filter_map(|r| r.teacher_updates).collect()),
+    }
+}
+
+fn normalised(run: &Run) -> Option<f64> {
+    run.reference.map(|(random, expert)| (run.final_return - random) / (expert - random))
+}
+
+/// Per protocol and algorithm: each task's normalised final returns (tasks: env × dataset).
+fn normalised_tasks(runs: &[Run]) -> BTreeMap<(String, String), BTreeMap<(String, String), Vec<f64>>> {
+    let mut by: BTreeMap<(String, String), BTreeMap<(String, String), Vec<f64>>> = BTreeMap::new();
+    for run in runs {
+        if let Some(score) = normalised(run) {
+            by.entry((run.protocol.clone(), run.algo.clone())).or_default().entry((run.env.clone(), run.dataset.clone())).or_default().push(score);
+        }
+    }
+    by
+}
+
+fn aggregate(runs: &[Run]) -> Vec<Aggregate> {
+    normalised_tasks(runs)
+        .into_iter()
+        .map(|((protocol, algo), tasks)| {
+            let tasks: Vec<Vec<f64>> = tasks.into_values().collect();
+            let pooled: Vec<f64> = tasks.concat();
+            Aggregate {
+                normalised_iqm: iqm(&pooled),
+                normalised_iqm_ci: bootstrap_ci(&tasks, iqm, REPLICATES, seed_of(&format!("{protocol}/{algo}"))),
+                normalised_mean: mean(&pooled),
+                tasks: tasks.len(),
+                runs: pooled.len(),
+                protocol,
+                algo,
+            }
+        })
+        .collect()
+}
+
+fn improvements(groups: &[Group]) -> Vec<Improvement> {
+    let mut out = Vec::new();
+    let protocols: Vec<&String> = groups.iter().map(|g| &g.protocol).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
+    for protocol in protocols {
+        let of_protocol: Vec<&Group> = groups.iter().filter(|g| &g.protocol == protocol).collect();
+        let exid_algos: std::collections::BTreeSet<&str> = of_protocol.iter().filter(|g| g.teacher_updates.is_some()).map(|g| g.algo.as_str()).collect();
+        let baselines: std::collections::BTreeSet<&str> = of_protocol.iter().filter(|g| !exid_algos.contains(g.algo.as_str())).map(|g| g.algo.as_str()).collect();
+        for exid in &exid_algos {
+            for baseline in &baselines {
+                let mut per_task = Vec::new();
+                for group in of_protocol.iter().filter(|g| g.algo == *exid) {
+                    if let Some(other) = of_protocol.iter().find(|g| g.algo == *baseline && g.env == group.env && g.dataset == group.dataset) {
+                        per_task.push((group.env.clone(), group.dataset.clone(), 100.0 * (group.final_mean - other.final_mean) / other.final_mean.abs()));
+                    }
+                }
+                if !per_task.is_empty() {
+                    let average_percent = mean(&per_task.iter().map(|t| t.2).collect::<Vec<_>>());
+                    out.push(Improvement { protocol: protocol.clone(), exid: exid.to_string(), baseline: baseline.to_string(), per_task, average_percent });
+                }
+            }
+        }
+    }
+    out
+}
+
+fn slug(parts: &[&str]) -> String {
+    parts.iter().map(|p| p.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '.' { c } else { '_' }).collect::<String>()).collect::<Vec<_>>().join("-")
+}
+
+fn protocol_caption(mode: Protocol) -> &'static str {
+    match mode {
+        Protocol::Fair => "fair protocol: fixed gradient budget, frozen-policy evaluations",
+        Protocol::Interleaved => "interleaved (authors') protocol: online evaluation leaks into training",
+    }
+}
+
+fn figures(runs: &[Run], groups: &[Group], out: &Path) -> Result<Vec<String>> {
+    let dir = out.join("figures");
+    let mut made = Vec::new();
+    let color_of = {
+        let algos: std::collections::BTreeSet<&str> = runs.iter().map(|r| r.algo.as_str()).collect();
+        let algos: Vec<String> = algos.into_iter().map(str::to_string).collect();
+        move |algo: &str| PALETTE[algos.iter().position(|a| a == algo).unwrap_or(0) % PALETTE.len()]
+    };
+    // Learning curves: mean over seeds at each evaluation, bootstrap 95% CI of the mean.
+    let mut curve_sets: BTreeMap<(String, String, String), BTreeMap<String, Vec<&Run>>> = BTreeMap::new();
+    for run in runs {
+        curve_sets.entry((run.protocol.clone(), run.env.clone(), run.dataset.clone())).or_default().entry(run.algo.clone()).or_default().push(run);
+    }
+    for ((protocol, env, dataset), algos) in &curve_sets {
+        let mode = algos.values().next().expect("a group has runs")[0].mode;
+        let mut curves = Vec::new();
+        for (algo, runs) in algos {
+            let mut at: BTreeMap<i64, Vec<f64>> = BTreeMap::new();
+            for run in runs {
+                for &(x, y) in &run.curve {
+                    at.entry(x as i64).or_default().push(y);
+                }
+            }
+            let points = at
+                .iter()
+                .map(|(&x, ys)| {
+                    let (lo, hi) = bootstrap_ci(&[ys.clone()], mean, 2000, seed_of(&format!("{protocol}/{env}/{dataset}/{algo}/{x}")));
+                    (x as f64, mean(ys), lo, hi)
+                })
+                .collect();
+            curves.push(Curve { label: format!("{algo} ({} seeds)", runs.len()), color: color_of(algo), points });
+        }
+        let stem = dir.join(slug(&["curves", env, dataset, protocol]));
+        let x_label = match mode {
+            Protocol::Fair => "gradient steps",
+            Protocol::Interleaved => "episodes (one gradient step per environment step)",
+        };
+        let y_label = match mode {
+            Protocol::Fair => "return (frozen policy, mean over seeds, 95% CI)",
+            Protocol::Interleaved => "last-10 average return (mean over seeds, 95% CI)",
+        };
+        plot::curves(&stem, &format!("{env}, {dataset} — {protocol}: {}", protocol_caption(mode)), x_label, y_label, &curves, false)?;
+        made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
+    }
+    // Final returns per dataset, one chart per env and protocol.
+    let mut bar_sets: BTreeMap<(String, String), Vec<&Group>> = BTreeMap::new();
+    for group in groups {
+        bar_sets.entry((group.protocol.clone(), group.env.clone())).or_default().push(group);
+    }
+    for ((protocol, env), groups_here) in &bar_sets {
+        let datasets: Vec<String> = groups_here.iter().map(|g| g.dataset.clone()).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
+        let algos: Vec<String> = groups_here.iter().map(|g| g.algo.clone()).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
+        let bars: Vec<Bars> = algos
+            .iter()
+            .map(|algo| Bars {
+                label: algo.clone(),
+                color: color_of(algo),
+                values: datasets
+                    .iter()
+                    .map(|d| {
+                        groups_here.iter().find(|g| &g.algo == algo && &g.dataset == d).map(|g| {
+                            let (lo, hi) = bootstrap_ci(&[g.final_returns.clone()], mean, 2000, seed_of(&format!("bars/{protocol}/{env}/{d}/{algo}")));
+                            (g.final_mean, lo, hi)
+                        })
+                    })
+                    .collect(),
+            })
+            .collect();
+        let stem = dir.join(slug(&["final", env, protocol]));
+        let mode = groups_here[0].mode;
+        plot::bars(&stem, &format!("{env} — {protocol}: final return, mean over seeds with 95% CI ({})", protocol_caption(mode)), "final return", &datasets, &bars)?;
+        made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
+    }
+    // Performance profiles over normalised scores, one per protocol.
+    let tasks = normalised_tasks(runs);
+    let protocols: std::collections::BTreeSet<&String> = tasks.keys().map(|(p, _)| p).collect();
+    for protocol in protocols {
+        let of_protocol: Vec<(&String, Vec<Vec<f64>>)> = tasks.iter().filter(|((p, _), _)| p == protocol).map(|((_, algo), t)| (algo, t.values().cloned().collect())).collect();
+        let all: Vec<f64> = of_protocol.iter().flat_map(|(_, t)| t.iter().flatten().copied()).collect();
+        let (lo, hi) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        let (lo, hi) = (lo.min(0.0), hi.max(1.0));
+        let thresholds: Vec<f64> = (0..=100).map(|i| lo + (hi - lo) * i as f64 / 100.0).collect();
+        let curves: Vec<Curve> = of_protocol
+            .iter()
+            .map(|(algo, t)| Curve {
+                label: format!("{algo} ({} tasks)", t.len()),
+                color: color_of(algo),
+                points: thresholds.iter().zip(stats::profile(t, &thresholds)).map(|(&x, y)| (x, y, y, y)).collect(),
+            })
+            .collect();
+        let stem = dir.join(slug(&["profile", protocol]));
+        let mode = runs.iter().find(|r| &r.protocol == protocol).map_or(Protocol::Fair, |r| r.mode);
+        plot::curves(&stem, &format!("Performance profile — {protocol} ({})", protocol_caption(mode)), "normalised final return τ (0 random, 1 behaviour's expert)", "fraction of runs above τ", &curves, true)?;
+        made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
+    }
+    // Coverage maps of the datasets (kept versus omitted states).
+    let mut mapped: BTreeMap<(String, String), (&PathBuf, &[String; 2])> = BTreeMap::new();
+    for run in runs {
+        if let Some(map) = &run.map {
+            mapped.entry((run.env.clone(), run.dataset.clone())).or_insert((&run.dataset_dir, map));
+        }
+    }
+    for ((env, dataset), (data_dir, [x, y])) in mapped {
+        let file = dir.join(format!("{}.png", slug(&["coverage", &env, &dataset])));
+        crate::cli::data::plot_states(data_dir, x, y, &file)?;
+        made.push(format!("figures/{}", file.file_name().unwrap_or_default().to_string_lossy()));
+    }
+    Ok(made)
+}
+
+fn fmt(value: f64) -> String {
+    if value.is_finite() { format!("{value:.1}") } else { "–".to_string() }
+}
+
+fn markdown(report: &Report, dir: &Path) -> String {
+    let mut md = String::new();
+    md.push_str(&format!("# Sweep report: `{}`\n\n", crate::paths::shown(dir)));
+    md.push_str(&format!("{} of {} cells finished and reported.\n\n", report.cells_finished, report.cells_found));
+    md.push_str(
+        "Per group: *final* is the last frozen-policy evaluation (fair protocol) or the average of the last 10 episodes \
+         (interleaved); *best* the best such figure during training (reported, never used to stop); mean ± std over seeds; \
+         IQM with a bootstrap 95% CI over seeds (5,000 resamples; with 3 seeds the IQM is the mean and the CI is wide). \
+         \"+DK\": the agent acting by the coverage rules wherever they fire. Teacher updates are listed per seed.\n\n",
+    );
+    let protocols: Vec<(&String, Protocol)> = {
+        let mut seen: Vec<(&String, Protocol)> = Vec::new();
+        for g in &report.groups {
+            if !seen.iter().any(|(p, _)| *p == &g.protocol) {
+                seen.push((&g.protocol, g.mode));
+            }
+        }
+        seen
+    };
+    for (protocol, mode) in protocols {
+        md.push_str(&format!("## Protocol `{protocol}` — {}\n\n", protocol_caption(mode)));
+        md.push_str("| env | dataset | algorithm | seeds | final return | final IQM [95% CI] | best | teacher updates |\n|---|---|---|---|---|---|---|---|\n");
+        for g in report.groups.iter().filter(|g| &g.protocol == protocol) {
+            md.push_str(&format!(
+                "| {} | {} | {} | {} | {} ± {} | {} [{}, {}] | {} | {} |\n",
+                g.env,
+                g.dataset,
+                g.algo,
+                g.seeds.len(),
+                fmt(g.final_mean),
+                fmt(g.final_std),
+                fmt(g.final_iqm),
+                fmt(g.final_iqm_ci.0),
+                fmt(g.final_iqm_ci.1),
+                match (g.best_mean, g.best_std) {
+                    (Some(m), Some(s)) => format!("{} ± {}", fmt(m), fmt(s)),
+                    _ => "–".to_string(),
+                },
+                g.teacher_updates.as_ref().map_or("–".to_string(), |u| u.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")),
+            ));
+        }
+        let aggregate: Vec<&Aggregate> = report.aggregate.iter().filter(|a| &a.protocol == protocol).collect();
+        if !aggregate.is_empty() {
+            md.push_str(&format!(
+                "\n### Across tasks, protocol `{protocol}`\n\nNormalised final return (R − R_random) / (R_expert − R_random), with the random and expert returns of each \
+                 environment's behaviour run; IQM over all runs with a stratified-bootstrap 95% CI (runs resampled within each task).\n\n\
+                 | algorithm | tasks | runs | IQM [95% CI] | mean |\n|---|---|---|---|---|\n"
+            ));
+            for a in aggregate {
+                md.push_str(&format!("| {} | {} | {} | {:.3} [{:.3}, {:.3}] | {:.3} |\n", a.algo, a.tasks, a.runs, a.normalised_iqm, a.normalised_iqm_ci.0, a.normalised_iqm_ci.1, a.normalised_mean));
+            }
+        }
+        let improvement: Vec<&Improvement> = report.improvement.iter().filter(|i| &i.protocol == protocol).collect();
+        if !improvement.is_empty() {
+            md.push_str(&format!(
+                "\n### ExID's average improvement, protocol `{protocol}`\n\nThe paper's measure: per task 100 · (ExID − baseline) / |baseline| of the mean final returns, \
+                 averaged over tasks. It is unstable where a baseline's return is near zero and changes meaning with the sign of the returns \
+                 (MountainCar's are negative); read it beside the tables above.\n\n| ExID | baseline | tasks | average improvement | per task |\n|---|---|---|---|---|\n"
+            ));
+            for i in improvement {
+                let tasks: Vec<String> = i.per_task.iter().map(|(env, dataset, v)| format!("{env} {dataset}: {v:+.1}%")).collect();
+                md.push_str(&format!("| {} | {} | {} | {:+.1}% | {} |\n", i.exid, i.baseline, i.per_task.len(), i.average_percent, tasks.join("; ")));
+            }
+        }
+        md.push('\n');
+    }
+    if !report.figures.is_empty() {
+        md.push_str("## Figures\n\nEach figure is also written as SVG beside the PNG (coverage maps: PNG only).\n\n");
+        for figure in &report.figures {
+            md.push_str(&format!("- [{figure}]({figure})\n"));
+        }
+        md.push('\n');
+    }
+    md
+}
+
+fn csv(report: &Report) -> String {
+    let mut out = String::from("protocol,mode,env,dataset,algo,seeds,final_mean,final_std,final_iqm,final_iqm_low,final_iqm_high,best_mean,best_std,teacher_updates\n");
+    for g in &report.groups {
+        let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
+        out.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            g.protocol,
+            serde_json::to_value(g.mode).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default(),
+            g.env,
+            g.dataset,
+            g.algo,
+            g.seeds.len(),
+            g.final_mean,
+            g.final_std,
+            g.final_iqm,
+            g.final_iqm_ci.0,
+            g.final_iqm_ci.1,
+            opt(g.best_mean),
+            opt(g.best_std),
+            g.teacher_updates.as_ref().map_or(String::new(), |u| u.iter().map(u64::to_string).collect::<Vec<_>>().join(";")),
+        ));
+    }
+    out
+}
+
+/// Report the sweep folder `dir` into `out` (report.md, report.csv, report.json, figures/).
+pub fn write(dir: &Path, out: &Path, extra_markdown: &str, printer: &Printer) -> Result<Report> {
+    let (found, finished, runs) = load_runs(dir)?;
+    if runs.is_empty() {
+        return Err(crate::input_error!("{}: no finished cell to report ({found} cells found)", dir.display()));
+    }
+    let grouped = group(&runs);
+    let groups: Vec<Group> = grouped.iter().map(|(key, runs)| summarise(key, runs)).collect();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let figures = figures(&runs, &groups, out)?;
+    let report = Report { cells_found: found, cells_finished: finished, aggregate: aggregate(&runs), improvement: improvements(&groups), groups, figures };
+    let provenance = crate::provenance::Provenance::collect();
+    let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, dir), provenance.markdown());
+    crate::fsio::write_atomic(&out.join("report.md"), md.as_bytes())?;
+    crate::fsio::write_atomic(&out.join("report.csv"), csv(&report).as_bytes())?;
+    let json = serde_json::json!({ "report": report, "provenance": provenance });
+    crate::fsio::write_atomic(&out.join("report.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
+    printer.note(format!("{} groups from {} finished cells; {} figures", report.groups.len(), finished, report.figures.len()));
+    Ok(report)
+}
