@@ -1,0 +1,236 @@
+//! Sweeps: cell keys, spec errors, and a sweep stopped and killed at arbitrary points that ends
+//! with the same results as one run straight.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::Duration;
+
+use exid::envs::Registry;
+use exid::sweep::Sweep;
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+fn exid(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_exid")).args(args).env_remove("LD_LIBRARY_PATH").output().unwrap()
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+/// A folder holding a spec and copies of the files it names, so that tests can edit them.
+struct Scratch {
+    dir: tempfile::TempDir,
+}
+
+const SPEC: &str = r#"
+description = "keys"
+seeds = [1, 2]
+[data]
+seed = 7
+steps = 3000
+[teacher]
+epochs = 3
+[protocol.fair]
+labels = "covered"
+train = { steps = 600, log_every = 100, eval_every = 300, checkpoint_every = 200 }
+
+[[env]]
+id = "CartPole-v1"
+coverage = "coverage.rules"
+teacher = "teacher.rules"
+settings = { fair = "settings.toml" }
+map = ["theta", "theta_dot"]
+datasets = [{ kind = "replay", omission = "omission.toml" }]
+
+[[algo]]
+name = "exid"
+config = { warm_start = 5 }
+
+[[algo]]
+name = "cql"
+with_rules = true
+
+[[algo]]
+name = "bc"
+"#;
+
+impl Scratch {
+    fn new() -> Scratch {
+        let dir = tempfile::tempdir().unwrap();
+        let copy = |from: &str, to: &str| std::fs::copy(root().join(from), dir.path().join(to)).unwrap();
+        copy("envs/classic/rules/cartpole-coverage.rules", "coverage.rules");
+        copy("envs/classic/rules/cartpole-teacher.rules", "teacher.rules");
+        copy("envs/classic/settings/cartpole-replay-fair.toml", "settings.toml");
+        copy("envs/classic/omission/cartpole-replay.toml", "omission.toml");
+        Scratch { dir }
+    }
+
+    fn edit(&self, file: &str, from: &str, to: &str) {
+        let path = self.dir.path().join(file);
+        let before = std::fs::read_to_string(&path).unwrap();
+        assert!(before.contains(from), "{file} lacks '{from}'");
+        std::fs::write(&path, before.replacen(from, to, 1)).unwrap();
+    }
+
+    /// Cell keys by label, for a spec text.
+    fn keys(&self, spec: &str) -> std::collections::BTreeMap<String, String> {
+        let path = self.dir.path().join("sweep.toml");
+        std::fs::write(&path, spec).unwrap();
+        let sweep = Sweep::load(&path, &Registry::load_default().unwrap()).unwrap();
+        sweep.cells.iter().map(|c| (format!("{} {}", c.algo, c.seed), c.key.clone())).collect()
+    }
+}
+
+/// The labels whose keys differ between two key sets (over the labels both have).
+fn changed(a: &std::collections::BTreeMap<String, String>, b: &std::collections::BTreeMap<String, String>) -> Vec<String> {
+    a.iter().filter(|(label, key)| b.get(*label).is_some_and(|other| other != *key)).map(|(label, _)| label.clone()).collect()
+}
+
+#[test]
+fn cell_keys_change_with_every_setting_and_with_nothing_else() {
+    let scratch = Scratch::new();
+    let base = scratch.keys(SPEC);
+    assert_eq!(base.len(), 6);
+    let all: Vec<String> = base.keys().cloned().collect();
+    let exid_only = vec!["exid 1".to_string(), "exid 2".to_string()];
+    let with_rules = vec!["cql 1".to_string(), "cql 2".to_string(), "exid 1".to_string(), "exid 2".to_string()];
+
+    // Not settings: comments, whitespace, table order, labels, the coverage map.
+    let cosmetic = SPEC.replace("description = \"keys\"", "# a comment\ndescription = \"another description\"").replace("seeds = [1, 2]", "seeds = [ 1,2 ]");
+    assert_eq!(scratch.keys(&cosmetic), base);
+    let reordered = SPEC.replace("[[algo]]\nname = \"bc\"\n", "").replace("[[algo]]\nname = \"exid\"", "[[algo]]\nname = \"bc\"\n\n[[algo]]\nname = \"exid\"");
+    assert_eq!(scratch.keys(&reordered), base);
+    let map = SPEC.replace("map = [\"theta\", \"theta_dot\"]", "map = [\"x\", \"x_dot\"]");
+    assert_eq!(scratch.keys(&map), base);
+    let renamed = scratch.keys(&SPEC.replace("name = \"bc\"", "name = \"behaviour-cloning\"\nlearner = \"bc\""));
+    assert_eq!(renamed.get("behaviour-cloning 1"), base.get("bc 1"));
+    scratch.edit("settings.toml", "# CartPole-v1 replay data", "# Edited comment: CartPole-v1 replay data");
+    assert_eq!(scratch.keys(SPEC), base, "a comment in a settings file changes no result");
+
+    // Settings, each changing exactly the cells it reaches.
+    assert_eq!(changed(&base, &scratch.keys(&SPEC.replace("steps = 600", "steps = 800"))), all);
+    assert_eq!(changed(&base, &scratch.keys(&SPEC.replace("steps = 3000", "steps = 3500"))), all);
+    assert_eq!(changed(&base, &scratch.keys(&SPEC.replace("seed = 7", "seed = 8"))), all);
+    assert_eq!(changed(&base, &scratch.keys(&SPEC.replace("warm_start = 5", "warm_start = 6"))), exid_only);
+    assert_eq!(changed(&base, &scratch.keys(&SPEC.replace("epochs = 3", "epochs = 4"))), exid_only);
+    assert_eq!(changed(&base, &scratch.keys(&SPEC.replace("with_rules = true", "with_rules = false"))), vec!["cql 1".to_string(), "cql 2".to_string()]);
+    let seeds = scratch.keys(&SPEC.replace("seeds = [1, 2]", "seeds = [1, 3]"));
+    assert_eq!(seeds.get("bc 1"), base.get("bc 1"));
+    assert!(seeds.get("bc 3").is_some() && !base.values().any(|k| Some(k) == seeds.get("bc 3")));
+
+    scratch.edit("settings.toml", "[algo.bc]\nlr = 1e-3", "[algo.bc]\nlr = 2e-3");
+    assert_eq!(changed(&base, &scratch.keys(SPEC)), vec!["bc 1".to_string(), "bc 2".to_string()]);
+    scratch.edit("settings.toml", "[algo.bc]\nlr = 2e-3", "[algo.bc]\nlr = 1e-3");
+    scratch.edit("omission.toml", "fraction = 0.1", "fraction = 0.2");
+    assert_eq!(changed(&base, &scratch.keys(SPEC)), all);
+    scratch.edit("omission.toml", "fraction = 0.2", "fraction = 0.1");
+    assert_eq!(scratch.keys(SPEC), base);
+    scratch.edit("coverage.rules", "\n", "\n# an edit\n");
+    assert_eq!(changed(&base, &scratch.keys(SPEC)), with_rules, "the coverage rules reach ExID and CQL's +DK, not BC");
+}
+
+#[test]
+fn a_malformed_sweep_spec_is_refused_with_the_field_and_line() {
+    let scratch = Scratch::new();
+    let cases: Vec<(String, Vec<&str>)> = vec![
+        (SPEC.replace("seeds = [1, 2]", "seedz = [1, 2]"), vec!["line 3", "seedz"]),
+        (SPEC.replace("id = \"CartPole-v1\"", "id = \"CartPol-v1\""), vec!["sweep.toml:14", "CartPol-v1", "did you mean 'CartPole-v1'"]),
+        (SPEC.replace("coverage = \"coverage.rules\"", "coverage = \"missing.rules\""), vec!["sweep.toml:15", "`coverage`", "no such file"]),
+        (SPEC.replace("name = \"bc\"", "name = \"bcc\""), vec!["sweep.toml:30", "unknown learner 'bcc'", "'bc'"]),
+        (SPEC.replace("name = \"cql\"", "name = \"cql\"\nprotocols = [\"faithful\"]"), vec!["sweep.toml:27", "unknown protocol 'faithful'", "fair"]),
+        (SPEC.replace("steps = 600,", "steps = -1,"), vec!["settings.toml", "[protocol.fair] train", "steps"]),
+        (SPEC.replace("omission = \"omission.toml\" }", "omission = \"omission.toml\" }, { kind = \"replay\", omission = \"omission.toml\", fraction = 0.5 }"), vec!["sweep.toml:19", "labelled 'reduced-replay'"]),
+        (SPEC.replace("map = [\"theta\", \"theta_dot\"]", "map = [\"theta\", \"omega\"]"), vec!["sweep.toml:18", "`map`", "omega"]),
+        (SPEC.replace("seeds = [1, 2]", "seeds = []"), vec!["sweep.toml:3", "at least one seed"]),
+    ];
+    for (spec, expected) in cases {
+        let path = scratch.dir.path().join("sweep.toml");
+        std::fs::write(&path, &spec).unwrap();
+        let output = exid(&["sweep", path.to_str().unwrap(), "--out", scratch.dir.path().join("out").to_str().unwrap(), "--list"]);
+        let error = text(&output.stderr);
+        assert_eq!(output.status.code(), Some(2), "expected exit 2 for {expected:?}; stderr: {error}");
+        for part in expected {
+            assert!(error.contains(part), "'{part}' missing from: {error}");
+        }
+        assert!(!error.contains("panicked") && !error.contains("Traceback"), "{error}");
+    }
+}
+
+/// Every file a cell's results consist of (wall time is not recorded in any of them).
+fn results_of(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut found = Vec::new();
+    let cells = dir.join("cells");
+    let mut keys: Vec<PathBuf> = std::fs::read_dir(&cells).unwrap().map(|e| e.unwrap().path()).collect();
+    keys.sort();
+    for cell in keys {
+        for file in ["metrics.csv", "evaluations.csv", "evaluations-with-rules.csv", "events.jsonl", "final.json", "checkpoint/state.safetensors"] {
+            let path = cell.join("run").join(file);
+            if path.exists() {
+                found.push((format!("{}/{file}", cell.file_name().unwrap().to_string_lossy()), std::fs::read(&path).unwrap()));
+            }
+        }
+    }
+    found
+}
+
+fn report_tables(sweep_dir: &Path) -> serde_json::Value {
+    let out = sweep_dir.with_extension("report");
+    let output = exid(&["report", sweep_dir.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(output.status.success(), "{}", text(&output.stderr));
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    json["report"].clone()
+}
+
+#[test]
+fn a_sweep_stopped_and_killed_at_arbitrary_points_ends_as_one_run_straight() {
+    let spec = root().join("tests/sweeps/tiny.toml");
+    let scratch = tempfile::tempdir().unwrap();
+    let straight = scratch.path().join("straight");
+    let output = exid(&["sweep", spec.to_str().unwrap(), "--out", straight.to_str().unwrap(), "--jobs", "2"]);
+    assert!(output.status.success(), "{}", text(&output.stderr));
+
+    let broken = scratch.path().join("broken");
+    let start = || {
+        Command::new(env!("CARGO_BIN_EXE_exid"))
+            .args(["-q", "sweep", spec.to_str().unwrap(), "--out", broken.to_str().unwrap(), "--jobs", "2"])
+            .env_remove("LD_LIBRARY_PATH")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    // First a graceful stop (SIGTERM: running cells checkpoint, exit 75), then hard kills of the
+    // pool (its children die with it), at points spread over collection, teachers and training.
+    let mut sigterm_seen = false;
+    for (round, delay_ms) in [3500u64, 1200, 2600, 1900, 3100].into_iter().enumerate() {
+        let mut child = start();
+        std::thread::sleep(Duration::from_millis(delay_ms));
+        let signal = if round == 0 { libc::SIGTERM } else { libc::SIGKILL };
+        unsafe { libc::kill(child.id() as i32, signal) };
+        let status = child.wait().unwrap();
+        if round == 0 {
+            let mut stderr = String::new();
+            std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+            // It may also have finished everything before the signal on a fast machine.
+            assert!(status.code() == Some(75) || status.success(), "SIGTERM: {status:?} {stderr}");
+            sigterm_seen = status.code() == Some(75);
+        }
+        // The killed pool's children receive SIGKILL from the kernel; let them go.
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    let output = exid(&["sweep", spec.to_str().unwrap(), "--out", broken.to_str().unwrap(), "--jobs", "2"]);
+    assert!(output.status.success(), "{}", text(&output.stderr));
+    let status = exid(&["sweep", spec.to_str().unwrap(), "--out", broken.to_str().unwrap(), "--status"]);
+    assert!(text(&status.stdout).contains("6 cells: 6 done"), "{}", text(&status.stdout));
+
+    let (a, b) = (results_of(&straight), results_of(&broken));
+    assert_eq!(a.iter().map(|f| &f.0).collect::<Vec<_>>(), b.iter().map(|f| &f.0).collect::<Vec<_>>());
+    for ((name, x), (_, y)) in a.iter().zip(&b) {
+        assert!(x == y, "{name} differs between the straight and the interrupted sweep");
+    }
+    assert_eq!(report_tables(&straight), report_tables(&broken));
+    assert!(sigterm_seen, "the first round should have stopped the sweep gracefully (exit 75)");
+}
