@@ -1,7 +1,8 @@
 //! Graceful stops: SIGINT and SIGTERM (Ctrl-C, `kill`, a scheduler's pre-timeout signal) set a
 //! flag that long loops poll at their next safe point (a logged step or an episode's end), where
-//! they checkpoint and return [`Interrupted`]. A second signal while the first is pending ends
-//! the process at once, as users expect from a second Ctrl-C.
+//! they checkpoint and return [`Interrupted`]. A second SIGINT or SIGTERM while the first is
+//! pending ends the process at once, as users expect from a second Ctrl-C; SIGUSR1 (a
+//! scheduler's warning, which may come more than once) only ever asks.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -24,7 +25,9 @@ fn flag() -> &'static Arc<AtomicBool> {
         let flag = Arc::new(AtomicBool::new(false));
         for signal in SIGNALS {
             // Order matters: the conditional shutdown sees the flag as it was before this signal.
-            let _ = signal_hook::flag::register_conditional_shutdown(signal, 130, Arc::clone(&flag));
+            if signal != signal_hook::consts::SIGUSR1 {
+                let _ = signal_hook::flag::register_conditional_shutdown(signal, 130, Arc::clone(&flag));
+            }
             let _ = signal_hook::flag::register(signal, Arc::clone(&flag));
         }
         flag

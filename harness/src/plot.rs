@@ -103,7 +103,7 @@ pub struct Curve {
     pub points: Vec<(f64, f64, f64, f64)>,
 }
 
-/// One bar series of a grouped bar chart: per group, (value, interval low, interval high).
+/// One series of a grouped interval chart: per group, (value, interval low, interval high).
 pub struct Bars {
     pub label: String,
     pub color: RGBColor,
@@ -158,25 +158,26 @@ where
     Ok(())
 }
 
-fn draw_bars<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, title: &str, y_label: &str, groups: &[String], bars: &[Bars]) -> Drawn
+/// Grouped dot-and-whisker chart: returns have no natural zero, so bars' lengths would mislead.
+fn draw_intervals<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, title: &str, y_label: &str, groups: &[String], series: &[Bars]) -> Drawn
 where
     DB::ErrorType: 'static,
 {
-    let values = bars.iter().flat_map(|b| b.values.iter().flatten());
-    let (mut y0, mut y1) = (0.0f64, f64::NEG_INFINITY);
+    let values = series.iter().flat_map(|b| b.values.iter().flatten());
+    let (mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY);
     for &(v, lo, hi) in values {
         y0 = y0.min(v).min(lo);
         y1 = y1.max(v).max(hi);
     }
-    let (y0, y1) = padded(y0, y1.max(y0 + 1e-6));
-    let width = 1.0 / (bars.len() as f64 + 1.0);
+    let (y0, y1) = padded(y0, y1);
+    let width = 1.0 / (series.len() as f64 + 1.0);
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", (1800 / title.chars().count().max(1) as u32).clamp(13, 24)))
         .margin(20)
         .x_label_area_size(50)
         .y_label_area_size(80)
-        .build_cartesian_2d(-0.1f64..groups.len() as f64 + 0.1, y0..y1)?;
+        .build_cartesian_2d(0.0f64..groups.len() as f64, y0..y1)?;
     let names = groups.to_vec();
     chart
         .configure_mesh()
@@ -190,18 +191,15 @@ where
         .y_desc(y_label)
         .label_style(("sans-serif", 18))
         .draw()?;
-    for (series_index, series) in bars.iter().enumerate() {
-        let color = series.color;
-        let left = |group: usize| group as f64 + width * (series_index as f64 + 0.5);
-        let drawn: Vec<(usize, (f64, f64, f64))> = series.values.iter().enumerate().filter_map(|(g, v)| v.map(|v| (g, v))).collect();
+    for (series_index, one) in series.iter().enumerate() {
+        let color = one.color;
+        let x_of = |group: usize| group as f64 + width * (series_index as f64 + 1.0);
+        let drawn: Vec<(usize, (f64, f64, f64))> = one.values.iter().enumerate().filter_map(|(g, v)| v.map(|v| (g, v))).collect();
+        chart.draw_series(drawn.iter().map(|&(g, (_, lo, hi))| PathElement::new(vec![(x_of(g), lo), (x_of(g), hi)], color.stroke_width(3))))?;
         chart
-            .draw_series(drawn.iter().map(|&(g, (v, _, _))| Rectangle::new([(left(g), 0.0f64.max(y0)), (left(g) + width * 0.9, v)], color.filled())))?
-            .label(series.label.clone())
-            .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 16, y + 6)], color.filled()));
-        chart.draw_series(drawn.iter().map(|&(g, (_, lo, hi))| {
-            let x = left(g) + width * 0.45;
-            PathElement::new(vec![(x, lo), (x, hi)], BLACK.stroke_width(2))
-        }))?;
+            .draw_series(drawn.iter().map(|&(g, (v, _, _))| Circle::new((x_of(g), v), 7, color.filled())))?
+            .label(one.label.clone())
+            .legend(move |(x, y)| Circle::new((x + 8, y), 6, color.filled()));
     }
     chart.configure_series_labels().position(SeriesLabelPosition::UpperRight).background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 18)).draw()?;
     root.present()?;
@@ -234,11 +232,11 @@ pub fn curves(stem: &Path, title: &str, x_label: &str, y_label: &str, curves: &[
     })
 }
 
-pub fn bars(stem: &Path, title: &str, y_label: &str, groups: &[String], bars: &[Bars]) -> Result<()> {
+pub fn intervals(stem: &Path, title: &str, y_label: &str, groups: &[String], bars: &[Bars]) -> Result<()> {
     if bars.iter().all(|b| b.values.iter().all(Option::is_none)) {
         return Err(anyhow!("nothing to plot for {}", stem.display()));
     }
     both_formats(stem, |file, svg| {
-        if svg { draw_bars(SVGBackend::new(file, SIZE).into_drawing_area(), title, y_label, groups, bars) } else { draw_bars(BitMapBackend::new(file, SIZE).into_drawing_area(), title, y_label, groups, bars) }
+        if svg { draw_intervals(SVGBackend::new(file, SIZE).into_drawing_area(), title, y_label, groups, bars) } else { draw_intervals(BitMapBackend::new(file, SIZE).into_drawing_area(), title, y_label, groups, bars) }
     })
 }

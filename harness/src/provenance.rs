@@ -39,6 +39,11 @@ impl Provenance {
         }
     }
 
+    /// The command line of this process, as `exid …`.
+    pub fn command() -> String {
+        command_line()
+    }
+
     /// A Markdown block for the head of a results file.
     pub fn markdown(&self) -> String {
         let packages: Vec<String> = self.packages.iter().map(|(name, version)| format!("{name} {version}")).collect();

@@ -33,12 +33,48 @@ pub struct SweepArgs {
     /// Run exactly this cell in this process (as a scheduler's task would), into the same layout.
     #[arg(long, value_name = "KEY")]
     pub cell: Option<String>,
+    /// Where the cells run: `local` (a process pool on this machine) or `slurm` (write a job-array
+    /// script into DIR/slurm/, one task per unfinished cell; with --submit, submit it).
+    #[arg(long, value_enum, default_value = "local")]
+    pub launcher: Launcher,
+    /// Slurm: the partition (default: the cluster's default partition).
+    #[arg(long, help_heading = "Slurm (--launcher slurm)")]
+    pub partition: Option<String>,
+    /// Slurm: the time limit of each task (`MM`, `HH:MM:SS`, `D-HH:MM`); cells that run past it
+    /// checkpoint shortly before and requeue themselves.
+    #[arg(long, help_heading = "Slurm (--launcher slurm)")]
+    pub time: Option<String>,
+    /// Slurm: CPUs per task (also exid's libtorch threads in the task).
+    #[arg(long, default_value_t = 1, help_heading = "Slurm (--launcher slurm)")]
+    pub cpus_per_task: u32,
+    /// Slurm: memory per task (`4G`; default: the partition's).
+    #[arg(long, help_heading = "Slurm (--launcher slurm)")]
+    pub mem: Option<String>,
+    /// Slurm: at most this many tasks running at once.
+    #[arg(long, help_heading = "Slurm (--launcher slurm)")]
+    pub max_parallel: Option<usize>,
+    /// Slurm: seconds before the time limit at which a task is told (SIGUSR1) to checkpoint.
+    #[arg(long, default_value_t = 120, help_heading = "Slurm (--launcher slurm)")]
+    pub signal_before: u32,
+    /// Slurm: submit the scripts (preparation first, then the cells after it) and print the job ids.
+    #[arg(long, help_heading = "Slurm (--launcher slurm)")]
+    pub submit: bool,
     /// Build the datasets and teachers of this environment's cells, then exit (the pool's first step).
     #[arg(long, value_name = "ENV", hide = true)]
     pub prepare: Option<String>,
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Launcher {
+    Local,
+    Slurm,
+}
+
 pub fn run(args: SweepArgs, printer: &Printer) -> Result<()> {
+    let slurm_only = args.partition.is_some() || args.time.is_some() || args.mem.is_some() || args.max_parallel.is_some() || args.submit || args.cpus_per_task != 1 || args.signal_before != 120;
+    if slurm_only && args.launcher != Launcher::Slurm {
+        return Err(crate::input_error!("--partition, --time, --cpus-per-task, --mem, --max-parallel, --signal-before and --submit are options of --launcher slurm"));
+    }
     let registry = Registry::load_default()?;
     let spec_path = args.spec.canonicalize().map_err(|e| crate::input_error!("{}: cannot read the sweep spec: {e}", args.spec.display()))?;
     let sweep = Sweep::load(&spec_path, &registry)?;
@@ -49,6 +85,9 @@ pub fn run(args: SweepArgs, printer: &Printer) -> Result<()> {
     let layout = Layout::create(&args.out)?;
 
     if let Some(key) = &args.cell {
+        // From the start: a stop signal that arrives while the data loads is honoured at the
+        // first safe point of training instead of killing the process.
+        crate::interrupt::install();
         let cell = sweep.cell(key)?;
         let summary = sweep::run_cell(&layout, cell, &registry, printer)?;
         printer.result(format!("{} ({}): final return {:.2} ± {:.2}", cell.label(), cell.key, summary.final_return, summary.final_std));
@@ -89,8 +128,52 @@ pub fn run(args: SweepArgs, printer: &Printer) -> Result<()> {
         return Ok(());
     }
 
+    if args.launcher == Launcher::Slurm {
+        return slurm(&args, &spec_path, &layout, &cells, printer);
+    }
     let outcome = pool(&spec_path, &layout, &cells, args.jobs, &args.only, printer)?;
     conclude(&outcome, cells.len(), printer)
+}
+
+fn slurm(args: &SweepArgs, spec_path: &std::path::Path, layout: &Layout, cells: &[sweep::Cell], printer: &Printer) -> Result<()> {
+    let mut pending = Vec::new();
+    let mut done = 0;
+    for cell in cells {
+        match sweep::status(layout, cell)? {
+            Status::Done => done += 1,
+            Status::Running => printer.note(format!("left out {} ({}): running now", cell.label(), cell.key)),
+            _ => pending.push(cell),
+        }
+    }
+    let options = sweep::slurm::Options {
+        partition: args.partition.clone(),
+        time: args.time.clone(),
+        cpus_per_task: args.cpus_per_task,
+        mem: args.mem.clone(),
+        max_parallel: args.max_parallel,
+        signal_before: args.signal_before,
+    };
+    let scripts = sweep::slurm::write(layout, spec_path, &args.only, &pending, &options)?;
+    printer.result(format!(
+        "{} of {} cells to run ({done} done): wrote {} ({} tasks) and {} ({} environments)",
+        scripts.tasks,
+        cells.len(),
+        scripts.cells.display(),
+        scripts.tasks,
+        scripts.prepare.display(),
+        scripts.envs
+    ));
+    if args.submit {
+        let (prepare, array) = sweep::slurm::submit(&scripts)?;
+        printer.result(format!("submitted: preparation job {prepare}, cells job array {array} (after {prepare}); `exid sweep {} --out {} --status` follows it", crate::paths::shown(spec_path), layout.root.display()));
+    } else {
+        printer.result(format!(
+            "submit with: job=$(sbatch --parsable {}) && sbatch --dependency=afterok:$job --kill-on-invalid-dep=yes {}",
+            scripts.prepare.display(),
+            scripts.cells.display()
+        ));
+    }
+    Ok(())
 }
 
 /// Run `cells` of the spec at `spec_path` on the local pool.

@@ -100,6 +100,7 @@ pub struct TrainJob {
 }
 
 pub fn run(args: TrainArgs, printer: &Printer) -> Result<()> {
+    crate::interrupt::install();
     let file = match &args.config {
         Some(path) => SettingsFile::load(path)?,
         None => SettingsFile::default(),

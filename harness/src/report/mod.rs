@@ -276,6 +276,13 @@ fn slug(parts: &[&str]) -> String {
     parts.iter().map(|p| p.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '.' { c } else { '_' }).collect::<String>()).collect::<Vec<_>>().join("-")
 }
 
+fn protocol_short(mode: Protocol) -> &'static str {
+    match mode {
+        Protocol::Fair => "fixed budget, frozen-policy evaluations",
+        Protocol::Interleaved => "interleaved, authors': online returns leak into training",
+    }
+}
+
 fn protocol_caption(mode: Protocol) -> &'static str {
     match mode {
         Protocol::Fair => "fair protocol: fixed gradient budget, frozen-policy evaluations",
@@ -324,7 +331,7 @@ fn figures(runs: &[Run], groups: &[Group], out: &Path) -> Result<Vec<String>> {
             Protocol::Fair => "return (frozen policy, mean over seeds, 95% CI)",
             Protocol::Interleaved => "last-10 average return (mean over seeds, 95% CI)",
         };
-        plot::curves(&stem, &format!("{env}, {dataset} — {protocol}: {}", protocol_caption(mode)), x_label, y_label, &curves, false)?;
+        plot::curves(&stem, &format!("{env}, {dataset} — protocol {protocol} ({})", protocol_short(mode)), x_label, y_label, &curves, false)?;
         made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
     }
     // Final returns per dataset, one chart per env and protocol.
@@ -353,7 +360,7 @@ fn figures(runs: &[Run], groups: &[Group], out: &Path) -> Result<Vec<String>> {
             .collect();
         let stem = dir.join(slug(&["final", env, protocol]));
         let mode = groups_here[0].mode;
-        plot::bars(&stem, &format!("{env} — {protocol}: final return, mean over seeds with 95% CI ({})", protocol_caption(mode)), "final return", &datasets, &bars)?;
+        plot::intervals(&stem, &format!("{env}: final return — protocol {protocol} ({})", protocol_short(mode)), "final return (mean over seeds, bootstrap 95% CI)", &datasets, &bars)?;
         made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
     }
     // Performance profiles over normalised scores, one per protocol.
@@ -375,7 +382,7 @@ fn figures(runs: &[Run], groups: &[Group], out: &Path) -> Result<Vec<String>> {
             .collect();
         let stem = dir.join(slug(&["profile", protocol]));
         let mode = runs.iter().find(|r| &r.protocol == protocol).map_or(Protocol::Fair, |r| r.mode);
-        plot::curves(&stem, &format!("Performance profile — {protocol} ({})", protocol_caption(mode)), "normalised final return τ (0 random, 1 behaviour's expert)", "fraction of runs above τ", &curves, true)?;
+        plot::curves(&stem, &format!("Performance profile — protocol {protocol} ({})", protocol_short(mode)), "normalised final return τ (0 random, 1 behaviour's expert)", "fraction of runs above τ", &curves, true)?;
         made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
     }
     // Coverage maps of the datasets (kept versus omitted states).

@@ -13,6 +13,7 @@
 //! sweep killed at any point and restarted ends with the same results as one run straight.
 
 pub mod pool;
+pub mod slurm;
 pub mod spec;
 
 use std::collections::BTreeMap;

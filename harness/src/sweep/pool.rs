@@ -113,11 +113,12 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, print
 
     let multi = MultiProgress::with_draw_target(if printer.verbosity == Verbosity::Quiet { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr() });
     let total = multi.add(ProgressBar::new(cells.len() as u64));
-    total.set_style(ProgressStyle::with_template("{prefix:>12} [{bar:30}] {pos}/{len} cells, {elapsed} elapsed, eta {eta}").expect("a valid template").progress_chars("=> "));
+    total.set_style(ProgressStyle::with_template("{prefix:>16} [{bar:30}] {pos}/{len} cells, {elapsed} elapsed, eta {eta}").expect("a valid template").progress_chars("=> "));
     total.set_prefix("sweep");
     total.set_position(outcome.already_done as u64);
     total.reset_eta();
-    let cell_style = ProgressStyle::with_template("{prefix:>12} [{bar:30}] {pos}/{len} {msg}").expect("a valid template").progress_chars("=> ");
+    let cell_style = ProgressStyle::with_template("{prefix:>16} [{bar:30}] {pos}/{len} {msg}").expect("a valid template").progress_chars("=> ");
+    let prepare_style = ProgressStyle::with_template("{prefix:>16} {spinner} {msg}, {elapsed}").expect("a valid template");
     let say = |line: String| multi.suspend(|| printer.note(line));
     if outcome.already_done > 0 {
         say(format!("{} of {} cells already done; {} to run", outcome.already_done, cells.len(), pending.len()));
@@ -183,7 +184,7 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, print
                 let Some(position) = ready else { break };
                 let task = queue.remove(position).expect("a found position");
                 let (extra, log, label) = match &task {
-                    Task::Prepare(env) => (vec!["--prepare".to_string(), env.clone()], layout.root.join("logs").join(format!("prepare-{env}.log")), format!("data {env}")),
+                    Task::Prepare(env) => (vec!["--prepare".to_string(), env.clone()], layout.root.join("logs").join(format!("prepare-{env}.log")), format!("datasets and teachers of {env}")),
                     Task::Cell(i) => {
                         let cell = &cells[*i];
                         if prepared.get(&cell.env).copied().flatten() == Some(false) {
@@ -198,7 +199,7 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, print
                 let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
                 let child = spawn(args, layout, &extra, &log)?;
                 let bar = multi.insert_before(&total, ProgressBar::new(1));
-                bar.set_style(cell_style.clone());
+                bar.set_style(if matches!(task, Task::Prepare(_)) { prepare_style.clone() } else { cell_style.clone() });
                 bar.set_prefix(match &task {
                     Task::Prepare(_) => "preparing".to_string(),
                     Task::Cell(i) => cells[*i].key.clone(),
@@ -219,6 +220,7 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, print
                 task.bar.tick();
             }
         }
+        total.tick();
         std::thread::sleep(Duration::from_millis(200));
     }
     total.finish_and_clear();

@@ -1,0 +1,148 @@
+//! Slurm job arrays: a sweep's unfinished cells as one array task each, every task running
+//! `exid sweep SPEC --out DIR --cell KEY` into the shared folder exactly as the local pool does,
+//! so `exid report DIR` works unchanged and local and cluster runs mix freely.
+//!
+//! Two scripts go to DIR/slurm/STAMP/: `prepare.sbatch` (one task per environment: datasets and
+//! teachers, built under the same locks as locally) and `cells.sbatch` (the cells; submitted to
+//! start after the preparation succeeds). Near its time limit a task receives SIGUSR1 (asked for
+//! with `--signal`), passes it to exid, which checkpoints at its next safe point and exits 75; the
+//! task then requeues itself and resumes from the checkpoint. A later resubmission of the sweep
+//! leaves finished cells out, so it also finishes only what is left.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+
+use super::{Cell, Layout};
+
+/// `exid sweep --launcher slurm` options, each written as an `#SBATCH` line.
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    pub partition: Option<String>,
+    /// Per task, in Slurm's format (`MM`, `HH:MM:SS`, `D-HH`).
+    pub time: Option<String>,
+    pub cpus_per_task: u32,
+    /// Per task, in Slurm's format (`4G`).
+    pub mem: Option<String>,
+    /// At most this many tasks at once (`--array=…%K`).
+    pub max_parallel: Option<usize>,
+    /// Seconds before the time limit at which a task is asked to checkpoint.
+    pub signal_before: u32,
+}
+
+pub struct Scripts {
+    pub folder: PathBuf,
+    pub prepare: PathBuf,
+    pub cells: PathBuf,
+    pub tasks: usize,
+    pub envs: usize,
+}
+
+fn quote(text: &str) -> String {
+    format!("'{}'", text.replace('\'', r"'\''"))
+}
+
+fn exid_binary() -> Result<PathBuf> {
+    let core = std::env::current_exe().context("finding the exid executable")?;
+    // The launcher beside exid-core checks the virtual environment first; prefer it.
+    let launcher = core.with_file_name("exid");
+    Ok(if launcher.is_file() { launcher } else { core })
+}
+
+fn header(name: &str, array: &str, options: &Options, output: &Path) -> String {
+    let mut lines = vec![
+        "#!/bin/bash".to_string(),
+        format!("#SBATCH --job-name={name}"),
+        format!("#SBATCH --array={array}"),
+        format!("#SBATCH --cpus-per-task={}", options.cpus_per_task.max(1)),
+        format!("#SBATCH --output={}", output.display()),
+        "#SBATCH --open-mode=append".to_string(),
+    ];
+    if let Some(partition) = &options.partition {
+        lines.push(format!("#SBATCH --partition={partition}"));
+    }
+    if let Some(time) = &options.time {
+        lines.push(format!("#SBATCH --time={time}"));
+    }
+    if let Some(mem) = &options.mem {
+        lines.push(format!("#SBATCH --mem={mem}"));
+    }
+    lines.join("\n") + "\n"
+}
+
+/// Write the two scripts for `pending` cells (and the environments they need) under DIR/slurm/.
+pub fn write(layout: &Layout, spec: &Path, only: &[String], pending: &[&Cell], options: &Options) -> Result<Scripts> {
+    if pending.is_empty() {
+        bail!("every selected cell is done; nothing to submit");
+    }
+    let stamp = crate::provenance::now_utc().replace([':', '-'], "");
+    let folder = layout.root.join("slurm").join(&stamp);
+    std::fs::create_dir_all(&folder).with_context(|| format!("creating {}", folder.display()))?;
+    let mut envs: Vec<&str> = pending.iter().map(|c| c.env.as_str()).collect();
+    envs.sort();
+    envs.dedup();
+    let keys: String = pending.iter().map(|c| format!("{}\n", c.key)).collect();
+    crate::fsio::write_atomic(&folder.join("cells.txt"), keys.as_bytes())?;
+    crate::fsio::write_atomic(&folder.join("envs.txt"), envs.iter().map(|e| format!("{e}\n")).collect::<String>().as_bytes())?;
+    let exid = quote(&exid_binary()?.display().to_string());
+    let (spec, dir, list) = (quote(&spec.display().to_string()), quote(&layout.root.display().to_string()), quote(&folder.display().to_string()));
+    let only_args: String = only.iter().map(|o| format!(" --only {}", quote(o))).collect();
+    let intro = |what: &str| {
+        format!(
+            "# {what}\n# Written by `{}`.\n# Submit with `sbatch` (see README, \"Clusters\"); every #SBATCH line can be overridden on sbatch's command line.\n",
+            crate::provenance::Provenance::command()
+        )
+    };
+
+    let prepare = folder.join("prepare.sbatch");
+    let prepare_text = format!(
+        "{}{}set -euo pipefail\nENV=$(sed -n \"$((SLURM_ARRAY_TASK_ID + 1))p\" {list}/envs.txt)\necho \"== exid: preparing $ENV (task ${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}} on $(hostname)) ==\"\nexec {exid} --threads \"${{SLURM_CPUS_PER_TASK:-1}}\" sweep {spec} --out {dir}{only_args} --prepare \"$ENV\"\n",
+        header("exid-prepare", &format!("0-{}", envs.len() - 1), options, &folder.join("prepare-%A_%a.out")),
+        intro("exid: datasets and teachers of the sweep's environments, one task each (built once, under a lock)."),
+    );
+    crate::fsio::write_atomic(&prepare, prepare_text.as_bytes())?;
+
+    let array = match options.max_parallel {
+        Some(k) => format!("0-{}%{}", pending.len() - 1, k.max(1)),
+        None => format!("0-{}", pending.len() - 1),
+    };
+    let cells = folder.join("cells.sbatch");
+    let cells_text = format!(
+        "{}#SBATCH --signal=B:USR1@{}\n#SBATCH --requeue\n{}set -uo pipefail\nKEY=$(sed -n \"$((SLURM_ARRAY_TASK_ID + 1))p\" {list}/cells.txt)\nmkdir -p {dir}/cells/\"$KEY\"\necho \"== exid: cell $KEY (task ${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}, job $SLURM_JOB_ID, on $(hostname)) ==\"\n\
+# The cell's own output goes where the local pool puts it.\n\
+{exid} --quiet --threads \"${{SLURM_CPUS_PER_TASK:-1}}\" sweep {spec} --out {dir} --cell \"$KEY\" >> {dir}/cells/\"$KEY\"/log.txt 2>&1 &\nchild=$!\n\
+# Slurm's pre-timeout SIGUSR1 reaches this shell only (B:); pass it on so that exid checkpoints.\n\
+asked=0\ntrap 'asked=1; kill -USR1 \"$child\" 2>/dev/null' USR1\nstatus=0\nwait \"$child\" || status=$?\n\
+# A trapped signal ends `wait` early: wait for exid itself to finish its checkpoint.\n\
+while kill -0 \"$child\" 2>/dev/null; do status=0; wait \"$child\" || status=$?; done\n\
+# Requeue after the pre-timeout signal only: a cancelled task (SIGTERM) stays cancelled, and a\n# later resubmission resumes it.\nif [ \"$status\" -eq 75 ] && [ \"$asked\" -eq 1 ]; then\n    echo \"exid checkpointed on a signal; requeueing $SLURM_JOB_ID to resume\"\n    scontrol requeue \"$SLURM_JOB_ID\"\n    exit 0\nfi\nexit \"$status\"\n",
+        header("exid-cells", &array, options, &folder.join("cells-%A_%a.out")),
+        options.signal_before,
+        intro("exid: one task per unfinished cell of the sweep; each runs `exid sweep SPEC --out DIR --cell KEY`."),
+    );
+    crate::fsio::write_atomic(&cells, cells_text.as_bytes())?;
+    Ok(Scripts { folder, prepare, cells, tasks: pending.len(), envs: envs.len() })
+}
+
+fn sbatch(args: &[&str], script: &Path) -> Result<String> {
+    let output = Command::new("sbatch")
+        .arg("--parsable")
+        .args(args)
+        .arg(script)
+        .output()
+        .map_err(|e| crate::input_error!("cannot run sbatch ({e}); is Slurm installed and on PATH?"))?;
+    if !output.status.success() {
+        bail!("sbatch {} failed: {}", script.display(), String::from_utf8_lossy(&output.stderr).trim());
+    }
+    // --parsable prints "jobid" or "jobid;cluster".
+    let text = String::from_utf8_lossy(&output.stdout);
+    Ok(text.trim().split(';').next().unwrap_or_default().to_string())
+}
+
+/// Submit the preparation, then the cells to start once it succeeded; the two job ids.
+pub fn submit(scripts: &Scripts) -> Result<(String, String)> {
+    let prepare = sbatch(&[], &scripts.prepare)?;
+    let cells = sbatch(&[&format!("--dependency=afterok:{prepare}"), "--kill-on-invalid-dep=yes"], &scripts.cells)?;
+    Ok((prepare, cells))
+}
