@@ -10,8 +10,16 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut file = tempfile::NamedTempFile::new_in(dir).with_context(|| format!("creating a temporary file in {}", dir.display()))?;
     file.write_all(bytes).and_then(|_| file.as_file().sync_all()).with_context(|| format!("writing {}", path.display()))?;
+    // Temporary files are private (0600); what they become is an ordinary file.
+    set_readable(file.path())?;
     file.persist(path).map_err(|e| e.error).with_context(|| format!("renaming into {}", path.display()))?;
     Ok(())
+}
+
+/// rw-r--r--, as files made by `std::fs::write` usually are.
+pub fn set_readable(path: &Path) -> Result<()> {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o644)).with_context(|| format!("setting the permissions of {}", path.display()))
 }
 
 /// Build folder `dir` whole or not at all: `build` fills a staging folder beside it, which then

@@ -92,6 +92,7 @@ pub fn scatter_png(path: &Path, title: &str, x_label: &str, y_label: &str, serie
         chart.configure_series_labels().position(SeriesLabelPosition::UpperLeft).background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 18)).draw()?;
         root.present().context("rendering the PNG")?;
     }
+    crate::fsio::set_readable(staging.path())?;
     staging.persist(path).map_err(|e| e.error).with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
@@ -214,6 +215,7 @@ fn both_formats(stem: &Path, draw: impl Fn(&Path, bool) -> Drawn) -> Result<()> 
         let target = stem.with_extension(if svg { "svg" } else { "png" });
         let staging = tempfile::Builder::new().suffix(if svg { ".svg" } else { ".png" }).tempfile_in(dir)?;
         draw(staging.path(), svg).map_err(|e| anyhow!("drawing {}: {e}", target.display()))?;
+        crate::fsio::set_readable(staging.path())?;
         staging.persist(&target).map_err(|e| e.error).with_context(|| format!("writing {}", target.display()))?;
     }
     Ok(())

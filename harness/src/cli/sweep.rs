@@ -193,6 +193,9 @@ pub fn conclude(outcome: &sweep::pool::Outcome, total: usize, printer: &Printer)
         if outcome.failed.is_empty() { String::new() } else { format!(", {} failed", outcome.failed.len()) },
         if outcome.interrupted > 0 { format!(", {} not finished (rerun the same command to resume)", outcome.interrupted) } else { String::new() },
     ));
+    if outcome.elsewhere > 0 {
+        printer.result(format!("{} cells were running in another process and were left to it (`--status` follows them)", outcome.elsewhere));
+    }
     for (label, log) in &outcome.failed {
         printer.result(format!("failed: {label}: {}", log.display()));
     }

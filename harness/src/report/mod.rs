@@ -111,10 +111,15 @@ fn csv_column(path: &Path, name: &str) -> Result<Vec<(f64, f64)>> {
         .collect()
 }
 
-fn load_runs(dir: &Path) -> Result<(usize, usize, Vec<Run>)> {
+fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> Result<(usize, usize, Vec<Run>)> {
     let cells_dir = dir.join("cells");
     let entries = std::fs::read_dir(&cells_dir).map_err(|e| crate::input_error!("{}: not a sweep folder ({e}); `exid sweep SPEC --out DIR` makes one", dir.display()))?;
-    let mut cell_dirs: Vec<PathBuf> = entries.filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| p.join("cell.json").is_file()).collect();
+    let mut cell_dirs: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| p.join("cell.json").is_file())
+        .filter(|p| keys.is_none_or(|keys| p.file_name().is_some_and(|name| keys.contains(&*name.to_string_lossy()))))
+        .collect();
     cell_dirs.sort();
     let mut runs = Vec::new();
     let found = cell_dirs.len();
@@ -168,6 +173,19 @@ fn load_runs(dir: &Path) -> Result<(usize, usize, Vec<Run>)> {
             });
         }
         runs.push(base);
+    }
+    // Cells of different settings under the same labels (an edited spec run into the same folder)
+    // would be averaged together: refuse, and say how to choose.
+    let mut seen: BTreeMap<(String, String, String, String, u64), &Run> = BTreeMap::new();
+    for run in &runs {
+        if let Some(other) = seen.insert((run.protocol.clone(), run.env.clone(), run.dataset.clone(), run.algo.clone(), run.seed), run) {
+            if keys.is_none() {
+                return Err(crate::input_error!(
+                    "{}: two finished cells are both {} {} {} {} seed {} (their settings differ: an edited or another spec ran into this folder); report one spec's cells with --spec SPEC",
+                    dir.display(), other.env, other.dataset, other.algo, other.protocol, other.seed
+                ));
+            }
+        }
     }
     Ok((found, finished, runs))
 }
@@ -505,9 +523,10 @@ fn csv(report: &Report) -> String {
     out
 }
 
-/// Report the sweep folder `dir` into `out` (report.md, report.csv, report.json, figures/).
-pub fn write(dir: &Path, out: &Path, extra_markdown: &str, printer: &Printer) -> Result<Report> {
-    let (found, finished, runs) = load_runs(dir)?;
+/// Report the sweep folder `dir` into `out` (report.md, report.csv, report.json, figures/);
+/// with `keys`, only those cells (one spec's, when the folder holds several).
+pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<String>>, extra_markdown: &str, printer: &Printer) -> Result<Report> {
+    let (found, finished, runs) = load_runs(dir, keys)?;
     if runs.is_empty() {
         return Err(crate::input_error!("{}: no finished cell to report ({found} cells found)", dir.display()));
     }

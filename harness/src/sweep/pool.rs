@@ -40,6 +40,8 @@ pub struct Outcome {
     pub already_done: usize,
     pub failed: Vec<(String, PathBuf)>,
     pub interrupted: usize,
+    /// Cells another process (another pool, a cluster task) was running: left to it.
+    pub elsewhere: usize,
 }
 
 /// The arguments a child gets besides `--cell` / `--prepare`: the same spec, folder and filter.
@@ -100,7 +102,7 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, print
     for (index, cell) in cells.iter().enumerate() {
         match super::status(layout, cell)? {
             Status::Done => outcome.already_done += 1,
-            Status::Running => anyhow::bail!("cell {} ({}) is running in another process; wait for it or stop it first", cell.key, cell.label()),
+            Status::Running => outcome.elsewhere += 1,
             _ => pending.push(index),
         }
     }
@@ -120,8 +122,8 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, print
     let cell_style = ProgressStyle::with_template("{prefix:>16} [{bar:30}] {pos}/{len} {msg}").expect("a valid template").progress_chars("=> ");
     let prepare_style = ProgressStyle::with_template("{prefix:>16} {spinner} {msg}, {elapsed}").expect("a valid template");
     let say = |line: String| multi.suspend(|| printer.note(line));
-    if outcome.already_done > 0 {
-        say(format!("{} of {} cells already done; {} to run", outcome.already_done, cells.len(), pending.len()));
+    if outcome.already_done > 0 || outcome.elsewhere > 0 {
+        say(format!("{} of {} cells already done, {} running in another process (left to it); {} to run", outcome.already_done, cells.len(), outcome.elsewhere, pending.len()));
     }
 
     let mut running: Vec<Running> = Vec::new();
