@@ -234,3 +234,22 @@ fn a_sweep_stopped_and_killed_at_arbitrary_points_ends_as_one_run_straight() {
     assert_eq!(report_tables(&straight), report_tables(&broken));
     assert!(sigterm_seen, "the first round should have stopped the sweep gracefully (exit 75)");
 }
+
+#[test]
+fn a_failing_cell_is_reported_with_its_log_and_the_others_finish() {
+    let scratch = Scratch::new();
+    // CQL's config names a setting it does not have: its cells fail when they build the learner.
+    let spec = SPEC.replace("seeds = [1, 2]", "seeds = [1]").replace("with_rules = true", "config = { alpah = 0.5 }").replace("steps = 600", "steps = 200").replace("eval_every = 300", "eval_every = 200");
+    let path = scratch.dir.path().join("sweep.toml");
+    std::fs::write(&path, spec).unwrap();
+    let out = scratch.dir.path().join("out");
+    let output = exid(&["sweep", path.to_str().unwrap(), "--out", out.to_str().unwrap(), "--jobs", "2"]);
+    let stdout = text(&output.stdout);
+    assert_eq!(output.status.code(), Some(1), "{stdout}{}", text(&output.stderr));
+    assert!(stdout.contains("2 of 3 cells done") && stdout.contains("1 failed"), "{stdout}");
+    let log = stdout.lines().find_map(|l| l.strip_prefix("failed: ")).and_then(|l| l.rsplit(": ").next()).unwrap().to_string();
+    let logged = std::fs::read_to_string(&log).unwrap();
+    assert!(logged.contains("alpah"), "the log names the bad setting: {logged}");
+    let status = text(&exid(&["sweep", path.to_str().unwrap(), "--out", out.to_str().unwrap(), "--status"]).stdout);
+    assert!(status.contains("3 cells: 2 done, 0 running, 1 failed") && status.contains(&log), "{status}");
+}
