@@ -13,8 +13,9 @@ pub struct Series {
     pub points: Vec<(f32, f32)>,
 }
 
-/// Colours that stay apart in print and for common colour-vision deficiencies (Okabe–Ito).
-pub const PALETTE: [RGBColor; 7] = [
+/// Colours that stay apart in print and for common colour-vision deficiencies (Okabe–Ito, its
+/// eight with black last).
+pub const PALETTE: [RGBColor; 8] = [
     RGBColor(0, 114, 178),
     RGBColor(213, 94, 0),
     RGBColor(0, 158, 115),
@@ -22,6 +23,7 @@ pub const PALETTE: [RGBColor; 7] = [
     RGBColor(230, 159, 0),
     RGBColor(86, 180, 233),
     RGBColor(240, 228, 66),
+    RGBColor(0, 0, 0),
 ];
 pub const GREY: RGBColor = RGBColor(190, 190, 190);
 
@@ -171,6 +173,8 @@ where
         y1 = y1.max(v).max(hi);
     }
     let (y0, y1) = padded(y0, y1);
+    // Headroom for the legend in the upper right, above the highest interval.
+    let y1 = y1 + (y1 - y0) * 0.04 * series.len() as f64;
     let width = 1.0 / (series.len() as f64 + 1.0);
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
