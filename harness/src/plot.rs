@@ -69,16 +69,11 @@ pub fn scatter_png(path: &Path, title: &str, x_label: &str, y_label: &str, serie
         (lo - span, hi + span)
     };
     let ((x0, x1), (y0, y1)) = (pad(x0, x1), pad(y0, y1));
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir)?;
-    let staging = tempfile::Builder::new().suffix(".png").tempfile_in(dir)?;
-    {
-        let root = BitMapBackend::new(staging.path(), (1000, 800)).into_drawing_area();
+    staged(path, |file| {
+        let root = BitMapBackend::new(file, (1000, 800)).into_drawing_area();
         root.fill(&WHITE)?;
-        // Long titles (a highway predicate) shrink to fit the width.
-        let title_size = (1900 / title.chars().count().max(1) as u32).clamp(13, 24);
         let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", title_size))
+            .caption(title, title_font(title, 1900))
             .margin(20)
             .x_label_area_size(50)
             .y_label_area_size(70)
@@ -91,11 +86,34 @@ pub fn scatter_png(path: &Path, title: &str, x_label: &str, y_label: &str, serie
                 .label(format!("{} ({})", s.label, s.points.len()))
                 .legend(move |(x, y)| Circle::new((x + 10, y), 5, color.filled()));
         }
-        chart.configure_series_labels().position(SeriesLabelPosition::UpperLeft).background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 18)).draw()?;
-        root.present().context("rendering the PNG")?;
-    }
+        draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
+        root.present()?;
+        Ok(())
+    })
+}
+
+/// The caption font: long titles (a highway predicate) shrink to fit about `budget` pixels.
+fn title_font(title: &str, budget: u32) -> (&'static str, u32) {
+    ("sans-serif", (budget / title.chars().count().max(1) as u32).clamp(13, 24))
+}
+
+fn draw_legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(chart: &mut ChartContext<'a, DB, CT>, position: SeriesLabelPosition) -> Drawn
+where
+    DB::ErrorType: 'static,
+{
+    chart.configure_series_labels().position(position).background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 18)).draw()?;
+    Ok(())
+}
+
+/// Draw `target` whole or not at all: into a temporary file beside it (same extension), renamed.
+fn staged(target: &Path, draw: impl FnOnce(&Path) -> Drawn) -> Result<()> {
+    let dir = target.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir)?;
+    let suffix = target.extension().map(|e| format!(".{}", e.to_string_lossy())).unwrap_or_default();
+    let staging = tempfile::Builder::new().suffix(&suffix).tempfile_in(dir)?;
+    draw(staging.path()).map_err(|e| anyhow!("drawing {}: {e}", target.display()))?;
     crate::fsio::set_readable(staging.path())?;
-    staging.persist(path).map_err(|e| e.error).with_context(|| format!("writing {}", path.display()))?;
+    staging.persist(target).map_err(|e| e.error).with_context(|| format!("writing {}", target.display()))?;
     Ok(())
 }
 
@@ -135,7 +153,7 @@ where
     let ((x0, x1), (y0, y1)) = (padded(x0, x1), padded(y0, y1));
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", (1800 / title.chars().count().max(1) as u32).clamp(13, 24)))
+        .caption(title, title_font(title, 1800))
         .margin(20)
         .x_label_area_size(50)
         .y_label_area_size(80)
@@ -156,7 +174,7 @@ where
             chart.draw_series(curve.points.iter().map(|p| Circle::new((p.0, p.1), 3, color.filled())))?;
         }
     }
-    chart.configure_series_labels().position(legend).background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 18)).draw()?;
+    draw_legend(&mut chart, legend)?;
     root.present()?;
     Ok(())
 }
@@ -178,7 +196,7 @@ where
     let width = 1.0 / (series.len() as f64 + 1.0);
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", (1800 / title.chars().count().max(1) as u32).clamp(13, 24)))
+        .caption(title, title_font(title, 1800))
         .margin(20)
         .x_label_area_size(50)
         .y_label_area_size(80)
@@ -206,21 +224,15 @@ where
             .label(one.label.clone())
             .legend(move |(x, y)| Circle::new((x + 8, y), 6, color.filled()));
     }
-    chart.configure_series_labels().position(SeriesLabelPosition::UpperRight).background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 18)).draw()?;
+    draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     root.present()?;
     Ok(())
 }
 
-/// Draw into `stem.png` and `stem.svg`, each written to a temporary file and renamed.
+/// Draw into `stem.png` and `stem.svg`, each written whole or not at all.
 fn both_formats(stem: &Path, draw: impl Fn(&Path, bool) -> Drawn) -> Result<()> {
-    let dir = stem.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir)?;
     for svg in [false, true] {
-        let target = stem.with_extension(if svg { "svg" } else { "png" });
-        let staging = tempfile::Builder::new().suffix(if svg { ".svg" } else { ".png" }).tempfile_in(dir)?;
-        draw(staging.path(), svg).map_err(|e| anyhow!("drawing {}: {e}", target.display()))?;
-        crate::fsio::set_readable(staging.path())?;
-        staging.persist(&target).map_err(|e| e.error).with_context(|| format!("writing {}", target.display()))?;
+        staged(&stem.with_extension(if svg { "svg" } else { "png" }), |file| draw(file, svg))?;
     }
     Ok(())
 }
