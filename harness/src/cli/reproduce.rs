@@ -66,7 +66,7 @@ pub fn run(args: ReproduceArgs, printer: &Printer) -> Result<()> {
     let outcome = super::sweep::pool(&spec_path, &layout, &cells, args.jobs, &args.only, printer)?;
     let seconds = started.elapsed().as_secs_f64();
     // Report what finished even when some cells failed or were stopped; then say so.
-    let jobs = args.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let jobs = sweep::pool::jobs_or_cores(args.jobs);
     let scope = if args.only.is_empty() { format!("all {} cells", cells.len()) } else { format!("{} cells selected by --only {}", cells.len(), args.only.join(" --only ")) };
     let extra = format!(
         "## This reproduction\n\n- suite `{}` (`{}`): {}\n- scope: {scope}; {} run by this invocation, {} reused from earlier ones{}\n- wall time of this invocation: {:.0} s ({:.1} min) with {jobs} parallel cells, including data collection, teachers, training, evaluation\n\n",

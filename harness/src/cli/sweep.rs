@@ -136,15 +136,12 @@ pub fn run(args: SweepArgs, printer: &Printer) -> Result<()> {
 }
 
 fn slurm(args: &SweepArgs, spec_path: &std::path::Path, layout: &Layout, cells: &[sweep::Cell], printer: &Printer) -> Result<()> {
-    let mut pending = Vec::new();
-    let mut done = 0;
-    for cell in cells {
-        match sweep::status(layout, cell)? {
-            Status::Done => done += 1,
-            Status::Running => printer.note(format!("left out {} ({}): running now", cell.label(), cell.key)),
-            _ => pending.push(cell),
-        }
+    let split = sweep::partition(layout, cells)?;
+    for &index in &split.running {
+        printer.note(format!("left out {} ({}): running now", cells[index].label(), cells[index].key));
     }
+    let pending: Vec<&sweep::Cell> = split.to_run.iter().map(|&index| &cells[index]).collect();
+    let done = split.done;
     let options = sweep::slurm::Options {
         partition: args.partition.clone(),
         time: args.time.clone(),
@@ -178,7 +175,7 @@ fn slurm(args: &SweepArgs, spec_path: &std::path::Path, layout: &Layout, cells: 
 
 /// Run `cells` of the spec at `spec_path` on the local pool.
 pub fn pool(spec_path: &std::path::Path, layout: &Layout, cells: &[sweep::Cell], jobs: Option<usize>, only: &[String], printer: &Printer) -> Result<sweep::pool::Outcome> {
-    let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let jobs = sweep::pool::jobs_or_cores(jobs);
     printer.note(format!("{}: {} cells, {} at a time, in {}", crate::paths::shown(spec_path), cells.len(), jobs, layout.root.display()));
     sweep::pool::run(layout, cells, jobs, &sweep::pool::ChildArgs { spec: spec_path, only }, printer)
 }

@@ -236,7 +236,9 @@ fn normalised(run: &Run) -> Option<f64> {
 }
 
 /// Per protocol and algorithm: each task's normalised final returns (tasks: env × dataset).
-fn normalised_tasks(runs: &[Run]) -> BTreeMap<(String, String), BTreeMap<(String, String), Vec<f64>>> {
+type NormalisedTasks = BTreeMap<(String, String), BTreeMap<(String, String), Vec<f64>>>;
+
+fn normalised_tasks(runs: &[Run]) -> NormalisedTasks {
     let mut by: BTreeMap<(String, String), BTreeMap<(String, String), Vec<f64>>> = BTreeMap::new();
     for run in runs {
         if let Some(score) = normalised(run) {
@@ -246,11 +248,11 @@ fn normalised_tasks(runs: &[Run]) -> BTreeMap<(String, String), BTreeMap<(String
     by
 }
 
-fn aggregate(runs: &[Run]) -> Vec<Aggregate> {
-    normalised_tasks(runs)
-        .into_iter()
+fn aggregate(tasks: &NormalisedTasks) -> Vec<Aggregate> {
+    tasks
+        .iter()
         .map(|((protocol, algo), tasks)| {
-            let tasks: Vec<Vec<f64>> = tasks.into_values().collect();
+            let tasks: Vec<Vec<f64>> = tasks.values().cloned().collect();
             let pooled: Vec<f64> = tasks.concat();
             Aggregate {
                 normalised_iqm: iqm(&pooled),
@@ -258,8 +260,8 @@ fn aggregate(runs: &[Run]) -> Vec<Aggregate> {
                 normalised_mean: mean(&pooled),
                 tasks: tasks.len(),
                 runs: pooled.len(),
-                protocol,
-                algo,
+                protocol: protocol.clone(),
+                algo: algo.clone(),
             }
         })
         .collect()
@@ -308,7 +310,7 @@ fn protocol_caption(mode: Protocol) -> &'static str {
     }
 }
 
-fn figures(runs: &[Run], groups: &[Group], out: &Path) -> Result<Vec<String>> {
+fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, out: &Path) -> Result<Vec<String>> {
     let dir = out.join("figures");
     let mut made = Vec::new();
     let color_of = {
@@ -382,7 +384,6 @@ fn figures(runs: &[Run], groups: &[Group], out: &Path) -> Result<Vec<String>> {
         made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
     }
     // Performance profiles over normalised scores, one per protocol.
-    let tasks = normalised_tasks(runs);
     let protocols: std::collections::BTreeSet<&String> = tasks.keys().map(|(p, _)| p).collect();
     for protocol in protocols {
         let of_protocol: Vec<(&String, Vec<Vec<f64>>)> = tasks.iter().filter(|((p, _), _)| p == protocol).map(|((_, algo), t)| (algo, t.values().cloned().collect())).collect();
@@ -533,8 +534,9 @@ pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<St
     let grouped = group(&runs);
     let groups: Vec<Group> = grouped.iter().map(|(key, runs)| summarise(key, runs)).collect();
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let figures = figures(&runs, &groups, out)?;
-    let report = Report { cells_found: found, cells_finished: finished, aggregate: aggregate(&runs), improvement: improvements(&groups), groups, figures };
+    let tasks = normalised_tasks(&runs);
+    let figures = figures(&runs, &groups, &tasks, out)?;
+    let report = Report { cells_found: found, cells_finished: finished, aggregate: aggregate(&tasks), improvement: improvements(&groups), groups, figures };
     let provenance = crate::provenance::Provenance::collect();
     let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, dir), provenance.markdown());
     crate::fsio::write_atomic(&out.join("report.md"), md.as_bytes())?;

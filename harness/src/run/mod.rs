@@ -28,7 +28,7 @@ use tch::Tensor;
 use crate::algos::{Learner, Progress, Stats};
 use crate::data::batch::TensorDataset;
 use crate::envs::Env;
-use crate::eval::{EvalSettings, evaluate};
+use crate::eval::{EvalReport, EvalSettings, evaluate};
 use crate::interrupt::Interrupted;
 use crate::knowledge::Program;
 use crate::printer::Printer;
@@ -267,6 +267,19 @@ pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &
     Ok(summary)
 }
 
+/// The episodes' returns as one CSV field.
+fn episode_returns(report: &EvalReport) -> String {
+    report.episodes.iter().map(|e| e.return_.to_string()).collect::<Vec<_>>().join(";")
+}
+
+/// The best evaluation so far (step, mean) and the latest (mean, std).
+fn keep_best_and_last(best: &mut Option<(u64, f64)>, last: &mut Option<(f64, f64)>, step: u64, report: &EvalReport) {
+    if best.is_none_or(|(_, value)| report.mean_return > value) {
+        *best = Some((step, report.mean_return));
+    }
+    *last = Some((report.mean_return, report.std_return));
+}
+
 #[allow(clippy::too_many_arguments)]
 fn train_fair(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &mut Env, settings: &TrainSettings, eval: &EvalSettings, rules: Option<&Program>, sampler: &mut rand_pcg::Pcg64, position: &mut Position, printer: &Printer) -> Result<()> {
     let bar = printer.progress(settings.steps, "training");
@@ -289,27 +302,19 @@ fn train_fair(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: 
         }
         if step % settings.eval_every == 0 || step == settings.steps {
             let report = evaluate(env, &mut Greedy { learner: &*learner }, eval)?;
-            let returns: Vec<String> = report.episodes.iter().map(|e| format!("{}", e.return_)).collect();
-            append(&dir.join("evaluations.csv"), "step,mean_return,std_return,returns", &format!("{step},{},{},{}", report.mean_return, report.std_return, returns.join(";")))?;
-            if position.best.is_none_or(|(_, best)| report.mean_return > best) {
-                position.best = Some((step, report.mean_return));
-            }
-            position.last = Some((report.mean_return, report.std_return));
+            append(&dir.join("evaluations.csv"), "step,mean_return,std_return,returns", &format!("{step},{},{},{}", report.mean_return, report.std_return, episode_returns(&report)))?;
+            keep_best_and_last(&mut position.best, &mut position.last, step, &report);
             bar.set_message(format!("return {:.1}", report.mean_return));
             if let Some(rules) = rules {
                 let mut ensemble = WithKnowledge { rules, agent: Greedy { learner: &*learner }, seen: 0, ruled: 0 };
                 let report = evaluate(env, &mut ensemble, eval)?;
-                let returns: Vec<String> = report.episodes.iter().map(|e| format!("{}", e.return_)).collect();
                 let fired = ensemble.ruled as f64 / ensemble.seen.max(1) as f64;
                 append(
                     &dir.join("evaluations-with-rules.csv"),
                     "step,mean_return,std_return,rule_share,returns",
-                    &format!("{step},{},{},{fired},{}", report.mean_return, report.std_return, returns.join(";")),
+                    &format!("{step},{},{},{fired},{}", report.mean_return, report.std_return, episode_returns(&report)),
                 )?;
-                if position.rules_best.is_none_or(|(_, best)| report.mean_return > best) {
-                    position.rules_best = Some((step, report.mean_return));
-                }
-                position.rules_last = Some((report.mean_return, report.std_return));
+                keep_best_and_last(&mut position.rules_best, &mut position.rules_last, step, &report);
             }
         }
         let stop = crate::interrupt::requested() && step % settings.log_every == 0 && step < settings.steps;

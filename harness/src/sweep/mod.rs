@@ -217,6 +217,26 @@ pub fn status(layout: &Layout, cell: &Cell) -> Result<Status> {
     Ok(Status::Pending(at))
 }
 
+/// Cells sorted by what is left to do: how many are done, which run in another process (indices),
+/// which still need running (indices: not started, interrupted or failed).
+pub struct Partition {
+    pub done: usize,
+    pub running: Vec<usize>,
+    pub to_run: Vec<usize>,
+}
+
+pub fn partition(layout: &Layout, cells: &[Cell]) -> Result<Partition> {
+    let mut split = Partition { done: 0, running: Vec::new(), to_run: Vec::new() };
+    for (index, cell) in cells.iter().enumerate() {
+        match status(layout, cell)? {
+            Status::Done => split.done += 1,
+            Status::Running => split.running.push(index),
+            _ => split.to_run.push(index),
+        }
+    }
+    Ok(split)
+}
+
 /// Run (or resume, or find done) one cell in this process: what `exid sweep SPEC --cell KEY` does.
 pub fn run_cell(layout: &Layout, cell: &Cell, registry: &Registry, printer: &Printer) -> Result<crate::run::Summary> {
     let dir = layout.cell_dir(&cell.key);

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use super::{Cell, Layout, Status};
+use super::{Cell, Layout};
 use crate::printer::{Printer, Verbosity};
 use crate::run::settings::Protocol;
 
@@ -95,19 +95,17 @@ fn cell_progress(layout: &Layout, cell: &Cell) -> (u64, u64) {
     }
 }
 
+/// `--jobs`, or one cell per core.
+pub fn jobs_or_cores(jobs: Option<usize>) -> usize {
+    jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
 pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, printer: &Printer) -> Result<Outcome> {
     crate::interrupt::install();
-    let mut outcome = Outcome::default();
-    let mut pending = Vec::new();
-    for (index, cell) in cells.iter().enumerate() {
-        match super::status(layout, cell)? {
-            Status::Done => outcome.already_done += 1,
-            Status::Running => outcome.elsewhere += 1,
-            _ => pending.push(index),
-        }
-    }
+    let split = super::partition(layout, cells)?;
+    let mut outcome = Outcome { already_done: split.done, elsewhere: split.running.len(), ..Outcome::default() };
+    let pending = split.to_run;
     let mut envs: Vec<String> = pending.iter().map(|&i| cells[i].env.clone()).collect();
-    envs.dedup();
     envs.sort();
     envs.dedup();
     let mut prepared: BTreeMap<String, Option<bool>> = envs.iter().map(|e| (e.clone(), None)).collect();
