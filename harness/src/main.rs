@@ -4,6 +4,7 @@
 use clap::Parser;
 
 fn main() {
+    exid::nets::keep_freed_memory();
     let cli = exid::cli::Cli::parse();
     if let Err(error) = exid::cli::run(cli) {
         eprintln!("exid: {error:#}");

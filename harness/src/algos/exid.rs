@@ -142,10 +142,20 @@ fn masked_mean(values: &Tensor, mask: &Tensor) -> f64 {
     f64::try_from((values * mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0)).unwrap_or(f64::NAN)
 }
 
+/// The coverage and the teacher's action of every row of the dataset batches come from: the
+/// rules never change and the teacher only at its updates, so an update gathers both by row
+/// instead of evaluating the rules and running the teacher on every batch.
+struct RowKnowledge {
+    source: Tensor,
+    covered: Tensor,
+    teacher_actions: Tensor,
+}
+
 pub struct Exid {
     cql: Cql,
     rules: Program,
     teacher: Teacher,
+    rows: Option<RowKnowledge>,
     teacher_optimizer: Adam,
     dropout_masks: rand_pcg::Pcg64,
     config: ExidConfig,
@@ -165,12 +175,30 @@ impl Exid {
             cql,
             rules,
             teacher,
+            rows: None,
             teacher_optimizer,
             dropout_masks: crate::seed::rng(spec.seed, "exid-mc-dropout"),
             config: config.clone(),
             teacher_updates: 0,
             events: Vec::new(),
         })
+    }
+
+    /// s ⊨ D and a_t for the batch, gathered from the per-row values of its dataset (made on first
+    /// use and after every teacher update).
+    fn knowledge_of(&mut self, batch: &Batch) -> (Tensor, Tensor) {
+        let fresh = self.rows.as_ref().is_some_and(|rows| rows.source.data_ptr() == batch.source.data_ptr());
+        if !fresh {
+            let source = batch.source.shallow_clone();
+            let covered = self.rules.evaluate(&source).covered;
+            let teacher_actions = tch::no_grad(|| {
+                let chunks: Vec<Tensor> = source.split(16_384, 0).iter().map(|chunk| nets::greedy(&self.teacher.forward(chunk))).collect();
+                Tensor::cat(&chunks, 0)
+            });
+            self.rows = Some(RowKnowledge { source, covered, teacher_actions });
+        }
+        let rows = self.rows.as_ref().expect("made above");
+        (rows.covered.index_select(0, &batch.index), rows.teacher_actions.index_select(0, &batch.index))
     }
 
     /// Whether to apply L_r this step, and whether the teacher was updated instead.
@@ -208,6 +236,7 @@ impl Exid {
         self.teacher_optimizer.clip_grad_norm(c.teacher_clip);
         self.teacher_optimizer.step();
         self.teacher_updates += 1;
+        self.rows = None; // the teacher's actions changed
         self.events.push(serde_json::json!({
             "event": "teacher_update", "step": progress.step, "unit": progress.unit,
             "mismatch": f64::try_from(&reg.mismatch_count).unwrap_or(f64::NAN),
@@ -221,8 +250,7 @@ impl Exid {
 impl Learner for Exid {
     fn update(&mut self, batch: &Batch, progress: Progress) -> Stats {
         let terms = self.cql.terms(batch);
-        let covered = self.rules.evaluate(&batch.observations).covered;
-        let teacher_actions = tch::no_grad(|| nets::greedy(&self.teacher.forward(&batch.observations)));
+        let (covered, teacher_actions) = self.knowledge_of(batch);
         let reg = regularizer(&terms.q, &covered, &teacher_actions, self.config.detach_teacher_q, self.config.regularizer_factor);
         let apply = self.gate(batch, &terms.q, &reg, progress);
         let mut loss = self.cql.loss(&terms);
@@ -252,6 +280,7 @@ impl Learner for Exid {
     }
 
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        self.rows = None; // the teacher's weights are replaced
         self.cql.critic.load_state("critic", state)?;
         super::load_store("teacher", &mut self.teacher.store, state)?;
         super::load_optimizer("teacher.adam", &mut self.teacher_optimizer, state)?;

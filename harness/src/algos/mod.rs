@@ -88,7 +88,7 @@ pub fn load_optimizer(prefix: &str, adam: &mut crate::nets::adam::Adam, state: &
 }
 
 /// The algorithms `exid train --algo` knows.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum Algo {
     Dqn,

@@ -108,7 +108,15 @@ fn python_loop(spec: &EnvSpec, seed: u64, steps: usize) -> Result<f64> {
 /// The Markdown report: one row per environment, medians with min–max over repeats.
 pub fn markdown(results: &[EnvResult], settings: &Settings, provenance: &crate::provenance::Provenance) -> String {
     let mut text = String::from("# Environment bridge: Rust (pyo3) versus plain Python\n\n");
-    text.push_str(&format!(
+    text.push_str(&table(results, settings));
+    text.push_str("\n## Made by\n\n");
+    text.push_str(&provenance.markdown());
+    text
+}
+
+/// The explanation and the table, without heading or provenance (also a section of bench.md).
+pub fn table(results: &[EnvResult], settings: &Settings) -> String {
+    let mut text = format!(
         "The same seeded random-policy loop, {} steps per run, {} runs alternating Rust and Python; \
          medians with [min, max]. Overhead = Rust µs/step − Python µs/step, paired by run; \
          goal: at most 3 µs per step. The Python loop is the venv's interpreter running the same \
@@ -116,7 +124,7 @@ pub fn markdown(results: &[EnvResult], settings: &Settings, provenance: &crate::
          own work (drawing the action, branching on the episode end) costs less than Python's, \
          by more than the bridge adds.\n\n",
         settings.steps, settings.repeats
-    ));
+    );
     text.push_str("| env | Python µs/step | Rust µs/step | bridge overhead µs/step | Python time / Rust time | goal ≤ 3 µs |\n");
     text.push_str("|---|---|---|---|---|---|\n");
     for r in results {
@@ -130,7 +138,5 @@ pub fn markdown(results: &[EnvResult], settings: &Settings, provenance: &crate::
             r.rust_over_python_speed.show(3)
         ));
     }
-    text.push_str("\n## Made by\n\n");
-    text.push_str(&provenance.markdown());
     text
 }

@@ -1,8 +1,10 @@
 //! Benchmarks: exid side by side with a reference on the same machine, in one run, as ratios.
 
 pub mod bridge;
+pub mod learners;
 pub mod reduce;
 pub mod rules;
+pub mod suite;
 
 /// Median, minimum and maximum of a sample.
 #[derive(Debug, Clone, Copy, serde::Serialize)]

@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Subcommand;
 
-use crate::bench::bridge;
+use crate::algos::Algo;
+use crate::bench::{bridge, learners};
 use crate::envs::Registry;
 use crate::fsio::write_atomic;
 use crate::printer::Printer;
@@ -44,6 +45,52 @@ pub enum BenchCommand {
         /// Runs per side.
         #[arg(long, default_value_t = 5)]
         repeats: usize,
+        /// Folder for the report.
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+    },
+    /// Gradient updates per second of exid's learners beside the same updates written in PyTorch
+    /// from Python (checked to compute the same statistics), the authors' per-sample CQL and ExID,
+    /// and d3rlpy's DiscreteCQL and DiscreteBCQ; with the environment bridge and, with --suite, a
+    /// reproduction suite's wall time and memory. Writes bench.md and bench.json. `scripts/bench`
+    /// prepares the data, the teacher and the benchmark's Python, then runs this.
+    Learners {
+        /// Reduced CartPole-v1 data (the reference writes the CartPole coverage rule).
+        #[arg(long)]
+        dataset: PathBuf,
+        /// ExID's teacher folder (made by `exid teacher`).
+        #[arg(long)]
+        teacher: PathBuf,
+        /// ExID's coverage rules (default: the teacher's own).
+        #[arg(long)]
+        rules: Option<PathBuf>,
+        /// Algorithms to time.
+        #[arg(long, value_enum, value_delimiter = ',', default_value = "dqn,cql,bcq,qr-dqn,rem,exid")]
+        algos: Vec<Algo>,
+        /// Batch sizes.
+        #[arg(long, value_delimiter = ',', default_value = "32,256")]
+        batches: Vec<i64>,
+        /// Measurements per implementation and setting (medians are reported).
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+        /// Seconds each measurement runs at least.
+        #[arg(long, default_value_t = 1.5)]
+        seconds: f64,
+        /// Seed of the first repeat (repeat r uses seed + r).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// The benchmark's Python, with torch 2.13.0 and d3rlpy 2.8.1 (default: .bench-venv).
+        #[arg(long)]
+        python: Option<PathBuf>,
+        /// Steps per bridge run (0 leaves the bridge out).
+        #[arg(long, default_value_t = 50_000)]
+        bridge_steps: usize,
+        /// Also time this reproduction suite from an empty folder (`quick`).
+        #[arg(long)]
+        suite: Option<String>,
+        /// Cells at once for --suite (default: the cores).
+        #[arg(long)]
+        jobs: Option<usize>,
         /// Folder for the report.
         #[arg(long, default_value = "results")]
         out: PathBuf,
@@ -102,6 +149,51 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
             let json = serde_json::json!({ "result": bench, "threads": threads, "provenance": provenance });
             write_atomic(&out.join("rules-bench.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
             printer.result(report.trim_end());
+            Ok(())
+        }
+        BenchCommand::Learners { dataset, teacher, rules, algos, batches, repeats, seconds, seed, python, bridge_steps, suite, jobs, out } => {
+            if !(seconds > 0.0) || batches.iter().any(|&b| b < 1) {
+                return Err(crate::input_error!("--seconds must be positive and every --batches size at least 1"));
+            }
+            let inputs = learners::Inputs {
+                dataset,
+                teacher,
+                rules,
+                python: python.unwrap_or_else(|| crate::paths::project_root().join(".bench-venv/bin/python")),
+            };
+            let settings = learners::Settings { algos, batches, repeats, min_seconds: seconds, warmup: 50, seed, check_steps: 5 };
+            let bench = learners::run(&inputs, &settings, printer)?;
+            let mut report = String::from("# Performance: exid beside PyTorch from Python, the authors' code structure and d3rlpy\n\n");
+            report.push_str(&learners::markdown(&bench, &settings));
+            let bridge = if bridge_steps > 0 {
+                let bridge_settings = bridge::Settings { envs: vec!["CartPole-v1".into(), "LunarLander-v3".into()], steps: bridge_steps, repeats, seed: 0 };
+                let results = bridge::run(&Registry::load_default()?, &bridge_settings, printer)?;
+                report.push_str("\n## Environment bridge\n\n");
+                report.push_str(&bridge::table(&results, &bridge_settings));
+                Some(results)
+            } else {
+                None
+            };
+            let suite_timing = match suite {
+                Some(name) => {
+                    let scratch = tempfile::tempdir()?;
+                    let jobs = crate::sweep::pool::jobs_or_cores(jobs);
+                    printer.note(format!("timing `exid reproduce --suite {name}` from an empty folder"));
+                    let timing = crate::bench::suite::run(&name, jobs, scratch.path())?;
+                    report.push_str("\n## Reproduction suite\n\n");
+                    report.push_str(&crate::bench::suite::markdown(&timing));
+                    Some(timing)
+                }
+                None => None,
+            };
+            let provenance = Provenance::collect();
+            report.push_str("\n## Made by\n\n");
+            report.push_str(&provenance.markdown());
+            let json = serde_json::json!({ "learners": bench, "settings": settings, "bridge": bridge, "suite": suite_timing, "provenance": provenance });
+            write_atomic(&out.join("bench.md"), report.as_bytes())?;
+            write_atomic(&out.join("bench.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
+            printer.result(report.trim_end());
+            printer.note(format!("wrote {} and {}", out.join("bench.md").display(), out.join("bench.json").display()));
             Ok(())
         }
         BenchCommand::Bridge { envs, steps, repeats, seed, out } => {

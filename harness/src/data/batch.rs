@@ -24,6 +24,10 @@ pub struct Batch {
     pub rewards: Tensor,
     pub next_observations: Tensor,
     pub terminated: Tensor,
+    /// The rows drawn, i64 [B], and the observations of the dataset they index (a handle, not a
+    /// copy), so a learner can keep per-row values of a dataset and gather them.
+    pub index: Tensor,
+    pub source: Tensor,
 }
 
 impl TensorDataset {
@@ -57,6 +61,8 @@ impl TensorDataset {
             rewards: self.rewards.index_select(0, index),
             next_observations: self.next_observations.index_select(0, index),
             terminated: self.terminated.index_select(0, index),
+            index: index.shallow_clone(),
+            source: self.observations.shallow_clone(),
         }
     }
 }

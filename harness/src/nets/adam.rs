@@ -2,13 +2,17 @@
 //! step count) as tensors exid owns, so a checkpoint holds it and a resumed run continues exactly.
 //! tch's optimizer keeps that state inside libtorch, out of reach of a checkpoint.
 //!
-//! The update follows PyTorch's `torch.optim.Adam` (no weight decay, no amsgrad) operation for
-//! operation: m ← β₁m + (1−β₁)g; v ← β₂v + (1−β₂)g²; denom = √v / √(1−β₂ᵗ) + ε;
-//! θ ← θ − (lr / (1−β₁ᵗ))·m / denom.
+//! The update is `torch.optim.Adam`'s (no weight decay, no amsgrad):
+//! m ← β₁m + (1−β₁)g; v ← β₂v + (1−β₂)g²; denom = √v / √(1−β₂ᵗ) + ε; θ ← θ − (lr / (1−β₁ᵗ))·m / denom.
+//!
+//! Speed: the variables, their gradients and both moments each live in one flat buffer (the
+//! variables and gradients are views into it), so a step is a handful of operations over all
+//! parameters at once instead of a dozen per tensor: on small networks libtorch's per-operation
+//! cost, not arithmetic, dominates an update.
 
 use std::collections::BTreeMap;
 
-use tch::{Tensor, nn};
+use tch::{Kind, Tensor, nn};
 
 #[derive(Debug)]
 pub struct Adam {
@@ -16,45 +20,73 @@ pub struct Adam {
     pub beta1: f64,
     pub beta2: f64,
     pub eps: f64,
-    /// Trainable variables by name (sorted, so state tensors line up across save and load).
-    params: Vec<(String, Tensor)>,
-    first: Vec<Tensor>,
-    second: Vec<Tensor>,
+    /// Trainable variables by name (sorted, so state tensors line up across save and load),
+    /// with their place in the flat buffers.
+    params: Vec<(String, Tensor, Slot)>,
+    /// Every variable's values, gradients and moments, concatenated in `params` order.
+    values: Tensor,
+    grads: Tensor,
+    first: Tensor,
+    second: Tensor,
     pub step: i64,
 }
 
+#[derive(Debug, Clone)]
+struct Slot {
+    offset: i64,
+    shape: Vec<i64>,
+}
+
+impl Slot {
+    fn numel(&self) -> i64 {
+        self.shape.iter().product()
+    }
+
+    fn of(&self, flat: &Tensor) -> Tensor {
+        flat.narrow(0, self.offset, self.numel()).view(self.shape.as_slice())
+    }
+}
+
 impl Adam {
-    /// PyTorch's defaults: β = (0.9, 0.999), ε = 1e-8.
+    /// PyTorch's defaults: β = (0.9, 0.999), ε = 1e-8. Moves `store`'s trainable variables (and
+    /// their gradients) into flat buffers; every holder of a variable sees the same values.
     pub fn new(store: &nn::VarStore, lr: f64) -> Adam {
         let variables: BTreeMap<String, Tensor> = store.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
-        let params: Vec<(String, Tensor)> = variables.into_iter().collect();
-        let first = params.iter().map(|(_, p)| p.zeros_like()).collect();
-        let second = params.iter().map(|(_, p)| p.zeros_like()).collect();
-        Adam { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, params, first, second, step: 0 }
+        let mut offset = 0;
+        let mut params = Vec::new();
+        for (name, tensor) in variables {
+            let slot = Slot { offset, shape: tensor.size() };
+            offset += slot.numel();
+            params.push((name, tensor, slot));
+        }
+        let options = (Kind::Float, store.device());
+        let values = Tensor::zeros([offset], options);
+        let grads = Tensor::zeros([offset], options);
+        if !params.is_empty() {
+            // Give every variable a gradient (one backward of their sum), so that autograd
+            // accumulates into it in place from now on, then point values and gradients at the
+            // flat buffers.
+            let total = params.iter().map(|(_, p, _)| p.sum(Kind::Float)).reduce(|a, b| a + b).expect("non-empty");
+            total.backward();
+            for (_, param, slot) in params.iter_mut() {
+                let flat_value = slot.of(&values);
+                tch::no_grad(|| flat_value.shallow_clone().copy_(param));
+                param.set_data(&flat_value);
+                param.grad().set_data(&slot.of(&grads));
+            }
+        }
+        Adam { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, params, values, first: grads.zeros_like(), second: grads.zeros_like(), grads, step: 0 }
     }
 
     pub fn zero_grad(&mut self) {
-        for (_, p) in &mut self.params {
-            let mut grad = p.grad();
-            if grad.defined() {
-                let _ = grad.zero_();
-            }
-        }
+        let _ = self.grads.zero_();
     }
 
     /// Scale gradients so their global L2 norm is at most `max` (as torch's clip_grad_norm_).
     pub fn clip_grad_norm(&mut self, max: f64) {
         tch::no_grad(|| {
-            let grads: Vec<Tensor> = self.params.iter().map(|(_, p)| p.grad()).filter(|g| g.defined()).collect();
-            let norms: Vec<Tensor> = grads.iter().map(|g| g.norm().unsqueeze(0)).collect();
-            if norms.is_empty() {
-                return;
-            }
-            let total = Tensor::cat(&norms, 0).norm();
-            let scale = (Tensor::from(max) / (total + 1e-6)).clamp_max(1.0);
-            for mut g in grads {
-                let _ = g.g_mul_(&scale);
-            }
+            let scale = (Tensor::from(max) / (self.grads.norm() + 1e-6)).clamp_max(1.0);
+            let _ = self.grads.g_mul_(&scale);
         });
     }
 
@@ -63,16 +95,11 @@ impl Adam {
         let bias1 = 1.0 - self.beta1.powi(self.step as i32);
         let bias2 = 1.0 - self.beta2.powi(self.step as i32);
         tch::no_grad(|| {
-            for (((_, param), m), v) in self.params.iter_mut().zip(&mut self.first).zip(&mut self.second) {
-                let grad = param.grad();
-                if !grad.defined() {
-                    continue;
-                }
-                let _ = m.g_mul_scalar_(self.beta1).g_add_(&(&grad * (1.0 - self.beta1)));
-                let _ = v.g_mul_scalar_(self.beta2).g_add_(&(&grad * &grad * (1.0 - self.beta2)));
-                let denom = v.sqrt() / bias2.sqrt() + self.eps;
-                let _ = param.g_sub_(&(&*m / denom * (self.lr / bias1)));
-            }
+            let _ = self.first.lerp_(&self.grads, 1.0 - self.beta1);
+            let _ = self.second.g_mul_scalar_(self.beta2).addcmul_(&(&self.grads * (1.0 - self.beta2)), &self.grads);
+            let mut denom = self.second.sqrt();
+            let _ = denom.g_div_scalar_(bias2.sqrt()).g_add_scalar_(self.eps);
+            let _ = self.values.addcdiv_(&(&self.first * (-self.lr / bias1)), &denom);
         });
     }
 
@@ -82,12 +109,17 @@ impl Adam {
         self.step();
     }
 
+    /// The variables' gradients, for tests and diagnostics.
+    pub fn gradients(&self) -> Vec<(String, Tensor)> {
+        self.params.iter().map(|(name, _, slot)| (name.clone(), slot.of(&self.grads))).collect()
+    }
+
     /// The state as named tensors, for a checkpoint (prefix them to share a file).
     pub fn state(&self) -> Vec<(String, Tensor)> {
         let mut state = vec![("step".to_string(), Tensor::from(self.step))];
-        for (((name, _), m), v) in self.params.iter().zip(&self.first).zip(&self.second) {
-            state.push((format!("m.{name}"), m.shallow_clone()));
-            state.push((format!("v.{name}"), v.shallow_clone()));
+        for (name, _, slot) in &self.params {
+            state.push((format!("m.{name}"), slot.of(&self.first)));
+            state.push((format!("v.{name}"), slot.of(&self.second)));
         }
         state
     }
@@ -96,11 +128,11 @@ impl Adam {
     pub fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> anyhow::Result<()> {
         let step = state.get("step").ok_or_else(|| anyhow::anyhow!("the optimizer state has no step count"))?;
         self.step = i64::try_from(step)?;
-        for (((name, param), m), v) in self.params.iter().zip(&mut self.first).zip(&mut self.second) {
-            for (prefix, slot) in [("m", &mut *m), ("v", &mut *v)] {
+        for (name, param, slot) in &self.params {
+            for (prefix, flat) in [("m", &self.first), ("v", &self.second)] {
                 let saved = state.get(&format!("{prefix}.{name}")).ok_or_else(|| anyhow::anyhow!("the optimizer state lacks {prefix}.{name}"))?;
                 anyhow::ensure!(saved.size() == param.size(), "the optimizer state {prefix}.{name} has shape {:?}, expected {:?}", saved.size(), param.size());
-                tch::no_grad(|| slot.copy_(saved));
+                tch::no_grad(|| slot.of(flat).copy_(saved));
             }
         }
         Ok(())

@@ -13,6 +13,18 @@ use rand_distr::StandardNormal;
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
+/// Keep freed memory in the process's heap. glibc hands blocks above its mmap threshold back to
+/// the kernel as soon as they are freed, so every temporary tensor the size of a 256×256 layer
+/// would cost fresh page faults at every update (measured: several percent of an update in the
+/// kernel). Called once at start-up, before any allocation of that size.
+pub fn keep_freed_memory() {
+    // SAFETY: mallopt only adjusts allocator parameters; 32 MiB is glibc's largest mmap threshold.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
+    }
+}
+
 /// An MLP with SELU activations and an optional dropout before the output layer
 /// (active only in MC-dropout passes, never in ordinary forwards).
 #[derive(Debug)]

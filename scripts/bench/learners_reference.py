@@ -1,0 +1,530 @@
+"""The reference side of `exid bench learners`, run in the benchmark's own environment
+(.bench-venv: the full torch 2.13.0, the libtorch exid links, and d3rlpy 2.8.1).
+
+Three kinds of update step, each timed the way exid times its own (after warm-up steps, until
+at least `min_seconds` have passed, one torch thread):
+
+- "pytorch": exid's updates written in PyTorch from Python for this benchmark, operation for
+  operation the same math (double-DQN target, Huber TD, CQL(H), discrete BCQ, QR-DQN, REM, ExID's
+  regulariser on the mismatch set with the teacher's Q detached), starting from the weights exid
+  wrote, so `check` can compare their statistics step by step with exid's;
+- "authors": the structure of the ExID authors' CQL and ExID `learn` (sony/EXID, agent.py, class
+  CQL), re-written here: a Python loop over the batch that tests the rule, runs the critic and the
+  teacher on one state at a time and collects the mismatch set, then a second forward on it;
+  no detach and the factor 2 (two MSE terms), an extra MSE of Q with itself when the teacher is off,
+  four `.item()` reads per step;
+- "d3rlpy": d3rlpy's DiscreteCQL and DiscreteBCQ `update` on the same data, with a 3×256 SELU
+  encoder (d3rlpy has no SELU option, so a custom encoder factory).
+
+A worker: one JSON command per stdin line, one JSON answer per stdout line.
+"""
+
+import copy
+import dataclasses
+import json
+import os
+import sys
+import time
+import warnings
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+warnings.filterwarnings("ignore")
+torch.set_num_threads(1)
+
+
+# ---------------------------------------------------------------------------------------------
+# Data and networks
+
+
+class Data:
+    """The dataset's columns as tensors, and minibatches by row index."""
+
+    def __init__(self, path):
+        arrays = np.load(path)
+        self.arrays = arrays
+        self.observations = torch.from_numpy(arrays["observations"].astype(np.float32))
+        self.actions = torch.from_numpy(arrays["actions"].astype(np.int64))
+        self.rewards = torch.from_numpy(arrays["rewards"].astype(np.float32))
+        self.next_observations = torch.from_numpy(arrays["next_observations"].astype(np.float32))
+        self.terminated = torch.from_numpy(arrays["terminated"].astype(np.float32))
+        self.len = self.observations.shape[0]
+
+    def rows(self, index):
+        return Batch(
+            self.observations.index_select(0, index),
+            self.actions.index_select(0, index),
+            self.rewards.index_select(0, index),
+            self.next_observations.index_select(0, index),
+            self.terminated.index_select(0, index),
+        )
+
+    def sample(self, generator, size):
+        return self.rows(torch.randint(self.len, (size,), generator=generator))
+
+
+@dataclasses.dataclass
+class Batch:
+    observations: torch.Tensor
+    actions: torch.Tensor
+    rewards: torch.Tensor
+    next_observations: torch.Tensor
+    terminated: torch.Tensor
+
+
+class Mlp(nn.Module):
+    """Linear–SELU blocks and a linear output, as exid's `nets::Mlp`."""
+
+    def __init__(self, inputs, hidden, outputs):
+        super().__init__()
+        widths = [inputs] + list(hidden)
+        self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths, widths[1:]))
+        self.output = nn.Linear(widths[-1], outputs)
+
+    def features(self, x):
+        for layer in self.hidden:
+            x = F.selu(layer(x))
+        return x
+
+    def forward(self, x):
+        return self.output(self.features(x))
+
+
+def mlp_from(state, prefix):
+    """The network exid saved under `prefix.` (its shapes give the sizes)."""
+    count = 0
+    while f"{prefix}.hidden{count}.weight" in state:
+        count += 1
+    if count == 0 and f"{prefix}.output.weight" not in state:
+        raise KeyError(f"the saved state has no network '{prefix}'")
+    hidden = [state[f"{prefix}.hidden{i}.weight"].shape[0] for i in range(count)]
+    output = state[f"{prefix}.output.weight"]
+    net = Mlp(output.shape[1] if count == 0 else state[f"{prefix}.hidden0.weight"].shape[1], hidden, output.shape[0])
+    with torch.no_grad():
+        for i, layer in enumerate(net.hidden):
+            layer.weight.copy_(torch.from_numpy(state[f"{prefix}.hidden{i}.weight"]))
+            layer.bias.copy_(torch.from_numpy(state[f"{prefix}.hidden{i}.bias"]))
+        net.output.weight.copy_(torch.from_numpy(output))
+        net.output.bias.copy_(torch.from_numpy(state[f"{prefix}.output.bias"]))
+    return net
+
+
+def q_taken(q, actions):
+    return q.gather(1, actions.unsqueeze(1)).squeeze(1)
+
+
+def huber(prediction, target):
+    return F.smooth_l1_loss(prediction, target, reduction="mean", beta=1.0)
+
+
+def cartpole_coverage(states):
+    """envs/classic/rules/cartpole-coverage.rules: both branches under theta_dot > 0.44 prescribe."""
+    return states[:, 3] > 0.44
+
+
+# ---------------------------------------------------------------------------------------------
+# exid's updates in PyTorch ("pytorch")
+
+
+class QCritic:
+    def __init__(self, state, lr=1e-3, gamma=0.99, target_every=100, double=True, prefix="critic"):
+        self.net = mlp_from(state, f"{prefix}.online.q")
+        self.target = mlp_from(state, f"{prefix}.target.q")
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=lr)
+        self.gamma, self.target_every, self.double, self.updates = gamma, target_every, double, 0
+
+    def target_of(self, b):
+        with torch.no_grad():
+            next_target = self.target(b.next_observations)
+            chosen = (self.net(b.next_observations) if self.double else next_target).argmax(1)
+            return b.rewards + (1.0 - b.terminated) * q_taken(next_target, chosen) * self.gamma
+
+    def step(self, loss):
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        self.updates += 1
+        if self.updates % self.target_every == 0:
+            self.target.load_state_dict(self.net.state_dict())
+
+
+class Dqn:
+    def __init__(self, state, **_):
+        self.critic = QCritic(state)
+
+    def update(self, b):
+        q = self.critic.net(b.observations)
+        q_data = q_taken(q, b.actions)
+        td = huber(q_data, self.critic.target_of(b))
+        self.critic.step(td)
+        return {"td_loss": td.detach(), "q_mean": q_data.mean().detach()}
+
+
+def conservative_penalty(q, actions):
+    return (q.logsumexp(1) - q_taken(q, actions)).mean()
+
+
+class Cql:
+    def __init__(self, state, alpha=0.1, **_):
+        self.critic, self.alpha = QCritic(state), alpha
+
+    def terms(self, b):
+        q = self.critic.net(b.observations)
+        td = huber(q_taken(q, b.actions), self.critic.target_of(b))
+        return q, td, conservative_penalty(q, b.actions)
+
+    def stats(self, q, td, penalty, b):
+        return {"td_loss": td.detach(), "cql_penalty": penalty.detach(), "q_mean": q_taken(q, b.actions).mean().detach()}
+
+    def update(self, b):
+        q, td, penalty = self.terms(b)
+        self.critic.step(td + penalty * self.alpha)
+        return self.stats(q, td, penalty, b)
+
+
+class Exid(Cql):
+    """In the warm start (the regulariser always applies), as exid's benchmark runs it."""
+
+    def __init__(self, state, lam=0.5, factor=1.0, **_):
+        super().__init__(state)
+        self.teacher = mlp_from(state, "teacher.teacher")
+        self.lam, self.factor = lam, factor
+
+    def update(self, b):
+        q, td, penalty = self.terms(b)
+        covered = cartpole_coverage(b.observations)
+        with torch.no_grad():
+            teacher_actions = self.teacher(b.observations).argmax(1)
+        critic_actions = q.detach().argmax(1)
+        mismatch = covered.logical_and(critic_actions.ne(teacher_actions)).float()
+        count = mismatch.sum()
+        q_critic = q_taken(q, critic_actions)
+        q_teacher = q_taken(q, teacher_actions).detach()
+        regularizer = ((q_critic - q_teacher).square() * mismatch).sum() / count.clamp_min(1.0) * self.factor
+        self.critic.step(td + penalty * self.alpha + regularizer * self.lam)
+        stats = self.stats(q, td, penalty, b)
+        stats.update(regularizer=regularizer.detach(), covered_share=covered.float().mean(), mismatch_share=mismatch.mean())
+        return stats
+
+
+class Bcq:
+    def __init__(self, state, lr=3e-4, gamma=0.99, threshold=0.3, polyak=0.005, **_):
+        self.q = mlp_from(state, "bcq.online.q")
+        self.imitation = mlp_from(state, "bcq.online.imitation")
+        self.target_q = mlp_from(state, "bcq.target.q")
+        self.optimizer = torch.optim.Adam(list(self.q.parameters()) + list(self.imitation.parameters()), lr=lr)
+        self.gamma, self.threshold, self.polyak = gamma, threshold, polyak
+
+    def allowed_argmax(self, q, logits):
+        probabilities = logits.softmax(1)
+        allowed = (probabilities / probabilities.amax(1, keepdim=True)).gt(self.threshold)
+        return q.where(allowed, torch.tensor(-1e8)).argmax(1)
+
+    def update(self, b):
+        with torch.no_grad():
+            n = b.next_observations
+            chosen = self.allowed_argmax(self.q(n), self.imitation(n))
+            target = b.rewards + (1.0 - b.terminated) * q_taken(self.target_q(n), chosen) * self.gamma
+        q_data = q_taken(self.q(b.observations), b.actions)
+        logits = self.imitation(b.observations)
+        td = huber(q_data, target)
+        imitation = F.cross_entropy(logits, b.actions)
+        loss = td + imitation + logits.square().mean() * 1e-2
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        with torch.no_grad():
+            for t, s in zip(self.target_q.parameters(), self.q.parameters()):
+                t.mul_(1.0 - self.polyak).add_(s * self.polyak)
+        return {"td_loss": td.detach(), "imitation_loss": imitation.detach(), "q_mean": q_data.mean().detach()}
+
+
+class QrDqn:
+    def __init__(self, state, actions, quantiles=50, kappa=1.0, **_):
+        self.critic = QCritic(state, double=False)
+        self.actions, self.n, self.kappa = actions, quantiles, kappa
+        self.taus = (torch.arange(quantiles, dtype=torch.float32) * 2.0 + 1.0) / (2.0 * quantiles)
+
+    def quantiles(self, net, states):
+        return net(states).view(-1, self.actions, self.n)
+
+    def of_actions(self, quantiles, actions):
+        return quantiles.gather(1, actions.view(-1, 1, 1).expand(-1, 1, self.n)).squeeze(1)
+
+    def update(self, b):
+        with torch.no_grad():
+            nxt = self.quantiles(self.critic.target, b.next_observations)
+            best = nxt.mean(2).argmax(1)
+            not_done = 1.0 - b.terminated
+            target = b.rewards.unsqueeze(1) + not_done.unsqueeze(1) * self.of_actions(nxt, best) * self.critic.gamma
+        current = self.of_actions(self.quantiles(self.critic.net, b.observations), b.actions)
+        u = target.unsqueeze(1) - current.unsqueeze(2)
+        a = u.abs()
+        k = self.kappa
+        loss_huber = (u * u * 0.5).where(a.le(k), (a - 0.5 * k) * k)
+        weight = (self.taus.view(1, self.n, 1) - u.lt(0.0).float()).abs()
+        loss = (weight * loss_huber / k).mean(2).sum(1).mean()
+        self.critic.step(loss)
+        return {"quantile_loss": loss.detach(), "q_mean": current.mean().detach()}
+
+
+class Rem:
+    def __init__(self, state, actions, heads=200, mixtures=None, **_):
+        self.critic = QCritic(state, double=False)
+        self.actions, self.heads_count = actions, heads
+        self.mixtures = mixtures  # exid's draws (check), else torch's
+        self.generator = torch.Generator().manual_seed(0)
+        self.steps = 0
+
+    def heads(self, net, states):
+        return net(states).view(-1, self.heads_count, self.actions)
+
+    def update(self, b):
+        if self.mixtures is not None:
+            weights = torch.from_numpy(self.mixtures[self.steps])
+        else:
+            weights = torch.rand(self.heads_count, generator=self.generator)
+        self.steps += 1
+        alpha = weights / weights.sum()
+        mix = lambda h: (h * alpha.view(1, -1, 1)).sum(1)
+        with torch.no_grad():
+            nxt = mix(self.heads(self.critic.target, b.next_observations))
+            target = b.rewards + (1.0 - b.terminated) * nxt.amax(1) * self.critic.gamma
+        q_data = q_taken(mix(self.heads(self.critic.net, b.observations)), b.actions)
+        loss = huber(q_data, target)
+        self.critic.step(loss)
+        return {"td_loss": loss.detach(), "q_mean": q_data.mean().detach()}
+
+
+PYTORCH = {"dqn": Dqn, "cql": Cql, "bcq": Bcq, "qr-dqn": QrDqn, "rem": Rem, "exid": Exid}
+
+
+# ---------------------------------------------------------------------------------------------
+# The authors' structure ("authors")
+
+
+class AuthorsCql:
+    """The shape of the authors' `CQL.learn` with `use_teach` off (or on: `AuthorsExid`)."""
+
+    use_teacher = False
+
+    def __init__(self, state, lr=1e-3, alpha=0.1, lam=0.5, **_):
+        self.student_network = mlp_from(state, "critic.online.q")
+        self.student_network_target = copy.deepcopy(self.student_network)
+        self.optimizer = torch.optim.Adam(self.student_network.parameters(), lr=lr)
+        self.huber = nn.SmoothL1Loss()
+        self.alpha, self.lam, self.discount, self.iterations = alpha, lam, 0.99, 0
+
+    def learn(self, b, episode=0):
+        state, action = b.observations, b.actions.unsqueeze(1)
+        reward, next_state, not_done = b.rewards.unsqueeze(1), b.next_observations, (1.0 - b.terminated).unsqueeze(1)
+        self.student_network.train()
+        self.student_network_target.train()
+        with torch.no_grad():
+            next_action = self.student_network(next_state).argmax(dim=1, keepdim=True)
+            target_q = reward + not_done * self.discount * self.student_network_target(next_state).gather(1, next_action)
+        current_qs = self.student_network(state)
+        current_q = current_qs.gather(1, action)
+        q_loss = self.huber(current_q, target_q)
+        r_loss = torch.mean(self.alpha * (torch.logsumexp(current_qs, dim=1) - current_qs.gather(1, action).squeeze(1)))
+        if self.use_teacher:
+            rule_loss = self.teacher_loss(state, current_qs, episode)
+        else:
+            rule_loss = F.mse_loss(current_qs, current_qs)
+        _ = rule_loss.detach().item()
+        self.optimizer.zero_grad()
+        loss = q_loss + r_loss + self.lam * rule_loss
+        loss.backward()
+        self.optimizer.step()
+        self.iterations += 1
+        if self.iterations % 100 == 0:
+            self.student_network_target.load_state_dict(self.student_network.state_dict())
+        return loss.detach().cpu().item(), r_loss.detach().cpu().item(), q_loss.detach().cpu().item(), rule_loss.detach().item()
+
+    def update(self, b):
+        self.learn(b)
+        return {}
+
+
+class AuthorsExid(AuthorsCql):
+    use_teacher = True
+
+    def __init__(self, state, **kwargs):
+        super().__init__(state, **kwargs)
+        self.teacher_actor = mlp_from(state, "teacher.teacher")
+        self.warm_start = 30
+
+    def critic_action(self, s):
+        self.student_network.eval()
+        with torch.no_grad():
+            values = self.student_network(s.unsqueeze(0))
+        self.student_network.train()
+        return np.argmax(values.cpu().data.numpy(), axis=1)
+
+    def teacher_action(self, s):
+        obs = torch.Tensor(s)
+        self.teacher_actor.eval()
+        probs = self.teacher_actor(obs)
+        self.teacher_actor.train()
+        return np.argmax(probs.cpu().data.numpy())
+
+    def teacher_loss(self, states, current_qs, episode):
+        rule_actions, critic_actions, mismatched = [], [], []
+        for s in copy.deepcopy(states):
+            if bool(s[3] > 0.44):
+                predicted = self.critic_action(s)
+                ruled = self.teacher_action(s)
+                if predicted != ruled:
+                    mismatched.append(s.cpu().data.numpy())
+                    rule_actions.append(ruled)
+                    critic_actions.append(predicted[0])
+        if not mismatched:
+            return F.mse_loss(current_qs, current_qs)
+        rule_actions = torch.from_numpy(np.vstack(rule_actions)).long()
+        critic_actions = torch.from_numpy(np.vstack(critic_actions)).long()
+        mismatched = torch.from_numpy(np.vstack(mismatched)).float()
+        q = self.student_network(mismatched)
+        q_pred, q_rule = q.gather(1, critic_actions), q.gather(1, rule_actions)
+        # In the warm start (episode < warm_start) the regulariser always applies.
+        return F.mse_loss(q_pred, q_rule) + F.mse_loss(q_rule, q_pred)
+
+
+AUTHORS = {"cql": AuthorsCql, "exid": AuthorsExid}
+
+
+# ---------------------------------------------------------------------------------------------
+# d3rlpy
+
+
+def d3rlpy_learner(algo, batch, data, seed):
+    import d3rlpy
+    from d3rlpy.models.encoders import Encoder, EncoderFactory
+
+    class SeluEncoder(Encoder):
+        def __init__(self, inputs):
+            super().__init__()
+            self.mlp = Mlp(inputs, [256, 256], 256)
+
+        def forward(self, x):
+            return F.selu(self.mlp(x))
+
+    @dataclasses.dataclass()
+    class SeluEncoderFactory(EncoderFactory):
+        def create(self, observation_shape):
+            return SeluEncoder(observation_shape[0])
+
+        @staticmethod
+        def get_type():
+            return "exid-selu"
+
+    d3rlpy.seed(seed)
+    a = data.arrays
+    observations, next_observations = a["observations"], a["next_observations"]
+    # Reduced data is a subset of rows: an episode ends wherever the next row does not continue it.
+    continues = np.zeros(len(observations), dtype=bool)
+    continues[:-1] = np.all(next_observations[:-1] == observations[1:], axis=1)
+    terminals = a["terminated"].astype(np.float32)
+    timeouts = (~continues & (terminals == 0)).astype(np.float32)
+    dataset = d3rlpy.dataset.MDPDataset(
+        observations=observations, actions=a["actions"].astype(np.int64), rewards=a["rewards"].astype(np.float32),
+        terminals=terminals, timeouts=timeouts, action_space=d3rlpy.ActionSpace.DISCRETE,
+    )
+    common = dict(batch_size=batch, gamma=0.99, target_update_interval=100, encoder_factory=SeluEncoderFactory())
+    if algo == "cql":
+        config = d3rlpy.algos.DiscreteCQLConfig(learning_rate=1e-3, alpha=0.1, **common)
+    elif algo == "bcq":
+        config = d3rlpy.algos.DiscreteBCQConfig(learning_rate=3e-4, action_flexibility=0.3, **common)
+    else:
+        raise ValueError(f"d3rlpy side has cql and bcq, not {algo}")
+    learner = config.create(device="cpu:0")
+    learner.build_with_dataset(dataset)
+    # Batches drawn beforehand and cycled: d3rlpy samples a batch one transition at a time in
+    # Python, and only its update is timed.
+    pool = [dataset.sample_transition_batch(batch) for _ in range(64)]
+    state = {"i": 0}
+
+    def step():
+        learner.update(pool[state["i"] % len(pool)])
+        state["i"] += 1
+
+    return step
+
+
+# ---------------------------------------------------------------------------------------------
+# Timing and checking
+
+
+def timed(step, min_seconds, warmup):
+    for _ in range(warmup):
+        step()
+    steps, started = 0, time.perf_counter()
+    while True:
+        step()
+        steps += 1
+        elapsed = time.perf_counter() - started
+        if steps >= 20 and elapsed >= min_seconds:
+            return {"updates_per_second": steps / elapsed, "steps": steps, "seconds": elapsed}
+
+
+def build(kind, algo, state, actions, extra):
+    table = {"pytorch": PYTORCH, "authors": AUTHORS}[kind]
+    if algo not in table:
+        raise ValueError(f"the {kind} side has no {algo}")
+    return table[algo](state, actions=actions, **extra)
+
+
+def handle(command, data, cache):
+    op = command["op"]
+    if op == "versions":
+        import d3rlpy
+
+        return {"python": sys.version.split()[0], "torch": torch.__version__, "d3rlpy": d3rlpy.__version__, "numpy": np.__version__}
+    if op == "time":
+        kind, algo, batch = command["impl"], command["algo"], command["batch"]
+        if kind == "d3rlpy":
+            key = (algo, batch)
+            if key not in cache:
+                cache[key] = d3rlpy_learner(algo, batch, data, command["seed"])
+            step = cache[key]
+        else:
+            state = dict(np.load(command["state"]))
+            learner = build(kind, algo, state, command["actions"], {})
+            generator = torch.Generator().manual_seed(command["seed"])
+            step = lambda: learner.update(data.sample(generator, batch))
+        return timed(step, command["min_seconds"], command["warmup"])
+    if op == "check":
+        state = dict(np.load(command["state"]))
+        check = np.load(command["check"])
+        extra = {"mixtures": check["mixtures"]} if "mixtures" in check else {}
+        learner = build("pytorch", command["algo"], state, command["actions"], extra)
+        rows = []
+        for index in check["indices"]:
+            stats = learner.update(data.rows(torch.from_numpy(index.astype(np.int64))))
+            rows.append({k: float(v) for k, v in stats.items()})
+        return {"stats": rows}
+    raise ValueError(f"unknown op {op}")
+
+
+def main():
+    # Answers go to the original stdout; everything else that prints (d3rlpy logs to stdout) goes
+    # to stderr.
+    answers = os.fdopen(os.dup(1), "w")
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
+    data = Data(sys.argv[1])
+    cache = {}
+    for line in sys.stdin:
+        if not line.strip():
+            continue
+        try:
+            answer = handle(json.loads(line), data, cache)
+        except Exception as error:  # the answer carries it; exid prints it with the command
+            answer = {"error": f"{type(error).__name__}: {error}"}
+        print(json.dumps(answer), file=answers, flush=True)
+
+
+if __name__ == "__main__":
+    main()
