@@ -63,6 +63,7 @@ fn chain_spec() -> EnvSpec {
         check_steps: 0,
         collect: CollectDefaults::default(),
         description: String::new(),
+        in_range: None,
     }
 }
 
@@ -76,7 +77,7 @@ fn chain_knowledge(seed: u64) -> Knowledge {
 
 fn build(algo: Algo, config: &str, seed: u64) -> Box<dyn Learner> {
     let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(seed));
-    let spec = Spec { observation_dim: STATES as i64, actions: 2, seed, config: table(config), knowledge };
+    let spec = Spec { observation_dim: STATES as i64, actions: 2, seed, config: table(config), knowledge, continuous: None };
     algos::build(algo, spec).unwrap().0
 }
 
@@ -140,6 +141,37 @@ fn exid_with_lambda_zero_is_cql_bit_for_bit_and_with_lambda_not() {
     let updates = exid.state().into_iter().find(|(n, _)| n == "exid.teacher_updates").unwrap().1.int64_value(&[]);
     let events = exid.take_events();
     assert_eq!(events.len() as i64, updates, "every teacher update is an event");
+}
+
+/// ExID keeps coverage and the teacher's action per dataset row: what it gathers equals evaluating
+/// the rules and the teacher on the batch, for one dataset, for batches of another, and after the
+/// teacher's weights are replaced (as a restore does).
+#[test]
+fn exid_per_row_knowledge_equals_evaluating_the_batch() {
+    use exid::algos::exid::{Exid, ExidConfig};
+    let config = ExidConfig { hidden: vec![32, 32], ..ExidConfig::default() };
+    let spec = Spec { observation_dim: STATES as i64, actions: 2, seed: 3, config: toml::Table::new(), knowledge: Some(chain_knowledge(3)), continuous: None };
+    let mut learner = Exid::new(spec, &config).unwrap();
+    let (first, second) = (chain_knowledge(3), chain_knowledge(5));
+    let direct = |k: &Knowledge, observations: &Tensor| (k.rules.evaluate(observations).covered, k.teacher.forward(observations).argmax(1, false));
+    let (data, other) = (TensorDataset::new(&chain(3)), TensorDataset::new(&chain(2)));
+    let mut rng = exid::seed::rng(0, "test-batches");
+    let (batch, other_batch) = (data.sample(&mut rng, 64), other.sample(&mut rng, 64));
+    let check = |learner: &mut Exid, batch: &exid::data::batch::Batch, knowledge: &Knowledge| {
+        let (covered, actions) = learner.knowledge_of(batch);
+        let (want_covered, want_actions) = direct(knowledge, &batch.observations);
+        assert!(covered.equal(&want_covered) && actions.equal(&want_actions));
+        actions
+    };
+    let _ = check(&mut learner, &batch, &first);
+    let before = check(&mut learner, &other_batch, &first);
+    let mut state: BTreeMap<String, Tensor> = learner.state().into_iter().collect();
+    for (name, tensor) in second.teacher.store.variables() {
+        state.insert(format!("teacher.{name}"), tensor.copy());
+    }
+    learner.load_state(&state).unwrap();
+    let after = check(&mut learner, &other_batch, &second);
+    assert!(!before.equal(&after), "the two teachers must disagree somewhere for this test to mean anything");
 }
 
 #[test]
@@ -237,10 +269,10 @@ fn every_config_field_changes_behaviour() {
     ];
     for (algo, base) in bases {
         let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(5));
-        let (_, resolved) = algos::build(algo, Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: table(base), knowledge }).unwrap();
+        let (_, resolved) = algos::build(algo, Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: table(base), knowledge, continuous: None }).unwrap();
         let run = |config: &toml::Table| {
             let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(5));
-            let mut learner = algos::build(algo, Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: config.clone(), knowledge }).unwrap().0;
+            let mut learner = algos::build(algo, Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: config.clone(), knowledge, continuous: None }).unwrap().0;
             train(learner.as_mut(), &data, 150, 4);
             let state: Vec<Tensor> = learner.state().into_iter().map(|(_, t)| t).collect();
             state

@@ -19,6 +19,9 @@ pub struct Episode {
     pub steps: usize,
     /// Ended inside the MDP (not by the time limit).
     pub terminated: bool,
+    /// The environment's in-range measure (simglucose: time in range) over the episode's steps.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub in_range: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -27,6 +30,9 @@ pub struct EvalReport {
     pub mean_return: f64,
     /// Sample standard deviation over episodes (0 for one episode).
     pub std_return: f64,
+    /// Mean of the episodes' in-range shares, where the environment defines the measure.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_in_range: Option<f64>,
 }
 
 /// The reset seed of evaluation episode `index`.
@@ -35,25 +41,35 @@ pub fn episode_seed(settings: &EvalSettings, index: usize) -> u64 {
 }
 
 pub fn evaluate(env: &mut Env, policy: &mut dyn Policy, settings: &EvalSettings) -> Result<EvalReport, EnvError> {
+    let measure = env.spec().in_range.clone().map(|m| {
+        let column = crate::envs::feature_index(&env.spec().features, &m.feature).expect("checked when the registry loaded");
+        (column, m)
+    });
     let mut episodes = Vec::with_capacity(settings.episodes);
     for index in 0..settings.episodes {
         let seed = episode_seed(settings, index);
         let mut observation = env.reset(Some(seed))?;
-        let (mut return_, mut steps) = (0.0, 0);
+        let (mut return_, mut steps, mut inside) = (0.0, 0, 0usize);
         let terminated = loop {
             let step = env.step(&policy.act(&observation))?;
             return_ += step.reward;
             steps += 1;
+            if let Some((column, m)) = &measure {
+                let value = step.observation[*column] as f64;
+                inside += usize::from(value >= m.low && value <= m.high);
+            }
             if step.terminated || step.truncated {
                 break step.terminated;
             }
             observation = step.observation;
         };
-        episodes.push(Episode { seed, return_, steps, terminated });
+        let in_range = measure.as_ref().map(|_| inside as f64 / steps.max(1) as f64);
+        episodes.push(Episode { seed, return_, steps, terminated, in_range });
     }
     let returns: Vec<f64> = episodes.iter().map(|e| e.return_).collect();
     let (mean_return, std_return) = mean_std(&returns);
-    Ok(EvalReport { episodes, mean_return, std_return })
+    let mean_in_range = measure.as_ref().map(|_| mean_std(&episodes.iter().filter_map(|e| e.in_range).collect::<Vec<_>>()).0);
+    Ok(EvalReport { episodes, mean_return, std_return, mean_in_range })
 }
 
 pub fn mean_std(values: &[f64]) -> (f64, f64) {

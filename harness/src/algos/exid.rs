@@ -186,7 +186,7 @@ impl Exid {
 
     /// s ⊨ D and a_t for the batch, gathered from the per-row values of its dataset (made on first
     /// use and after every teacher update).
-    fn knowledge_of(&mut self, batch: &Batch) -> (Tensor, Tensor) {
+    pub fn knowledge_of(&mut self, batch: &Batch) -> (Tensor, Tensor) {
         let fresh = self.rows.as_ref().is_some_and(|rows| rows.source.data_ptr() == batch.source.data_ptr());
         if !fresh {
             let source = batch.source.shallow_clone();

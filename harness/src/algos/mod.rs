@@ -8,10 +8,14 @@
 pub mod bc;
 pub mod bcq;
 pub mod cql;
+pub mod cql_sac;
 pub mod dqn;
 pub mod exid;
+pub mod exid_sac;
 pub mod qrdqn;
 pub mod rem;
+pub mod sac;
+pub mod td3bc;
 pub mod teacher;
 
 use std::collections::BTreeMap;
@@ -39,8 +43,14 @@ pub type Stats = Vec<(&'static str, Tensor)>;
 pub trait Learner {
     /// One gradient step on a minibatch.
     fn update(&mut self, batch: &Batch, progress: Progress) -> Stats;
-    /// Scores whose argmax is the greedy action, [B, |A|] (Q-values, or logits for BC).
+    /// Scores whose argmax is the greedy action, [B, |A|] (Q-values, or logits for BC); for a
+    /// continuous learner, its critic's value of its own action, [B, 1].
     fn action_scores(&self, states: &Tensor) -> Tensor;
+    /// The action to take: i64 [B] (discrete: the greedy action) or f32 [B, dims] in the
+    /// environment's units (continuous: the actor's deterministic action).
+    fn act(&self, states: &Tensor) -> Tensor {
+        crate::nets::greedy(&self.action_scores(states))
+    }
     /// Networks, targets and optimizer moments, by name.
     fn state(&self) -> Vec<(String, Tensor)>;
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()>;
@@ -98,11 +108,26 @@ pub enum Algo {
     QrDqn,
     Rem,
     Exid,
+    Sac,
+    CqlSac,
+    #[value(name = "td3-bc")]
+    #[serde(rename = "td3-bc")]
+    Td3Bc,
+    ExidSac,
 }
 
 impl Algo {
+    /// Whether the algorithm acts in a continuous action space.
+    pub fn is_continuous(self) -> bool {
+        matches!(self, Algo::Sac | Algo::CqlSac | Algo::Td3Bc | Algo::ExidSac)
+    }
+
     pub fn name(self) -> &'static str {
         match self {
+            Algo::Sac => "sac",
+            Algo::CqlSac => "cql-sac",
+            Algo::Td3Bc => "td3-bc",
+            Algo::ExidSac => "exid-sac",
             Algo::Dqn => "dqn",
             Algo::Bc => "bc",
             Algo::Cql => "cql",
@@ -122,6 +147,19 @@ pub struct Spec {
     /// The algorithm's settings (unknown fields are refused); empty means every default.
     pub config: toml::Table,
     pub knowledge: Option<exid::Knowledge>,
+    /// Continuous actions: their bounds, and the dataset's observation statistics.
+    pub continuous: Option<ContinuousSpace>,
+}
+
+/// What the continuous learners need besides sizes: the action box their tanh outputs map onto,
+/// and the dataset's per-feature mean and standard deviation (inputs are standardised, so that
+/// raw readings such as glucose in mg/dL do not saturate the networks).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ContinuousSpace {
+    pub low: Vec<f32>,
+    pub high: Vec<f32>,
+    pub observation_mean: Vec<f32>,
+    pub observation_std: Vec<f32>,
 }
 
 /// Parse `table` as config `C`, naming the algorithm and the field on error.
@@ -161,6 +199,23 @@ pub fn build(algo: Algo, spec: Spec) -> Result<(Box<dyn Learner>, serde_json::Va
         Algo::Exid => {
             let config: exid::ExidConfig = parse_config(algo, &spec.config)?;
             let learner = exid::Exid::new(spec, &config)?;
+            boxed(learner, &config)
+        }
+        Algo::Sac => {
+            let config: sac::SacConfig = parse_config(algo, &spec.config)?;
+            boxed(sac::Sac::new(&spec, &config)?, &config)
+        }
+        Algo::CqlSac => {
+            let config: cql_sac::CqlSacConfig = parse_config(algo, &spec.config)?;
+            boxed(cql_sac::CqlSac::new(&spec, &config)?, &config)
+        }
+        Algo::Td3Bc => {
+            let config: td3bc::Td3BcConfig = parse_config(algo, &spec.config)?;
+            boxed(td3bc::Td3Bc::new(&spec, &config)?, &config)
+        }
+        Algo::ExidSac => {
+            let config: exid_sac::ExidSacConfig = parse_config(algo, &spec.config)?;
+            let learner = exid_sac::ExidSac::new(spec, &config)?;
             boxed(learner, &config)
         }
     }

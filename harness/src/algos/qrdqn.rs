@@ -41,13 +41,19 @@ impl Default for QrDqnConfig {
 
 /// Quantile Huber loss between current quantiles θ [B, N] and target samples T [B, N'].
 pub fn quantile_huber_loss(current: &Tensor, target: &Tensor, kappa: f64) -> Tensor {
-    let n = current.size()[1];
+    let (batch, n, m) = (current.size()[0], current.size()[1], target.size()[1]);
     let taus = (Tensor::arange(n, (Kind::Float, Device::Cpu)) * 2.0 + 1.0) / (2.0 * n as f64);
-    let u = target.unsqueeze(1) - current.unsqueeze(2); // [B, N (i), N' (j)]
-    let abs = u.abs();
-    let huber = (&u * &u * 0.5).where_self(&abs.le(kappa), &((&abs - 0.5 * kappa) * kappa));
-    let weight = (taus.view([1, n, 1]) - u.lt(0.0).to_kind(Kind::Float)).abs();
-    (weight * huber / kappa).mean_dim([2].as_slice(), false, Kind::Float).sum_dim_intlist([1].as_slice(), false, Kind::Float).mean(Kind::Float)
+    // [B, N (i), N' (j)]: u = target_j − current_i. Few fused operations on purpose (the loss
+    // runs on B·N·N' elements every step): Huber of the pair in one op, and the weight
+    // |τ̂ᵢ − 1{u < 0}| as a choice between τ̂ᵢ and 1 − τ̂ᵢ.
+    let current = current.unsqueeze(2).expand([batch, n, m], false);
+    let target = target.unsqueeze(1).expand([batch, n, m], false);
+    let huber = current.huber_loss(&target, tch::Reduction::None, kappa);
+    let taus = taus.view([1, n, 1]);
+    let complement: Tensor = 1.0 - &taus;
+    let weight = complement.where_self(&target.lt_tensor(&current), &taus);
+    // Mean over j, sum over i, mean over the batch.
+    (weight * huber).sum(Kind::Float) / (batch * m) as f64 / kappa
 }
 
 pub struct QrDqn {

@@ -2,7 +2,7 @@
 //!
 //! The same seeded random-policy loop (reset with a seed, uniform random actions, reset at episode
 //! end) runs from Rust through exid's bridge and in plain Python in the venv's interpreter (a child
-//! process running `scripts/bench/bridge_reference.py` over the same adapter). The two alternate,
+//! process running `scripts/reference/bridge_reference.py` over the same adapter). The two alternate,
 //! repeat by repeat, so drift on a shared machine hits both; overhead is paired per repeat.
 
 use std::process::Command;
@@ -86,7 +86,7 @@ fn rust_loop(spec: &EnvSpec, seed: u64, steps: usize) -> Result<f64> {
 }
 
 fn python_loop(spec: &EnvSpec, seed: u64, steps: usize) -> Result<f64> {
-    let script = crate::paths::project_root().join("scripts/bench/bridge_reference.py");
+    let script = crate::paths::project_root().join("scripts/reference/bridge_reference.py");
     let python = crate::paths::venv().join("bin/python");
     let output = Command::new(&python)
         .args(["-W", "ignore"])
@@ -120,7 +120,7 @@ pub fn table(results: &[EnvResult], settings: &Settings) -> String {
         "The same seeded random-policy loop, {} steps per run, {} runs alternating Rust and Python; \
          medians with [min, max]. Overhead = Rust µs/step − Python µs/step, paired by run; \
          goal: at most 3 µs per step. The Python loop is the venv's interpreter running the same \
-         adapter (`scripts/bench/bridge_reference.py`). A negative overhead means the Rust loop's \
+         adapter (`scripts/reference/bridge_reference.py`). A negative overhead means the Rust loop's \
          own work (drawing the action, branching on the episode end) costs less than Python's, \
          by more than the bridge adds.\n\n",
         settings.steps, settings.repeats

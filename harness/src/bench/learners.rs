@@ -1,6 +1,6 @@
 //! `exid bench learners`: gradient updates per second of exid's learners, side by side with
 //!
-//! - the same updates written in PyTorch from Python ("pytorch", `scripts/bench/learners_reference.py`),
+//! - the same updates written in PyTorch from Python ("pytorch", `scripts/reference/learners_reference.py`),
 //!   started from the weights exid wrote and checked to give the same statistics step by step;
 //! - the authors' per-sample structure of CQL and ExID ("authors", re-written there);
 //! - d3rlpy's DiscreteCQL and DiscreteBCQ ("d3rlpy") on the same data and network size.
@@ -173,7 +173,7 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
         } else {
             None
         };
-        let learner_spec = Spec { observation_dim: spec.features.len() as i64, actions, seed, config: toml::Table::new(), knowledge };
+        let learner_spec = Spec { observation_dim: spec.features.len() as i64, actions, seed, config: toml::Table::new(), knowledge, continuous: None };
         Ok(algos::build(algo, learner_spec)?.0)
     };
 
@@ -373,6 +373,8 @@ impl UpdateShape {
             Algo::QrDqn => (actions * 50, 1, 1),         // target at s'
             Algo::Rem => (actions * 200, 1, 1),          // target at s'
             Algo::Bc => (actions, 0, 1),
+            // Not benchmarked (continuous): the shape of a plain critic step.
+            Algo::Sac | Algo::CqlSac | Algo::Td3Bc | Algo::ExidSac => (1, 2, 1),
         };
         UpdateShape { layers: vec![(inputs, 256), (256, 256), (256, 256)], outputs, forward_only, with_backward }
     }
@@ -439,7 +441,7 @@ impl Worker {
                 python.display()
             )));
         }
-        let script = crate::paths::project_root().join("scripts/bench/learners_reference.py");
+        let script = crate::paths::project_root().join("scripts/reference/learners_reference.py");
         let stderr = tempfile::NamedTempFile::new()?;
         let mut child = Command::new(python)
             .args(["-W", "ignore"])

@@ -1,6 +1,6 @@
 //! `exid bench reduce`: the time and memory of reducing a dataset (load with checksum
 //! verification, predicate and fraction, write with checksums), side by side with numpy doing
-//! the same work on the same file (`scripts/bench/reduce_reference.py`; it skips checksums and
+//! the same work on the same file (`scripts/reference/reduce_reference.py`; it skips checksums and
 //! manifests, and takes the spec's predicate as a single comparison).
 
 use std::path::Path;
@@ -51,7 +51,7 @@ pub fn run(dataset: &Path, spec: &OmissionSpec, repeats: usize, scratch: &Path) 
     let array_bytes = std::fs::metadata(dataset.join(crate::data::ARRAYS_FILE))?.len();
     drop(probe);
     let python = crate::paths::venv().join("bin/python");
-    let script = crate::paths::project_root().join("scripts/bench/reduce_reference.py");
+    let script = crate::paths::project_root().join("scripts/reference/reduce_reference.py");
     let (mut exid, mut exid_load, mut numpy, mut numpy_load) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut transitions = 0;
     for repeat in 0..repeats {

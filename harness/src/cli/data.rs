@@ -158,6 +158,13 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
             printer.result(format!("coverage     {} unique states, {} unique state-action pairs on a {}-bin grid; SACo {:.3} (vs {})",
                 m["unique_states"], m["unique_state_actions"], m["grid"]["bins"], num(&m["saco"]), m["saco_reference"].as_str().unwrap_or("?")));
             printer.result(format!("quality      TQ {}", m["tq"].as_f64().map_or("-".into(), |v| format!("{v:.3}"))));
+            if let Some(measure) = Registry::load_default().ok().and_then(|r| r.get(&manifest.env.id).ok().and_then(|spec| spec.in_range.clone())) {
+                let data = Dataset::load(&dataset)?;
+                let column = crate::envs::feature_index(&data.manifest.env.features, &measure.feature)?;
+                let t = &data.transitions;
+                let inside = (0..t.len()).filter(|&row| (measure.low..=measure.high).contains(&(t.next_observation(row)[column] as f64))).count();
+                printer.result(format!("in range     {:.1}% of next states with {} in [{}, {}] ({})", 100.0 * inside as f64 / t.len().max(1) as f64, measure.feature, measure.low, measure.high, measure.name));
+            }
             if let Some(omitted) = m.get("omitted") {
                 printer.result(format!("omitted      {} parent states; next states inside the omitted region {:.1}%; states in boundary cells {:.1}%",
                     omitted["parent_states_omitted"], 100.0 * num(&omitted["next_states_in_omitted_region"]), 100.0 * num(&omitted["states_in_boundary_cells"])));

@@ -29,6 +29,8 @@ struct Group {
     bests: Vec<f64>,
     teacher_updates: Vec<u64>,
     steps: Vec<u64>,
+    /// The environment's in-range measure at the final evaluation (simglucose: time in range).
+    in_range: Vec<f64>,
 }
 
 fn find_runs(dir: &Path, found: &mut Vec<PathBuf>) {
@@ -72,6 +74,7 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
         // The suite: the first folder under the runs root (e.g. fair, fair-authors-regularizer).
         let suite = dir.strip_prefix(&runs).ok().and_then(|p| p.components().next()).map(|c| c.as_os_str().to_string_lossy().into_owned()).unwrap_or_default();
         let mut add = |algo: String, final_return: f64, best: Option<f64>, updates: u64| {
+            let algo_is_dk = algo.ends_with("+DK");
             let group = groups.entry((suite.clone(), protocol.clone(), env.clone(), dataset.clone(), algo)).or_default();
             group.seeds.push(seed);
             group.finals.push(final_return);
@@ -80,6 +83,9 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
             }
             group.teacher_updates.push(updates);
             group.steps.push(summary["steps"].as_u64().unwrap_or(0));
+            if let Some(share) = summary["final_in_range"].as_f64().filter(|_| !algo_is_dk) {
+                group.in_range.push(100.0 * share);
+            }
         };
         let best = summary["best"].as_array().and_then(|b| b.get(1)).and_then(|v| v.as_f64());
         add(algo.clone(), summary["final_return"].as_f64().unwrap_or(f64::NAN), best, summary["teacher_updates"].as_u64().unwrap_or(0));
@@ -91,7 +97,8 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
         let (mean, std) = crate::eval::mean_std(values);
         if values.is_empty() { "–".to_string() } else { format!("{mean:.1} ± {std:.1}") }
     };
-    let mut text = String::from("# Discrete learners\n\n");
+    let with_in_range = groups.values().any(|g| !g.in_range.is_empty());
+    let mut text = String::from(if with_in_range { "# Learners\n\n" } else { "# Discrete learners\n\n" });
     text.push_str(
         "Mean ± standard deviation over run seeds. **fair**: the same fixed budget of gradient steps for every \
          algorithm; *final* is the last frozen-policy evaluation (10 episodes with the same fixed reset seeds for \
@@ -104,11 +111,17 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
          under the fair protocol with the authors' regulariser: no stop-gradient on Q(s, a_t), factor 2), \
          *interleaved* (the authors' protocol and regulariser).\n\n",
     );
-    text.push_str("| suite | protocol | env | dataset | algorithm | seeds | final return | best | gradient steps | teacher updates |\n|---|---|---|---|---|---|---|---|---|---|\n");
+    if with_in_range {
+        text.push_str("*in range*: the environment's in-range measure at the final evaluation, in % of steps (simglucose: time in range, CGM 70–180 mg/dL).\n\n");
+        text.push_str("| suite | protocol | env | dataset | algorithm | seeds | final return | best | in range | gradient steps | teacher updates |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
+    } else {
+        text.push_str("| suite | protocol | env | dataset | algorithm | seeds | final return | best | gradient steps | teacher updates |\n|---|---|---|---|---|---|---|---|---|---|\n");
+    }
     for ((suite, protocol, env, dataset, algo), g) in &groups {
-        let updates = if algo == "exid" { g.teacher_updates.iter().map(|u| u.to_string()).collect::<Vec<_>>().join(", ") } else { "–".into() };
+        let updates = if algo == "exid" || algo == "exid-sac" { g.teacher_updates.iter().map(|u| u.to_string()).collect::<Vec<_>>().join(", ") } else { "–".into() };
         let steps = if algo.ends_with("+DK") { "–".into() } else { format!("{:.0}", g.steps.iter().sum::<u64>() as f64 / g.steps.len().max(1) as f64) };
-        text.push_str(&format!("| {suite} | {protocol} | {env} | `{dataset}` | {algo} | {} | {} | {} | {steps} | {updates} |\n", g.seeds.len(), ms(&g.finals), ms(&g.bests)));
+        let in_range = if with_in_range { format!(" {} |", ms(&g.in_range)) } else { String::new() };
+        text.push_str(&format!("| {suite} | {protocol} | {env} | `{dataset}` | {algo} | {} | {} | {} |{in_range} {steps} | {updates} |\n", g.seeds.len(), ms(&g.finals), ms(&g.bests)));
     }
     if !unfinished.is_empty() {
         text.push_str(&format!("\nUnfinished runs left out: {}.\n", unfinished.join(", ")));

@@ -154,23 +154,32 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
     let registry = Registry::load_default()?;
     let data = Dataset::load(&job.dataset)?;
     let spec = registry.get(&data.manifest.env.id)?;
-    if spec.action_type != crate::envs::ActionType::Discrete {
-        return Err(input_error!("{} has continuous actions; the discrete learners need discrete ones", spec.id));
+    let continuous_env = spec.action_type == crate::envs::ActionType::Continuous;
+    if continuous_env != job.algo.is_continuous() {
+        return Err(input_error!(
+            "{} has {} actions and --algo {} is for {} ones (continuous: sac, cql-sac, td3-bc, exid-sac)",
+            spec.id,
+            if continuous_env { "continuous" } else { "discrete" },
+            job.algo.name(),
+            if continuous_env { "discrete" } else { "continuous" }
+        ));
     }
+    let continuous = if continuous_env { Some(continuous_space(&data.transitions, spec)?) } else { None };
     let mut settings = job.settings.clone();
-    if job.algo != Algo::Exid {
+    let uses_teacher = matches!(job.algo, Algo::Exid | Algo::ExidSac);
+    if !uses_teacher {
         settings.pause_above = None; // the threshold pause is ExID's alone (authors' protocol)
         if job.teacher.is_some() {
-            return Err(input_error!("--teacher is for --algo exid only (for rules at evaluation, use --with-rules FILE)"));
+            return Err(input_error!("--teacher is for --algo exid and exid-sac only (for rules at evaluation, use --with-rules FILE)"));
         }
     }
     settings.validate()?;
-    let (knowledge, knowledge_identity) = match (&job.algo, &job.teacher) {
-        (Algo::Exid, Some(dir)) => {
+    let (knowledge, knowledge_identity) = match (uses_teacher, &job.teacher) {
+        (true, Some(dir)) => {
             let (knowledge, identity) = load_knowledge(dir, job.rules.as_deref(), spec)?;
             (Some(knowledge), identity)
         }
-        (Algo::Exid, None) => return Err(input_error!("--algo exid needs --teacher DIR (made by `exid teacher`)")),
+        (true, None) => return Err(input_error!("--algo {} needs --teacher DIR (made by `exid teacher`)", job.algo.name())),
         _ => (None, serde_json::Value::Null),
     };
     let dk_rules = job.with_rules.as_deref().map(|file| RuleSet::load(file, spec)).transpose()?;
@@ -178,7 +187,8 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
         Some(file) => serde_json::json!({ "file": file, "sha256": hex::encode(Sha256::digest(std::fs::read(file)?)) }),
         None => serde_json::Value::Null,
     };
-    let spec_for_learner = Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed: job.seed, config: job.algo_table.clone(), knowledge };
+    let continuous_identity = serde_json::to_value(&continuous)?;
+    let spec_for_learner = Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed: job.seed, config: job.algo_table.clone(), knowledge, continuous };
     let (mut learner, config) = algos::build(job.algo, spec_for_learner).with_context(|| job.config_source.clone())?;
 
     let mut identity = serde_json::json!({
@@ -191,6 +201,9 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
     });
     if !dk_identity.is_null() {
         identity["with_rules"] = dk_identity;
+    }
+    if !continuous_identity.is_null() {
+        identity["continuous"] = continuous_identity;
     }
     let run_file = job.out.join("run.json");
     if let Ok(text) = std::fs::read_to_string(&run_file) {
@@ -208,6 +221,42 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
     crate::run::train(&job.out, learner.as_mut() as &mut dyn Learner, &tensors, &mut env, &settings, job.seed, dk_rules.as_ref().map(|r| &r.program), printer)
 }
 
+/// The action box and observation statistics of a continuous learner: the range the dataset's
+/// actions span, widened by a tenth of it on each side and kept inside the environment's box
+/// (a policy learned offline has no evidence beyond its data, and an actor squashed onto a box
+/// far wider than the data, such as an insulin pump's 0–30 U/min for basal rates near 0.02,
+/// could hardly express them), and the per-feature mean and standard deviation of the states.
+pub fn continuous_space(data: &crate::data::Transitions, spec: &EnvSpec) -> Result<algos::ContinuousSpace> {
+    let crate::data::Actions::Continuous { values, dims } = &data.actions else {
+        return Err(input_error!("{}: the dataset holds discrete actions", spec.id));
+    };
+    let (low_env, high_env) = match Env::make(spec)?.action_space() {
+        crate::envs::Space::Box { low, high } => (low.clone(), high.clone()),
+        crate::envs::Space::Discrete { .. } => return Err(input_error!("{} has a discrete action space", spec.id)),
+    };
+    let (mut low, mut high) = (Vec::new(), Vec::new());
+    for d in 0..*dims {
+        let column = values.iter().skip(d).step_by(*dims);
+        let (min, max) = column.fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        let margin = ((max - min) * 0.1).max(1e-6);
+        low.push((min - margin).max(low_env[d]));
+        high.push((max + margin).min(high_env[d]));
+    }
+    let features = data.observation_dim;
+    let rows = data.len().max(1) as f64;
+    let mut mean = vec![0f64; features];
+    let mut square = vec![0f64; features];
+    for row in data.observations.chunks(features) {
+        for (i, &v) in row.iter().enumerate() {
+            mean[i] += v as f64;
+            square[i] += (v as f64) * (v as f64);
+        }
+    }
+    let observation_mean: Vec<f32> = mean.iter().map(|m| (m / rows) as f32).collect();
+    let observation_std: Vec<f32> = mean.iter().zip(&square).map(|(m, s)| ((s / rows - (m / rows).powi(2)).max(0.0).sqrt()) as f32).collect();
+    Ok(algos::ContinuousSpace { low, high, observation_mean, observation_std })
+}
+
 /// Rebuild a run's learner from its run.json and checkpoint (for `exid eval --run`).
 pub fn restore(run: &Path) -> Result<(Box<dyn Learner>, EnvSpec)> {
     let run_file = run.join("run.json");
@@ -219,7 +268,7 @@ pub fn restore(run: &Path) -> Result<(Box<dyn Learner>, EnvSpec)> {
     let algo: Algo = serde_json::from_value(identity["algo"].clone())?;
     let config: toml::Table = toml::Table::try_from(&identity["config"]).context("run.json's config")?;
     let knowledge = match algo {
-        Algo::Exid => {
+        Algo::Exid | Algo::ExidSac => {
             let dir = PathBuf::from(identity["knowledge"]["teacher"].as_str().context("run.json names no teacher")?);
             let rules = identity["knowledge"]["rules"].as_str().map(PathBuf::from);
             Some(load_knowledge(&dir, rules.as_deref(), &spec)?.0)
@@ -227,7 +276,8 @@ pub fn restore(run: &Path) -> Result<(Box<dyn Learner>, EnvSpec)> {
         _ => None,
     };
     let seed = identity["seed"].as_u64().unwrap_or(0);
-    let (mut learner, _) = algos::build(algo, Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed, config, knowledge })?;
+    let continuous: Option<algos::ContinuousSpace> = serde_json::from_value(identity["continuous"].clone()).context("run.json's continuous action space")?;
+    let (mut learner, _) = algos::build(algo, Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed, config, knowledge, continuous })?;
     let checkpoint = run.join("checkpoint/state.safetensors");
     let state: std::collections::BTreeMap<String, tch::Tensor> =
         tch::Tensor::read_safetensors(&checkpoint).map_err(|e| input_error!("{}: no readable checkpoint ({e})", checkpoint.display()))?.into_iter().collect();

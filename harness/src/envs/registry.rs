@@ -36,6 +36,19 @@ pub struct EnvSpec {
     /// How `exid collect` makes datasets for this environment.
     pub collect: CollectDefaults,
     pub description: String,
+    /// A clinical or task measure every evaluation reports beside the return: the share of
+    /// steps whose observed `feature` lies in [low, high] (simglucose: time in range, 70–180 mg/dL).
+    pub in_range: Option<InRange>,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct InRange {
+    /// What the share is called in reports ("time in range").
+    pub name: String,
+    pub feature: String,
+    pub low: f64,
+    pub high: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
@@ -86,6 +99,7 @@ struct EnvEntry {
     collect: Option<CollectDefaults>,
     config: Option<toml::Table>,
     description: Option<String>,
+    in_range: Option<InRange>,
 }
 
 /// The column of feature `name`, or an error listing the features.
@@ -190,10 +204,15 @@ fn load_family(file: &Path) -> Result<Vec<EnvSpec>> {
             return Err(input_error!("{}: rule file {} not found", at(&id), missing.display()));
         }
         check_names(&features, "feature").map_err(|e| input_error!("{}: {e}", at(&id)))?;
+        let in_range = entry.in_range.or_else(|| defaults.in_range.clone());
+        if let Some(measure) = &in_range {
+            feature_index(&features, &measure.feature).map_err(|e| input_error!("{}: in_range: {e}", at(&id)))?;
+        }
         check_names(&actions, "action").map_err(|e| input_error!("{}: {e}", at(&id)))?;
         specs.push(EnvSpec {
             config: serde_json::to_value(&config).context("converting an env config to JSON")?,
             description: entry.description.unwrap_or_else(|| family.description.clone()),
+            in_range,
             id,
             family: name.clone(),
             family_dir: dir.to_path_buf(),

@@ -25,29 +25,51 @@ pub fn keep_freed_memory() {
     }
 }
 
-/// An MLP with SELU activations and an optional dropout before the output layer
-/// (active only in MC-dropout passes, never in ordinary forwards).
+/// The activation between an MLP's layers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Activation {
+    /// SELU: the discrete ExID and Schweighofer et al. networks.
+    Selu,
+    /// ReLU: the SAC-family networks of the continuous extension.
+    Relu,
+}
+
+/// An MLP with an optional dropout before the output layer (active only in MC-dropout passes,
+/// never in ordinary forwards).
 #[derive(Debug)]
 pub struct Mlp {
     hidden: Vec<nn::Linear>,
     output: nn::Linear,
+    activation: Activation,
 }
 
 impl Mlp {
     /// `inputs → hidden[0] → … → outputs`, SELU between layers, weights from `rng`.
     pub fn new(path: &nn::Path, inputs: i64, hidden: &[i64], outputs: i64, rng: &mut impl Rng) -> Mlp {
+        Mlp::with_activation(path, inputs, hidden, outputs, Activation::Selu, rng)
+    }
+
+    /// As [`Mlp::new`] with another activation (Kaiming-normal weights with ReLU's gain √2 for ReLU).
+    pub fn with_activation(path: &nn::Path, inputs: i64, hidden: &[i64], outputs: i64, activation: Activation, rng: &mut impl Rng) -> Mlp {
+        let gain = match activation {
+            Activation::Selu => 1.0,
+            Activation::Relu => 2f64.sqrt(),
+        };
         let mut layers = Vec::new();
         let mut width = inputs;
         for (index, &size) in hidden.iter().enumerate() {
-            layers.push(linear(&(path / format!("hidden{index}")), width, size, rng));
+            layers.push(linear(&(path / format!("hidden{index}")), width, size, gain, rng));
             width = size;
         }
-        Mlp { hidden: layers, output: linear(&(path / "output"), width, outputs, rng) }
+        Mlp { hidden: layers, output: linear(&(path / "output"), width, outputs, 1.0, rng), activation }
     }
 
     /// The last hidden layer's activations (the features the output layer reads).
     pub fn features(&self, input: &Tensor) -> Tensor {
-        self.hidden.iter().fold(input.shallow_clone(), |x, layer| layer.forward(&x).selu())
+        self.hidden.iter().fold(input.shallow_clone(), |x, layer| match self.activation {
+            Activation::Selu => layer.forward(&x).selu(),
+            Activation::Relu => layer.forward(&x).relu(),
+        })
     }
 
     pub fn head(&self, features: &Tensor) -> Tensor {
@@ -77,10 +99,10 @@ impl Module for Mlp {
 
 /// Kaiming-normal (fan-in, gain for linear layers) weights and zero biases, as both reference
 /// codebases initialise their SELU networks.
-fn linear(path: &nn::Path, inputs: i64, outputs: i64, rng: &mut impl Rng) -> nn::Linear {
+fn linear(path: &nn::Path, inputs: i64, outputs: i64, gain: f64, rng: &mut impl Rng) -> nn::Linear {
     let config = nn::LinearConfig { ws_init: nn::Init::Const(0.0), bs_init: Some(nn::Init::Const(0.0)), bias: true };
     let mut layer = nn::linear(path, inputs, outputs, config);
-    let std = (1.0 / inputs as f64).sqrt();
+    let std = gain * (1.0 / inputs as f64).sqrt();
     let weights = normal(rng, &[outputs, inputs], std);
     tch::no_grad(|| layer.ws.copy_(&weights));
     layer

@@ -5,6 +5,7 @@
 //! RUN/metrics.csv   per-step statistics, averaged over log intervals (or per episode)
 //! RUN/evaluations.csv  frozen-policy evaluations (fair) or the interleaved episodes' returns
 //! RUN/evaluations-with-rules.csv  the same evaluations of the "+DK" ensemble, when asked for
+//! RUN/in-range.csv  the environment's in-range measure at each evaluation (simglucose: time in range)
 //! RUN/events.jsonl  ExID's teacher updates, one JSON object per line
 //! RUN/checkpoint/   networks, targets, optimizer moments, every random stream, the position
 //! RUN/final.json    the summary, once the run is complete
@@ -64,6 +65,9 @@ pub struct Summary {
     /// (step or episode, mean return) of the best evaluation.
     pub best: Option<(u64, f64)>,
     pub teacher_updates: u64,
+    /// The environment's in-range measure (simglucose: time in range) at the last evaluation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_in_range: Option<f64>,
     /// The "+DK" ensemble (rule action where the rules fire, the agent's elsewhere), evaluated
     /// beside the agent at every evaluation, when the run was asked to.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -233,6 +237,7 @@ pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &
     truncate_after(&dir.join("metrics.csv"), mark)?;
     truncate_after(&dir.join("evaluations.csv"), mark)?;
     truncate_after(&dir.join("evaluations-with-rules.csv"), mark)?;
+    truncate_after(&dir.join("in-range.csv"), mark)?;
     truncate_events(&dir.join("events.jsonl"), position.step)?;
     let mut sampler: rand_pcg::Pcg64 = crate::algos::stream_from(&serde_json::json!({ "s": position.sampler }), "s")?;
     let eval = EvalSettings { episodes: settings.eval_episodes, seed: settings.eval_seed };
@@ -255,6 +260,7 @@ pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &
         final_std,
         best: position.best,
         teacher_updates: teacher_updates(&dir.join("events.jsonl")),
+        final_in_range: last_in_range(&dir.join("in-range.csv")),
         with_rules: match (rules, position.rules_last) {
             (Some(_), Some((final_return, final_std))) => Some(RulesSummary { final_return, final_std, best: position.rules_best }),
             _ => None,
@@ -265,6 +271,12 @@ pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &
     record["seconds"] = serde_json::Value::Null; // wall time varies; it is printed, not recorded
     crate::fsio::write_atomic(&dir.join("final.json"), serde_json::to_string_pretty(&record)?.as_bytes())?;
     Ok(summary)
+}
+
+/// The mean in-range share of the last row of `in-range.csv`, if the run wrote one.
+fn last_in_range(path: &Path) -> Option<f64> {
+    let text = std::fs::read_to_string(path).ok()?;
+    text.lines().skip(1).last()?.split(',').nth(1)?.parse().ok()
 }
 
 /// The episodes' returns as one CSV field.
@@ -303,6 +315,10 @@ fn train_fair(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: 
         if step % settings.eval_every == 0 || step == settings.steps {
             let report = evaluate(env, &mut Greedy { learner: &*learner }, eval)?;
             append(&dir.join("evaluations.csv"), "step,mean_return,std_return,returns", &format!("{step},{},{},{}", report.mean_return, report.std_return, episode_returns(&report)))?;
+            if let Some(share) = report.mean_in_range {
+                let episodes = report.episodes.iter().filter_map(|e| e.in_range).map(|v| v.to_string()).collect::<Vec<_>>().join(";");
+                append(&dir.join("in-range.csv"), "step,mean_in_range,episodes", &format!("{step},{share},{episodes}"))?;
+            }
             keep_best_and_last(&mut position.best, &mut position.last, step, &report);
             bar.set_message(format!("return {:.1}", report.mean_return));
             if let Some(rules) = rules {

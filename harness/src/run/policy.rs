@@ -11,8 +11,11 @@ pub struct Greedy<'a> {
 
 impl Policy for Greedy<'_> {
     fn act(&mut self, observation: &[f32]) -> Action {
-        let scores = tch::no_grad(|| self.learner.action_scores(&tch::Tensor::from_slice(observation).unsqueeze(0)));
-        Action::Discrete(scores.argmax(1, false).int64_value(&[0]))
+        let action = tch::no_grad(|| self.learner.act(&tch::Tensor::from_slice(observation).unsqueeze(0)));
+        match action.kind() {
+            tch::Kind::Int64 => Action::Discrete(action.int64_value(&[0])),
+            _ => Action::Continuous(Vec::<f32>::try_from(action.squeeze_dim(0).to_kind(tch::Kind::Float)).expect("a float action row")),
+        }
     }
 }
 

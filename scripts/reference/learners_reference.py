@@ -5,9 +5,11 @@ Three kinds of update step, each timed the way exid times its own (after warm-up
 at least `min_seconds` have passed, one torch thread):
 
 - "pytorch": exid's updates written in PyTorch from Python for this benchmark, operation for
-  operation the same math (double-DQN target, Huber TD, CQL(H), discrete BCQ, QR-DQN, REM, ExID's
-  regulariser on the mismatch set with the teacher's Q detached), starting from the weights exid
-  wrote, so `check` can compare their statistics step by step with exid's;
+  operation as exid computes them (double-DQN target, Huber TD, CQL(H), discrete BCQ, QR-DQN's
+  fused quantile Huber loss, REM, ExID's regulariser on the mismatch set with the teacher's Q
+  detached, its coverage and teacher actions kept per dataset row), starting from the weights
+  exid wrote, so `check` can compare their statistics step by step with exid's, and the ratio
+  measures the implementations, not different algorithms;
 - "authors": the structure of the ExID authors' CQL and ExID `learn` (sony/EXID, agent.py, class
   CQL), re-written here: a Python loop over the batch that tests the rule, runs the critic and the
   teacher on one state at a time and collects the mismatch set, then a second forward on it;
@@ -60,6 +62,7 @@ class Data:
             self.rewards.index_select(0, index),
             self.next_observations.index_select(0, index),
             self.terminated.index_select(0, index),
+            index,
         )
 
     def sample(self, generator, size):
@@ -73,6 +76,7 @@ class Batch:
     rewards: torch.Tensor
     next_observations: torch.Tensor
     terminated: torch.Tensor
+    index: torch.Tensor
 
 
 class Mlp(nn.Module):
@@ -186,18 +190,22 @@ class Cql:
 
 
 class Exid(Cql):
-    """In the warm start (the regulariser always applies), as exid's benchmark runs it."""
+    """In the warm start (the regulariser always applies), as exid's benchmark runs it. As exid,
+    coverage and the teacher's action are computed once per dataset row (the teacher does not
+    change in the warm start) and gathered per batch."""
 
-    def __init__(self, state, lam=0.5, factor=1.0, **_):
+    def __init__(self, state, data, lam=0.5, factor=1.0, **_):
         super().__init__(state)
         self.teacher = mlp_from(state, "teacher.teacher")
         self.lam, self.factor = lam, factor
+        self.covered = cartpole_coverage(data.observations)
+        with torch.no_grad():
+            self.teacher_actions = self.teacher(data.observations).argmax(1)
 
     def update(self, b):
         q, td, penalty = self.terms(b)
-        covered = cartpole_coverage(b.observations)
-        with torch.no_grad():
-            teacher_actions = self.teacher(b.observations).argmax(1)
+        covered = self.covered.index_select(0, b.index)
+        teacher_actions = self.teacher_actions.index_select(0, b.index)
         critic_actions = q.detach().argmax(1)
         mismatch = covered.logical_and(critic_actions.ne(teacher_actions)).float()
         count = mismatch.sum()
@@ -261,12 +269,13 @@ class QrDqn:
             not_done = 1.0 - b.terminated
             target = b.rewards.unsqueeze(1) + not_done.unsqueeze(1) * self.of_actions(nxt, best) * self.critic.gamma
         current = self.of_actions(self.quantiles(self.critic.net, b.observations), b.actions)
-        u = target.unsqueeze(1) - current.unsqueeze(2)
-        a = u.abs()
-        k = self.kappa
-        loss_huber = (u * u * 0.5).where(a.le(k), (a - 0.5 * k) * k)
-        weight = (self.taus.view(1, self.n, 1) - u.lt(0.0).float()).abs()
-        loss = (weight * loss_huber / k).mean(2).sum(1).mean()
+        size = (current.shape[0], self.n, self.n)
+        current_i = current.unsqueeze(2).expand(size)
+        target_j = target.unsqueeze(1).expand(size)
+        loss_huber = F.huber_loss(current_i, target_j, reduction="none", delta=self.kappa)
+        taus = self.taus.view(1, self.n, 1)
+        weight = (1.0 - taus).where(target_j.lt(current_i), taus)
+        loss = (weight * loss_huber).sum() / (size[0] * self.n) / self.kappa
         self.critic.step(loss)
         return {"quantile_loss": loss.detach(), "q_mean": current.mean().detach()}
 
@@ -469,11 +478,11 @@ def timed(step, min_seconds, warmup):
             return {"updates_per_second": steps / elapsed, "steps": steps, "seconds": elapsed}
 
 
-def build(kind, algo, state, actions, extra):
+def build(kind, algo, state, actions, data, extra):
     table = {"pytorch": PYTORCH, "authors": AUTHORS}[kind]
     if algo not in table:
         raise ValueError(f"the {kind} side has no {algo}")
-    return table[algo](state, actions=actions, **extra)
+    return table[algo](state, actions=actions, data=data, **extra)
 
 
 def handle(command, data, cache):
@@ -491,7 +500,7 @@ def handle(command, data, cache):
             step = cache[key]
         else:
             state = dict(np.load(command["state"]))
-            learner = build(kind, algo, state, command["actions"], {})
+            learner = build(kind, algo, state, command["actions"], data, {})
             generator = torch.Generator().manual_seed(command["seed"])
             step = lambda: learner.update(data.sample(generator, batch))
         return timed(step, command["min_seconds"], command["warmup"])
@@ -499,7 +508,7 @@ def handle(command, data, cache):
         state = dict(np.load(command["state"]))
         check = np.load(command["check"])
         extra = {"mixtures": check["mixtures"]} if "mixtures" in check else {}
-        learner = build("pytorch", command["algo"], state, command["actions"], extra)
+        learner = build("pytorch", command["algo"], state, command["actions"], data, extra)
         rows = []
         for index in check["indices"]:
             stats = learner.update(data.rows(torch.from_numpy(index.astype(np.int64))))

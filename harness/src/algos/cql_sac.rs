@@ -1,0 +1,148 @@
+//! CQL-SAC (Kumar, Zhou, Tucker & Levine 2020, "Conservative Q-Learning for Offline RL", CQL(H)
+//! for continuous actions), on the SAC of `sac`. The conservative penalty is really added to the
+//! critic loss (the ExID authors' Sales Promotion script configures it and never adds it).
+//!
+//! For each critic k, with N actions per state from each of: uniform on [−1, 1]^d, π(·|s) and
+//! π(·|s') (importance-weighted by their densities):
+//!   P_k = mean_s [ log Σ_j exp(Q_k(s, a_j) − log μ(a_j)) − Q_k(s, a_data) ],
+//!   L_Q = L_SAC + α_cql · (P_1 + P_2).
+//!
+//! Settings: α_cql 5.0 and N 10 (Kumar et al.'s MuJoCo `min_q_weight` and `num_random`), actor
+//! lr 3e-5, critic lr 3e-4 (ExID's continuous extension). Deviation: 1. a fixed α_cql (no
+//! Lagrange variant).
+
+use std::collections::BTreeMap;
+
+use anyhow::Result;
+use rand::RngExt;
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor};
+
+use super::sac::{CriticTerms, Sac, SacConfig};
+use super::{Learner, Progress, Spec, Stats};
+use crate::data::batch::Batch;
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct CqlSacConfig {
+    /// Actor Adam learning rate. Default 3e-5 (ExID's continuous extension).
+    pub actor_lr: f64,
+    /// Critic Adam learning rate. Default 3e-4 (ExID's continuous extension).
+    pub critic_lr: f64,
+    /// Temperature learning rate. Default 3e-4.
+    pub alpha_lr: f64,
+    /// Discount γ. Default 0.99.
+    pub gamma: f64,
+    /// Polyak rate τ. Default 5e-3.
+    pub tau: f64,
+    /// Hidden widths. Default [256, 256, 256].
+    pub hidden: Vec<i64>,
+    /// Initial temperature. Default 1.0.
+    pub initial_alpha: f64,
+    /// Weight α_cql of the conservative penalty. Default 5.0 (Kumar et al., MuJoCo).
+    pub cql_alpha: f64,
+    /// Actions sampled per state from each proposal. Default 10 (Kumar et al.).
+    pub cql_samples: i64,
+}
+
+impl Default for CqlSacConfig {
+    fn default() -> Self {
+        CqlSacConfig { actor_lr: 3e-5, critic_lr: 3e-4, alpha_lr: 3e-4, gamma: 0.99, tau: 5e-3, hidden: vec![256, 256, 256], initial_alpha: 1.0, cql_alpha: 5.0, cql_samples: 10 }
+    }
+}
+
+impl CqlSacConfig {
+    fn sac(&self) -> SacConfig {
+        SacConfig { actor_lr: self.actor_lr, critic_lr: self.critic_lr, alpha_lr: self.alpha_lr, gamma: self.gamma, tau: self.tau, hidden: self.hidden.clone(), initial_alpha: self.initial_alpha }
+    }
+}
+
+pub struct CqlSac {
+    pub sac: Sac,
+    /// Uniform proposal actions.
+    proposals: rand_pcg::Pcg64,
+    alpha: f64,
+    samples: i64,
+}
+
+impl CqlSac {
+    pub fn new(spec: &Spec, config: &CqlSacConfig) -> Result<CqlSac> {
+        Ok(CqlSac {
+            sac: Sac::new(spec, &config.sac())?,
+            proposals: crate::seed::rng(spec.seed, "cql-uniform-actions"),
+            alpha: config.cql_alpha,
+            samples: config.cql_samples.max(1),
+        })
+    }
+
+    /// P_1 + P_2 on the batch (with gradient into the critics).
+    pub fn penalty(&mut self, terms: &CriticTerms, batch: &Batch) -> Tensor {
+        let (b, n, d) = (terms.states.size()[0], self.samples, self.sac.space.dims);
+        let repeat = |x: &Tensor| x.unsqueeze(1).expand([b, n, x.size()[1]], false).reshape([b * n, x.size()[1]]);
+        let states = repeat(&terms.states);
+        let next = repeat(&self.sac.space.standardise(&batch.next_observations));
+        let draws: Vec<f32> = (0..b * n * d).map(|_| self.proposals.random::<f32>() * 2.0 - 1.0).collect();
+        let uniform = Tensor::from_slice(&draws).view([b * n, d]);
+        let uniform_density = d as f64 * 0.5f64.ln();
+        let ((here, here_log), (there, there_log)) = tch::no_grad(|| (self.sac.actor.sample(&states, &mut self.sac.noise), self.sac.actor.sample(&next, &mut self.sac.noise)));
+        let (u1, u2) = self.sac.critic.q(&states, &uniform);
+        let (h1, h2) = self.sac.critic.q(&states, &here);
+        let (t1, t2) = self.sac.critic.q(&states, &there);
+        let per_critic = |u: &Tensor, h: &Tensor, t: &Tensor, data: &Tensor| {
+            let proposals = Tensor::cat(&[(u - uniform_density).view([b, n]), (h - &here_log).view([b, n]), (t - &there_log).view([b, n])], 1);
+            (proposals.logsumexp([1], false) - data).mean(Kind::Float)
+        };
+        per_critic(&u1, &h1, &t1, &terms.q1) + per_critic(&u2, &h2, &t2, &terms.q2)
+    }
+
+    pub fn critic_loss(&self, terms: &CriticTerms, penalty: &Tensor) -> Tensor {
+        &terms.td + penalty * self.alpha
+    }
+
+    pub fn streams(&self) -> serde_json::Value {
+        serde_json::json!({ "policy_noise": super::stream_json(&self.sac.noise), "proposals": super::stream_json(&self.proposals) })
+    }
+
+    pub fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
+        self.sac.noise = super::stream_from(streams, "policy_noise")?;
+        self.proposals = super::stream_from(streams, "proposals")?;
+        Ok(())
+    }
+}
+
+impl Learner for CqlSac {
+    fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
+        let terms = self.sac.critic_terms(batch);
+        let penalty = self.penalty(&terms, batch);
+        self.sac.critic.step(&self.critic_loss(&terms, &penalty));
+        self.sac.critic.update_targets();
+        let (actor_loss, log_prob) = self.sac.actor_step(&terms.states);
+        let mut stats = self.sac.stats(&terms, actor_loss, log_prob);
+        stats.push(("cql_penalty", penalty.detach()));
+        stats
+    }
+
+    fn action_scores(&self, states: &Tensor) -> Tensor {
+        self.sac.value(states)
+    }
+
+    fn act(&self, states: &Tensor) -> Tensor {
+        self.sac.act(states)
+    }
+
+    fn state(&self) -> Vec<(String, Tensor)> {
+        self.sac.state()
+    }
+
+    fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        self.sac.load_state(state)
+    }
+
+    fn streams(&self) -> serde_json::Value {
+        CqlSac::streams(self)
+    }
+
+    fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
+        CqlSac::load_streams(self, streams)
+    }
+}

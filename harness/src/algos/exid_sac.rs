@@ -1,0 +1,237 @@
+//! Continuous ExID (the actor-critic extension of Gangopadhyay et al., IEEE TAI 2025, §"continuous
+//! actions"; paper Eqs. 4 and 7): CQL-SAC (see `cql_sac`) with the knowledge regulariser on the
+//! batch states the rules cover, s ⊨ D, and a teacher actor π_t distilled from continuous rules.
+//!
+//! 1. a_π = tanh(μ(s)) (the actor's deterministic action), a_t = π_t(s) clamped to the action box;
+//!    both in [−1, 1]^d. Mismatch set M = {s ⊨ D : max_i |a_π,i − a_t,i| > `tolerance`}.
+//! 2. L_r = c · mean_M Σ_k [Q_k(s, a_π) − Q_k(s, a_t)]², Q_k(s, a_t) a stop-gradient target
+//!    (`detach_teacher_q`), 0 when M is empty.
+//! 3. Critic loss L_CQL-SAC + λ·L_r; the actor's and temperature's steps are CQL-SAC's.
+//! 4. The gate of the discrete ExID (see `exid`): warm start; then with μ_t = mean_M min_k Q(s,a_t)
+//!    and μ_s = mean_M min_k Q(s,a_π): μ_t ≥ μ_s → apply L_r; else at the unit's first
+//!    `checks_per_unit` steps every `update_every` units, MC dropout on Q₁'s last hidden layer:
+//!    if Var_T Q₁(s,a_π) < Var_T Q₁(s,a_t) on M, update the teacher toward the actor on M (Eq. 7,
+//!    here a squared error in action space, since both policies are deterministic at evaluation)
+//!    and skip L_r; otherwise apply it.
+//! With λ = 0 the critic and actor updates are CQL-SAC's bit for bit (the regulariser draws no
+//! random numbers from CQL-SAC's streams).
+
+use std::collections::BTreeMap;
+
+use anyhow::Result;
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor};
+
+use super::cql_sac::{CqlSac, CqlSacConfig};
+use super::teacher::Teacher;
+use super::{Learner, Progress, Spec, Stats};
+use crate::data::batch::Batch;
+use crate::knowledge::Program;
+use crate::nets::adam::Adam;
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExidSacConfig {
+    /// The CQL-SAC base (its defaults).
+    pub base: CqlSacConfig,
+    /// Regulariser weight λ. Default 0.5 (the discrete classic-control setting).
+    pub lambda: f64,
+    /// Treat Q(s, a_t) as a stop-gradient target. Default true (as the discrete default).
+    pub detach_teacher_q: bool,
+    /// c in L_r. Default 1.
+    pub regularizer_factor: f64,
+    /// Disagreement (in [−1, 1] units, per dimension) that puts a covered state in M. Default 0.1
+    /// (5% of the action range, the teacher-agreement tolerance of `exid teacher`).
+    pub tolerance: f64,
+    /// Units of unconditional regularisation. Default 30.
+    pub warm_start: u64,
+    /// Every this many units, check uncertainty. Default 15.
+    pub update_every: u64,
+    /// Steps of a checked unit that run the check. Default 2.
+    pub checks_per_unit: u64,
+    /// MC-dropout rate and passes. Default 0.5 and 10.
+    pub dropout: f64,
+    pub mc_passes: i64,
+    /// Teacher learning rate and gradient clip. Default 1e-4 and 1.0.
+    pub teacher_lr: f64,
+    pub teacher_clip: f64,
+}
+
+impl Default for ExidSacConfig {
+    fn default() -> Self {
+        ExidSacConfig {
+            base: CqlSacConfig::default(),
+            lambda: 0.5,
+            detach_teacher_q: true,
+            regularizer_factor: 1.0,
+            tolerance: 0.1,
+            warm_start: 30,
+            update_every: 15,
+            checks_per_unit: 2,
+            dropout: 0.5,
+            mc_passes: 10,
+            teacher_lr: 1e-4,
+            teacher_clip: 1.0,
+        }
+    }
+}
+
+pub struct ExidSac {
+    cql: CqlSac,
+    rules: Program,
+    teacher: Teacher,
+    teacher_optimizer: Adam,
+    dropout_masks: rand_pcg::Pcg64,
+    config: ExidSacConfig,
+    teacher_updates: u64,
+    events: Vec<serde_json::Value>,
+}
+
+fn masked_mean(values: &Tensor, mask: &Tensor) -> f64 {
+    f64::try_from((values * mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0)).unwrap_or(f64::NAN)
+}
+
+impl ExidSac {
+    pub fn new(mut spec: Spec, config: &ExidSacConfig) -> Result<ExidSac> {
+        let knowledge = spec.knowledge.take().ok_or_else(|| crate::input_error!("exid-sac needs domain knowledge: a teacher (--teacher DIR, made by `exid teacher` from continuous rules)"))?;
+        let cql = CqlSac::new(&spec, &config.base)?;
+        let teacher_optimizer = Adam::new(&knowledge.teacher.store, config.teacher_lr);
+        Ok(ExidSac {
+            cql,
+            rules: knowledge.rules,
+            teacher: knowledge.teacher,
+            teacher_optimizer,
+            dropout_masks: crate::seed::rng(spec.seed, "exid-mc-dropout"),
+            config: config.clone(),
+            teacher_updates: 0,
+            events: Vec::new(),
+        })
+    }
+
+    fn teacher_unit(&self, observations: &Tensor) -> Tensor {
+        self.cql.sac.space.to_unit(&self.teacher.forward(observations))
+    }
+
+    /// Whether to apply L_r this step (false when the teacher was updated instead, or skipped).
+    #[allow(clippy::too_many_arguments)]
+    fn gate(&mut self, batch: &Batch, states: &Tensor, policy: &Tensor, taught: &Tensor, mismatch: &Tensor, progress: Progress) -> bool {
+        let c = &self.config;
+        let count = f64::try_from(mismatch.sum(Kind::Float)).unwrap_or(0.0);
+        if progress.unit < c.warm_start || count == 0.0 {
+            return true;
+        }
+        let (mu_critic, mu_teacher) = tch::no_grad(|| {
+            let value = |actions: &Tensor| {
+                let (q1, q2) = self.cql.sac.critic.q(states, actions);
+                masked_mean(&q1.minimum(&q2), mismatch)
+            };
+            (value(policy), value(taught))
+        });
+        if mu_teacher >= mu_critic {
+            return true;
+        }
+        let due = (progress.unit - c.warm_start) % c.update_every.max(1) == 0 && progress.step_in_unit < c.checks_per_unit;
+        if !due {
+            return false;
+        }
+        let variance = |actions: &Tensor, rng: &mut rand_pcg::Pcg64, critic: &super::sac::TwinCritic| {
+            let input = Tensor::cat(&[states, actions], 1);
+            let passes = tch::no_grad(|| critic.q1.mc_dropout(&input, c.dropout, c.mc_passes, rng)).squeeze_dim(2);
+            masked_mean(&passes.var_dim([0].as_slice(), true, false), mismatch)
+        };
+        let var_critic = variance(policy, &mut self.dropout_masks, &self.cql.sac.critic);
+        let var_teacher = variance(taught, &mut self.dropout_masks, &self.cql.sac.critic);
+        if var_critic >= var_teacher {
+            return true;
+        }
+        // The critic is better and confident: move the teacher toward the actor on M.
+        let target = self.cql.sac.space.from_unit(policy).detach();
+        let per_state = (self.teacher.forward(&batch.observations) - target).square().sum_dim_intlist([1].as_slice(), false, Kind::Float);
+        let loss = (per_state * mismatch).sum(Kind::Float) / count.max(1.0);
+        self.teacher_optimizer.zero_grad();
+        loss.backward();
+        self.teacher_optimizer.clip_grad_norm(c.teacher_clip);
+        self.teacher_optimizer.step();
+        self.teacher_updates += 1;
+        self.events.push(serde_json::json!({
+            "event": "teacher_update", "step": progress.step, "unit": progress.unit, "mismatch": count,
+            "mu_critic": mu_critic, "mu_teacher": mu_teacher, "var_critic": var_critic, "var_teacher": var_teacher,
+            "teacher_loss": loss.double_value(&[]),
+        }));
+        false
+    }
+}
+
+impl Learner for ExidSac {
+    fn update(&mut self, batch: &Batch, progress: Progress) -> Stats {
+        let terms = self.cql.sac.critic_terms(batch);
+        let penalty = self.cql.penalty(&terms, batch);
+        let covered = self.rules.evaluate(&batch.observations).covered.to_kind(Kind::Float);
+        let (policy, taught) = tch::no_grad(|| (self.cql.sac.actor.deterministic(&terms.states), self.teacher_unit(&batch.observations)));
+        let disagree = (&policy - &taught).abs().amax([1], false).gt(self.config.tolerance).to_kind(Kind::Float);
+        let mismatch = &covered * disagree;
+        let (p1, p2) = self.cql.sac.critic.q(&terms.states, &policy);
+        let (t1, t2) = self.cql.sac.critic.q(&terms.states, &taught);
+        let (t1, t2) = if self.config.detach_teacher_q { (t1.detach(), t2.detach()) } else { (t1, t2) };
+        let per_state = (p1 - t1).square() + (p2 - t2).square();
+        let regularizer = (per_state * &mismatch).sum(Kind::Float) / mismatch.sum(Kind::Float).clamp_min(1.0) * self.config.regularizer_factor;
+        let states = terms.states.shallow_clone();
+        let apply = self.gate(batch, &states, &policy, &taught, &mismatch, progress);
+        let mut loss = self.cql.critic_loss(&terms, &penalty);
+        if apply {
+            loss = loss + &regularizer * self.config.lambda;
+        }
+        self.cql.sac.critic.step(&loss);
+        self.cql.sac.critic.update_targets();
+        let (actor_loss, log_prob) = self.cql.sac.actor_step(&states);
+        let mut stats = self.cql.sac.stats(&terms, actor_loss, log_prob);
+        stats.push(("cql_penalty", penalty.detach()));
+        stats.push(("regularizer", regularizer.detach()));
+        stats.push(("regularizer_applied", Tensor::from(if apply { 1.0f32 } else { 0.0 })));
+        stats.push(("covered_share", covered.mean(Kind::Float)));
+        stats.push(("mismatch_share", mismatch.mean(Kind::Float)));
+        stats.push(("teacher_updates", Tensor::from(self.teacher_updates as f32)));
+        stats
+    }
+
+    fn action_scores(&self, states: &Tensor) -> Tensor {
+        self.cql.sac.value(states)
+    }
+
+    fn act(&self, states: &Tensor) -> Tensor {
+        self.cql.sac.act(states)
+    }
+
+    fn state(&self) -> Vec<(String, Tensor)> {
+        let mut state = self.cql.sac.state();
+        state.extend(super::store_state("teacher", &self.teacher.store));
+        state.extend(super::optimizer_state("teacher.adam", &self.teacher_optimizer));
+        state.push(("exid.teacher_updates".into(), Tensor::from(self.teacher_updates as i64)));
+        state
+    }
+
+    fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        self.cql.sac.load_state(state)?;
+        super::load_store("teacher", &mut self.teacher.store, state)?;
+        super::load_optimizer("teacher.adam", &mut self.teacher_optimizer, state)?;
+        let count = state.get("exid.teacher_updates").ok_or_else(|| anyhow::anyhow!("the checkpoint lacks exid.teacher_updates"))?;
+        self.teacher_updates = i64::try_from(count)? as u64;
+        Ok(())
+    }
+
+    fn streams(&self) -> serde_json::Value {
+        let mut streams = self.cql.streams();
+        streams["dropout_masks"] = super::stream_json(&self.dropout_masks);
+        streams
+    }
+
+    fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
+        self.cql.load_streams(streams)?;
+        self.dropout_masks = super::stream_from(streams, "dropout_masks")?;
+        Ok(())
+    }
+
+    fn take_events(&mut self) -> Vec<serde_json::Value> {
+        std::mem::take(&mut self.events)
+    }
+}

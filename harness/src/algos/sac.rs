@@ -1,0 +1,356 @@
+//! SAC (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and Applications"), offline on a fixed
+//! dataset, and the actor-critic pieces CQL-SAC, TD3+BC and continuous ExID share.
+//!
+//! Actions live in [−1, 1]^d inside the learner (the tanh-squashed Gaussian's range) and are mapped
+//! linearly onto the environment's box [low, high] when acting; dataset actions are mapped the
+//! other way. Observations are standardised with the dataset's mean and standard deviation.
+//!
+//! Critic:  y = r + γ(1 − terminated)·(min_k Q'_k(s', a') − α log π(a'|s')),  a' ~ π(·|s');
+//!          L_Q = Σ_k mean (Q_k(s,a) − y)².
+//! Actor:   L_π = mean (α log π(a|s) − min_k Q_k(s, a)),  a ~ π(·|s) (reparameterised).
+//! Entropy: L_α = −mean log α · (log π(a|s) + H̄)  (automatic tuning, target H̄ = −d).
+//! Targets: Polyak averaging with τ every step.
+//!
+//! Deviations: 1. three hidden layers of 256 (the ExID continuous extension's networks) rather
+//! than SAC's two; 2. log σ clamped to [−5, 2].
+
+use std::collections::BTreeMap;
+
+use anyhow::Result;
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, Module};
+use tch::{Device, Kind, Tensor};
+
+use super::{ContinuousSpace, Learner, Progress, Spec, Stats};
+use crate::data::batch::Batch;
+use crate::input_error;
+use crate::nets::adam::Adam;
+use crate::nets::{self, Activation, Mlp};
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SacConfig {
+    /// Actor Adam learning rate. Default 3e-4 (Haarnoja et al.).
+    pub actor_lr: f64,
+    /// Critic Adam learning rate. Default 3e-4 (Haarnoja et al.).
+    pub critic_lr: f64,
+    /// Entropy-temperature Adam learning rate. Default 3e-4 (Haarnoja et al.).
+    pub alpha_lr: f64,
+    /// Discount γ. Default 0.99.
+    pub gamma: f64,
+    /// Polyak rate τ of the target critics. Default 5e-3 (Haarnoja et al.; ExID's extension).
+    pub tau: f64,
+    /// Hidden widths of actor and critics. Default [256, 256, 256] (ExID's extension).
+    pub hidden: Vec<i64>,
+    /// Initial temperature α. Default 1.0.
+    pub initial_alpha: f64,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        SacConfig { actor_lr: 3e-4, critic_lr: 3e-4, alpha_lr: 3e-4, gamma: 0.99, tau: 5e-3, hidden: vec![256, 256, 256], initial_alpha: 1.0 }
+    }
+}
+
+/// The space a continuous learner acts in, as tensors.
+pub struct Space {
+    low: Tensor,
+    high: Tensor,
+    mean: Tensor,
+    std: Tensor,
+    pub dims: i64,
+}
+
+impl Space {
+    pub fn new(spec: &Spec) -> Result<Space> {
+        let ContinuousSpace { low, high, observation_mean, observation_std } =
+            spec.continuous.clone().ok_or_else(|| input_error!("continuous learners need a continuous action space (its bounds) and the dataset's statistics"))?;
+        if low.len() as i64 != spec.actions || high.len() != low.len() || low.iter().zip(&high).any(|(l, h)| !(h > l)) {
+            return Err(input_error!("the action bounds {low:?}..{high:?} do not describe {} action dimension(s) with low < high", spec.actions));
+        }
+        let std: Vec<f32> = observation_std.iter().map(|s| if *s > 1e-6 { *s } else { 1.0 }).collect();
+        Ok(Space {
+            low: Tensor::from_slice(&low),
+            high: Tensor::from_slice(&high),
+            mean: Tensor::from_slice(&observation_mean),
+            std: Tensor::from_slice(&std),
+            dims: spec.actions,
+        })
+    }
+
+    pub fn standardise(&self, observations: &Tensor) -> Tensor {
+        (observations - &self.mean) / &self.std
+    }
+
+    /// Environment units → [−1, 1] (clamped just inside, where atanh stays finite).
+    pub fn to_unit(&self, actions: &Tensor) -> Tensor {
+        ((actions - &self.low) / (&self.high - &self.low) * 2.0 - 1.0).clamp(-0.999_999, 0.999_999)
+    }
+
+    pub fn from_unit(&self, unit: &Tensor) -> Tensor {
+        &self.low + (unit + 1.0) * 0.5 * (&self.high - &self.low)
+    }
+}
+
+/// A tanh-squashed Gaussian policy.
+pub struct Actor {
+    pub store: nn::VarStore,
+    pub net: Mlp,
+    pub optimizer: Adam,
+    dims: i64,
+}
+
+impl Actor {
+    pub fn new(spec: &Spec, hidden: &[i64], lr: f64, outputs_per_dim: i64, rng: &mut impl rand::Rng) -> Actor {
+        let store = nn::VarStore::new(Device::Cpu);
+        let net = Mlp::with_activation(&(store.root() / "actor"), spec.observation_dim, hidden, spec.actions * outputs_per_dim, Activation::Relu, rng);
+        let optimizer = Adam::new(&store, lr);
+        Actor { store, net, optimizer, dims: spec.actions }
+    }
+
+    fn mean_log_std(&self, states: &Tensor) -> (Tensor, Tensor) {
+        let out = self.net.forward(states);
+        let mean = out.narrow(1, 0, self.dims);
+        let log_std = out.narrow(1, self.dims, self.dims).clamp(-5.0, 2.0);
+        (mean, log_std)
+    }
+
+    /// A reparameterised sample in [−1, 1]^d and its log-density (with tanh's correction), noise
+    /// from `rng`.
+    pub fn sample(&self, states: &Tensor, rng: &mut impl rand::Rng) -> (Tensor, Tensor) {
+        let (mean, log_std) = self.mean_log_std(states);
+        let noise = nets::normal(rng, &mean.size(), 1.0);
+        let pre = &mean + log_std.exp() * &noise;
+        let action = pre.tanh();
+        let gaussian = (noise.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist([1].as_slice(), false, Kind::Float);
+        let squash = (action.square().neg() + (1.0 + 1e-6)).log().sum_dim_intlist([1].as_slice(), false, Kind::Float);
+        (action, gaussian - squash)
+    }
+
+    /// tanh of the mean: the action taken at evaluation.
+    pub fn deterministic(&self, states: &Tensor) -> Tensor {
+        self.mean_log_std(states).0.tanh()
+    }
+
+    /// A deterministic actor's output (TD3+BC): tanh of the network.
+    pub fn squashed(&self, states: &Tensor) -> Tensor {
+        self.net.forward(states).tanh()
+    }
+}
+
+/// Two Q-networks over (s, a), their Polyak targets and one optimizer.
+pub struct TwinCritic {
+    pub store: nn::VarStore,
+    pub q1: Mlp,
+    pub q2: Mlp,
+    target_store: nn::VarStore,
+    t1: Mlp,
+    t2: Mlp,
+    pub optimizer: Adam,
+    tau: f64,
+}
+
+impl TwinCritic {
+    pub fn new(spec: &Spec, hidden: &[i64], lr: f64, tau: f64, rng: &mut impl rand::Rng) -> TwinCritic {
+        let inputs = spec.observation_dim + spec.actions;
+        let store = nn::VarStore::new(Device::Cpu);
+        let q1 = Mlp::with_activation(&(store.root() / "q1"), inputs, hidden, 1, Activation::Relu, rng);
+        let q2 = Mlp::with_activation(&(store.root() / "q2"), inputs, hidden, 1, Activation::Relu, rng);
+        let mut target_store = nn::VarStore::new(Device::Cpu);
+        let t1 = Mlp::with_activation(&(target_store.root() / "q1"), inputs, hidden, 1, Activation::Relu, rng);
+        let t2 = Mlp::with_activation(&(target_store.root() / "q2"), inputs, hidden, 1, Activation::Relu, rng);
+        nets::hard_update(&mut target_store, &store);
+        let optimizer = Adam::new(&store, lr);
+        TwinCritic { store, q1, q2, target_store, t1, t2, optimizer, tau }
+    }
+
+    /// Q₁(s, a), Q₂(s, a), each [B].
+    pub fn q(&self, states: &Tensor, actions: &Tensor) -> (Tensor, Tensor) {
+        let input = Tensor::cat(&[states, actions], 1);
+        (self.q1.forward(&input).squeeze_dim(1), self.q2.forward(&input).squeeze_dim(1))
+    }
+
+    /// min_k Q'_k(s, a) of the targets, [B].
+    pub fn target_min(&self, states: &Tensor, actions: &Tensor) -> Tensor {
+        let input = Tensor::cat(&[states, actions], 1);
+        self.t1.forward(&input).minimum(&self.t2.forward(&input)).squeeze_dim(1)
+    }
+
+    pub fn step(&mut self, loss: &Tensor) {
+        self.optimizer.backward_step(loss);
+    }
+
+    pub fn update_targets(&mut self) {
+        nets::soft_update(&mut self.target_store, &self.store, self.tau);
+    }
+
+    pub fn state(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        let mut state = super::store_state(&format!("{prefix}.online"), &self.store);
+        state.extend(super::store_state(&format!("{prefix}.target"), &self.target_store));
+        state.extend(super::optimizer_state(&format!("{prefix}.adam"), &self.optimizer));
+        state
+    }
+
+    pub fn load_state(&mut self, prefix: &str, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        super::load_store(&format!("{prefix}.online"), &mut self.store, state)?;
+        super::load_store(&format!("{prefix}.target"), &mut self.target_store, state)?;
+        super::load_optimizer(&format!("{prefix}.adam"), &mut self.optimizer, state)
+    }
+}
+
+/// The learned temperature α = exp(log α).
+pub struct Temperature {
+    pub store: nn::VarStore,
+    log_alpha: Tensor,
+    optimizer: Adam,
+    target_entropy: f64,
+}
+
+impl Temperature {
+    pub fn new(initial: f64, lr: f64, dims: i64) -> Temperature {
+        let store = nn::VarStore::new(Device::Cpu);
+        let log_alpha = store.root().var("log_alpha", &[1], nn::Init::Const(initial.ln()));
+        let optimizer = Adam::new(&store, lr);
+        Temperature { store, log_alpha, optimizer, target_entropy: -(dims as f64) }
+    }
+
+    pub fn alpha(&self) -> Tensor {
+        self.log_alpha.exp().detach()
+    }
+
+    pub fn step(&mut self, log_prob: &Tensor) {
+        let loss = -(&self.log_alpha * (log_prob.detach() + self.target_entropy)).mean(Kind::Float);
+        self.optimizer.backward_step(&loss);
+    }
+}
+
+/// The pieces of one SAC critic step (CQL-SAC and ExID add their terms to them).
+pub struct CriticTerms {
+    pub states: Tensor,
+    pub actions: Tensor,
+    pub q1: Tensor,
+    pub q2: Tensor,
+    pub td: Tensor,
+}
+
+pub struct Sac {
+    pub space: Space,
+    pub actor: Actor,
+    pub critic: TwinCritic,
+    pub temperature: Temperature,
+    /// Policy noise (reparameterisation) stream.
+    pub noise: rand_pcg::Pcg64,
+    gamma: f64,
+}
+
+impl Sac {
+    pub fn new(spec: &Spec, config: &SacConfig) -> Result<Sac> {
+        let mut rng = crate::seed::rng(spec.seed, "actor-critic-init");
+        Ok(Sac {
+            space: Space::new(spec)?,
+            actor: Actor::new(spec, &config.hidden, config.actor_lr, 2, &mut rng),
+            critic: TwinCritic::new(spec, &config.hidden, config.critic_lr, config.tau, &mut rng),
+            temperature: Temperature::new(config.initial_alpha, config.alpha_lr, spec.actions),
+            noise: crate::seed::rng(spec.seed, "sac-policy-noise"),
+            gamma: config.gamma,
+        })
+    }
+
+    pub fn critic_terms(&mut self, batch: &Batch) -> CriticTerms {
+        let states = self.space.standardise(&batch.observations);
+        let next = self.space.standardise(&batch.next_observations);
+        let actions = self.space.to_unit(&batch.actions);
+        let target = tch::no_grad(|| {
+            let (next_actions, next_log_prob) = self.actor.sample(&next, &mut self.noise);
+            let soft = self.critic.target_min(&next, &next_actions) - self.temperature.alpha() * next_log_prob;
+            &batch.rewards + (1.0 - &batch.terminated) * soft * self.gamma
+        });
+        let (q1, q2) = self.critic.q(&states, &actions);
+        let td = (&q1 - &target).square().mean(Kind::Float) + (&q2 - &target).square().mean(Kind::Float);
+        CriticTerms { states, actions, q1, q2, td }
+    }
+
+    /// The actor and temperature steps on the batch's (standardised) states.
+    pub fn actor_step(&mut self, states: &Tensor) -> (Tensor, Tensor) {
+        let (actions, log_prob) = self.actor.sample(states, &mut self.noise);
+        let (q1, q2) = self.critic.q(states, &actions);
+        let loss = (self.temperature.alpha() * &log_prob - q1.minimum(&q2)).mean(Kind::Float);
+        self.actor.optimizer.backward_step(&loss);
+        self.temperature.step(&log_prob);
+        (loss.detach(), log_prob.mean(Kind::Float).detach())
+    }
+
+    pub fn stats(&self, terms: &CriticTerms, actor_loss: Tensor, log_prob: Tensor) -> Stats {
+        vec![
+            ("td_loss", terms.td.detach()),
+            ("actor_loss", actor_loss),
+            ("q_mean", terms.q1.mean(Kind::Float).detach()),
+            ("alpha", self.temperature.alpha().squeeze()),
+            ("log_prob", log_prob),
+        ]
+    }
+
+    pub fn state(&self) -> Vec<(String, Tensor)> {
+        let mut state = self.critic.state("critic");
+        state.extend(super::store_state("actor", &self.actor.store));
+        state.extend(super::optimizer_state("actor.adam", &self.actor.optimizer));
+        state.extend(super::store_state("temperature", &self.temperature.store));
+        state.extend(super::optimizer_state("temperature.adam", &self.temperature.optimizer));
+        state
+    }
+
+    pub fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        self.critic.load_state("critic", state)?;
+        super::load_store("actor", &mut self.actor.store, state)?;
+        super::load_optimizer("actor.adam", &mut self.actor.optimizer, state)?;
+        super::load_store("temperature", &mut self.temperature.store, state)?;
+        super::load_optimizer("temperature.adam", &mut self.temperature.optimizer, state)
+    }
+
+    /// The deterministic action in environment units, [B, d].
+    pub fn act(&self, states: &Tensor) -> Tensor {
+        self.space.from_unit(&self.actor.deterministic(&self.space.standardise(states)))
+    }
+
+    /// min_k Q_k(s, π(s)), [B, 1].
+    pub fn value(&self, states: &Tensor) -> Tensor {
+        let states = self.space.standardise(states);
+        let (q1, q2) = self.critic.q(&states, &self.actor.deterministic(&states));
+        q1.minimum(&q2).unsqueeze(1)
+    }
+}
+
+impl Learner for Sac {
+    fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
+        let terms = self.critic_terms(batch);
+        self.critic.step(&terms.td);
+        self.critic.update_targets();
+        let (actor_loss, log_prob) = self.actor_step(&terms.states);
+        self.stats(&terms, actor_loss, log_prob)
+    }
+
+    fn action_scores(&self, states: &Tensor) -> Tensor {
+        self.value(states)
+    }
+
+    fn act(&self, states: &Tensor) -> Tensor {
+        Sac::act(self, states)
+    }
+
+    fn state(&self) -> Vec<(String, Tensor)> {
+        Sac::state(self)
+    }
+
+    fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        Sac::load_state(self, state)
+    }
+
+    fn streams(&self) -> serde_json::Value {
+        serde_json::json!({ "policy_noise": super::stream_json(&self.noise) })
+    }
+
+    fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
+        self.noise = super::stream_from(streams, "policy_noise")?;
+        Ok(())
+    }
+}

@@ -1,0 +1,164 @@
+//! The continuous learners (SAC, CQL-SAC, TD3+BC, continuous ExID) on a one-step task whose best
+//! action is known: they learn it; continuous ExID with λ = 0 is CQL-SAC bit for bit; a saved
+//! state and random streams continue exactly; the same seed repeats, another one differs.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use exid::algos::exid::Knowledge;
+use exid::algos::teacher::{Teacher, TeacherConfig};
+use exid::algos::{self, Algo, ContinuousSpace, Learner, Progress, Spec};
+use exid::data::Transitions;
+use exid::data::batch::TensorDataset;
+use exid::envs::{Action, ActionType, CollectDefaults, EnvSpec};
+use exid::knowledge::RuleSet;
+use tch::Tensor;
+
+const CONTINUOUS: [Algo; 4] = [Algo::Sac, Algo::CqlSac, Algo::Td3Bc, Algo::ExidSac];
+
+/// One-step episodes: state x ∈ [−1, 1], action a ∈ [−2, 2] (environment units), reward −(a − x)²;
+/// the best action is a = x. Actions in the data are uniform over the box.
+fn bandit(rows: usize, seed: u64) -> Transitions {
+    use rand::RngExt;
+    let mut rng = exid::seed::rng(seed, "bandit");
+    let mut t = Transitions::empty(1, Some(1));
+    for _ in 0..rows {
+        let x: f32 = rng.random::<f32>() * 2.0 - 1.0;
+        let a: f32 = rng.random::<f32>() * 4.0 - 2.0;
+        t.push(&[x], &Action::Continuous(vec![a]), -((a - x) as f64).powi(2), &[0.0], true, false, true);
+    }
+    t
+}
+
+fn bandit_spec() -> EnvSpec {
+    EnvSpec {
+        id: "Bandit-v0".into(),
+        family: "test".into(),
+        family_dir: PathBuf::new(),
+        adapter: PathBuf::new(),
+        factory: "make".into(),
+        features: vec!["x".into()],
+        actions: vec!["a".into()],
+        action_type: ActionType::Continuous,
+        config: serde_json::json!({}),
+        rules: Vec::new(),
+        check_steps: 0,
+        collect: CollectDefaults::default(),
+        description: String::new(),
+        in_range: None,
+    }
+}
+
+fn space() -> ContinuousSpace {
+    ContinuousSpace { low: vec![-2.0], high: vec![2.0], observation_mean: vec![0.0], observation_std: vec![0.58] }
+}
+
+/// "For large x, act 1.5" (a poor rule on purpose: a teacher to disagree with).
+fn knowledge(seed: u64) -> Knowledge {
+    let rules = RuleSet::parse("if x > 0.3 { [1.5] }", Path::new("bandit.rules"), &bandit_spec()).unwrap();
+    let config = TeacherConfig { hidden: vec![32, 32], ..TeacherConfig::default() };
+    let teacher = Teacher::new(1, &rules.program.action, Some((vec![-2.0], vec![2.0])), &config, &mut exid::seed::rng(seed, "teacher"));
+    Knowledge { rules: rules.program, teacher }
+}
+
+fn build(algo: Algo, config: &str, seed: u64) -> Box<dyn Learner> {
+    let knowledge = (algo == Algo::ExidSac).then(|| knowledge(seed));
+    let spec = Spec { observation_dim: 1, actions: 1, seed, config: toml::from_str(config).unwrap(), knowledge, continuous: Some(space()) };
+    algos::build(algo, spec).unwrap().0
+}
+
+/// Small networks and the learning rates of a quick test.
+fn config(algo: Algo) -> String {
+    let sizes = "hidden = [64, 64]\n";
+    match algo {
+        Algo::Sac => format!("{sizes}actor_lr = 1e-3\ncritic_lr = 1e-3\ngamma = 0.0\n"),
+        Algo::CqlSac => format!("{sizes}actor_lr = 1e-3\ncritic_lr = 1e-3\ngamma = 0.0\ncql_alpha = 0.1\n"),
+        Algo::Td3Bc => format!("{sizes}actor_lr = 1e-3\ncritic_lr = 1e-3\ngamma = 0.0\n"),
+        _ => format!("lambda = 0.5\nwarm_start = 2\nupdate_every = 1\nchecks_per_unit = 10\n[base]\n{sizes}actor_lr = 1e-3\ncritic_lr = 1e-3\ngamma = 0.0\ncql_alpha = 0.1\n"),
+    }
+}
+
+fn train(learner: &mut dyn Learner, data: &TensorDataset, steps: u64, seed: u64) -> Vec<f64> {
+    let mut sampler = exid::seed::rng(seed, "batches");
+    (0..steps)
+        .map(|step| {
+            let stats = learner.update(&data.sample(&mut sampler, 64), Progress { step, unit: step / 10, step_in_unit: step % 10 });
+            stats.iter().map(|(_, t)| t.double_value(&[])).sum::<f64>()
+        })
+        .collect()
+}
+
+fn probe() -> Tensor {
+    Tensor::from_slice(&[-0.8f32, -0.4, 0.0, 0.4, 0.8]).view([5, 1])
+}
+
+#[test]
+fn sac_cql_sac_and_td3_bc_learn_the_best_action() {
+    let data = TensorDataset::new(&bandit(4000, 1));
+    for algo in [Algo::Sac, Algo::CqlSac, Algo::Td3Bc] {
+        let mut learner = build(algo, &config(algo), 3);
+        train(learner.as_mut(), &data, 3000, 1);
+        let actions = Vec::<f32>::try_from(learner.act(&probe()).view([-1])).unwrap();
+        let worst = actions.iter().zip([-0.8f32, -0.4, 0.0, 0.4, 0.8]).map(|(a, x)| (a - x).abs()).fold(0.0f32, f32::max);
+        assert!(worst < 0.25, "{}: actions {actions:?} for states −0.8 … 0.8 (best a = x), worst error {worst}", algo.name());
+    }
+}
+
+fn state_of(learner: &dyn Learner, prefix: &str) -> BTreeMap<String, Tensor> {
+    learner.state().into_iter().filter(|(name, _)| name.starts_with(prefix)).collect()
+}
+
+#[test]
+fn continuous_exid_with_lambda_zero_is_cql_sac_bit_for_bit() {
+    let data = TensorDataset::new(&bandit(500, 2));
+    let base = "hidden = [32, 32]\ncql_alpha = 1.0\n";
+    let gates = "warm_start = 2\nupdate_every = 1\nchecks_per_unit = 10\n";
+    let mut cql = build(Algo::CqlSac, base, 7);
+    let mut exid0 = build(Algo::ExidSac, &format!("lambda = 0.0\n{gates}[base]\n{base}"), 7);
+    let mut exid = build(Algo::ExidSac, &format!("lambda = 0.5\n{gates}[base]\n{base}"), 7);
+    train(cql.as_mut(), &data, 200, 1);
+    train(exid0.as_mut(), &data, 200, 1);
+    train(exid.as_mut(), &data, 200, 1);
+    for prefix in ["critic.", "actor.", "temperature."] {
+        let (a, b, c) = (state_of(cql.as_ref(), prefix), state_of(exid0.as_ref(), prefix), state_of(exid.as_ref(), prefix));
+        assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+        for (name, tensor) in &a {
+            assert!(tensor.equal(&b[name]), "λ = 0: {name} differs from CQL-SAC");
+        }
+        if prefix == "critic." {
+            assert!(a.iter().any(|(name, t)| !t.equal(&c[name])), "λ = 0.5 must change the critic");
+        }
+    }
+    let updates = exid.state().into_iter().find(|(n, _)| n == "exid.teacher_updates").unwrap().1.int64_value(&[]);
+    assert_eq!(exid.take_events().len() as i64, updates, "every teacher update is an event");
+}
+
+#[test]
+fn saved_state_and_streams_continue_exactly_and_seeds_matter() {
+    let data = TensorDataset::new(&bandit(500, 3));
+    for algo in CONTINUOUS {
+        let config = config(algo);
+        let mut learner = build(algo, &config, 5);
+        train(learner.as_mut(), &data, 40, 1);
+        let saved: BTreeMap<String, Tensor> = learner.state().into_iter().map(|(n, t)| (n, t.copy())).collect();
+        let streams = learner.streams();
+        let straight = train(learner.as_mut(), &data, 40, 2);
+
+        let mut restored = build(algo, &config, 99);
+        restored.load_state(&saved).unwrap();
+        restored.load_streams(&streams).unwrap();
+        let resumed = train(restored.as_mut(), &data, 40, 2);
+        assert_eq!(straight, resumed, "{}: a restored learner continues bit for bit", algo.name());
+        for (name, tensor) in learner.state() {
+            let other = restored.state().into_iter().find(|(n, _)| *n == name).unwrap().1;
+            assert!(tensor.equal(&other), "{}: {name} differs after the resumed steps", algo.name());
+        }
+
+        let again = train(build(algo, &config, 5).as_mut(), &data, 20, 1);
+        let same = train(build(algo, &config, 5).as_mut(), &data, 20, 1);
+        let other = train(build(algo, &config, 6).as_mut(), &data, 20, 1);
+        assert_eq!(again, same, "{}: same seed, same statistics", algo.name());
+        assert_ne!(again, other, "{}: another seed changes the run", algo.name());
+        assert!(again.iter().all(|v| v.is_finite()), "{}: finite statistics", algo.name());
+    }
+}
