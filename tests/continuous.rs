@@ -63,7 +63,7 @@ fn knowledge(seed: u64) -> Knowledge {
 
 fn build(algo: Algo, config: &str, seed: u64) -> Box<dyn Learner> {
     let knowledge = (algo == Algo::ExidSac).then(|| knowledge(seed));
-    let spec = Spec { observation_dim: 1, actions: 1, seed, config: toml::from_str(config).unwrap(), knowledge, continuous: Some(space()) };
+    let spec = Spec { observation_dim: 1, actions: 1, seed, config: toml::from_str(config).unwrap(), knowledge, continuous: Some(space()), dynamics: None };
     algos::build(algo, spec).unwrap().0
 }
 

@@ -77,7 +77,7 @@ fn chain_knowledge(seed: u64) -> Knowledge {
 
 fn build(algo: Algo, config: &str, seed: u64) -> Box<dyn Learner> {
     let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(seed));
-    let spec = Spec { observation_dim: STATES as i64, actions: 2, seed, config: table(config), knowledge, continuous: None };
+    let spec = Spec { observation_dim: STATES as i64, actions: 2, seed, config: table(config), knowledge, continuous: None, dynamics: None };
     algos::build(algo, spec).unwrap().0
 }
 
@@ -150,7 +150,7 @@ fn exid_with_lambda_zero_is_cql_bit_for_bit_and_with_lambda_not() {
 fn exid_per_row_knowledge_equals_evaluating_the_batch() {
     use exid::algos::exid::{Exid, ExidConfig};
     let config = ExidConfig { hidden: vec![32, 32], ..ExidConfig::default() };
-    let spec = Spec { observation_dim: STATES as i64, actions: 2, seed: 3, config: toml::Table::new(), knowledge: Some(chain_knowledge(3)), continuous: None };
+    let spec = Spec { observation_dim: STATES as i64, actions: 2, seed: 3, config: toml::Table::new(), knowledge: Some(chain_knowledge(3)), continuous: None, dynamics: None };
     let mut learner = Exid::new(spec, &config).unwrap();
     let (first, second) = (chain_knowledge(3), chain_knowledge(5));
     let direct = |k: &Knowledge, observations: &Tensor| (k.rules.evaluate(observations).covered, k.teacher.forward(observations).argmax(1, false));
@@ -269,10 +269,10 @@ fn every_config_field_changes_behaviour() {
     ];
     for (algo, base) in bases {
         let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(5));
-        let (_, resolved) = algos::build(algo, Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: table(base), knowledge, continuous: None }).unwrap();
+        let (_, resolved) = algos::build(algo, Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: table(base), knowledge, continuous: None, dynamics: None }).unwrap();
         let run = |config: &toml::Table| {
             let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(5));
-            let mut learner = algos::build(algo, Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: config.clone(), knowledge, continuous: None }).unwrap().0;
+            let mut learner = algos::build(algo, Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: config.clone(), knowledge, continuous: None, dynamics: None }).unwrap().0;
             train(learner.as_mut(), &data, 150, 4);
             let state: Vec<Tensor> = learner.state().into_iter().map(|(_, t)| t).collect();
             state

@@ -10,8 +10,10 @@ pub mod bcq;
 pub mod cql;
 pub mod cql_sac;
 pub mod dqn;
+pub mod dynamics;
 pub mod exid;
 pub mod exid_sac;
+pub mod mopo;
 pub mod qrdqn;
 pub mod rem;
 pub mod sac;
@@ -114,6 +116,8 @@ pub enum Algo {
     #[serde(rename = "td3-bc")]
     Td3Bc,
     ExidSac,
+    /// Model-based, for discrete (Double DQN inside the model) and continuous (SAC) actions.
+    Mopo,
 }
 
 impl Algo {
@@ -122,12 +126,18 @@ impl Algo {
         matches!(self, Algo::Sac | Algo::CqlSac | Algo::Td3Bc | Algo::ExidSac)
     }
 
+    /// Whether the algorithm can learn in an environment with continuous (or discrete) actions.
+    pub fn fits(self, continuous: bool) -> bool {
+        self == Algo::Mopo || self.is_continuous() == continuous
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Algo::Sac => "sac",
             Algo::CqlSac => "cql-sac",
             Algo::Td3Bc => "td3-bc",
             Algo::ExidSac => "exid-sac",
+            Algo::Mopo => "mopo",
             Algo::Dqn => "dqn",
             Algo::Bc => "bc",
             Algo::Cql => "cql",
@@ -149,6 +159,8 @@ pub struct Spec {
     pub knowledge: Option<exid::Knowledge>,
     /// Continuous actions: their bounds, and the dataset's observation statistics.
     pub continuous: Option<ContinuousSpace>,
+    /// MOPO's trained dynamics ensemble (made by `exid dynamics`).
+    pub dynamics: Option<dynamics::Ensemble>,
 }
 
 /// What the continuous learners need besides sizes: the action box their tanh outputs map onto,
@@ -216,6 +228,11 @@ pub fn build(algo: Algo, spec: Spec) -> Result<(Box<dyn Learner>, serde_json::Va
         Algo::ExidSac => {
             let config: exid_sac::ExidSacConfig = parse_config(algo, &spec.config)?;
             let learner = exid_sac::ExidSac::new(spec, &config)?;
+            boxed(learner, &config)
+        }
+        Algo::Mopo => {
+            let config: mopo::MopoConfig = parse_config(algo, &spec.config)?;
+            let learner = mopo::Mopo::new(spec, &config)?;
             boxed(learner, &config)
         }
     }

@@ -173,7 +173,7 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
         } else {
             None
         };
-        let learner_spec = Spec { observation_dim: spec.features.len() as i64, actions, seed, config: toml::Table::new(), knowledge, continuous: None };
+        let learner_spec = Spec { observation_dim: spec.features.len() as i64, actions, seed, config: toml::Table::new(), knowledge, continuous: None, dynamics: None };
         Ok(algos::build(algo, learner_spec)?.0)
     };
 
@@ -374,7 +374,7 @@ impl UpdateShape {
             Algo::Rem => (actions * 200, 1, 1),          // target at s'
             Algo::Bc => (actions, 0, 1),
             // Not benchmarked (continuous): the shape of a plain critic step.
-            Algo::Sac | Algo::CqlSac | Algo::Td3Bc | Algo::ExidSac => (1, 2, 1),
+            Algo::Sac | Algo::CqlSac | Algo::Td3Bc | Algo::ExidSac | Algo::Mopo => (1, 2, 1),
         };
         UpdateShape { layers: vec![(inputs, 256), (256, 256), (256, 256)], outputs, forward_only, with_backward }
     }

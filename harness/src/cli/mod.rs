@@ -2,6 +2,7 @@
 
 mod bench;
 pub mod data;
+pub mod dynamics;
 mod envs;
 mod eval;
 mod rules;
@@ -55,7 +56,10 @@ pub enum Command {
     Rules(rules::RulesCommand),
     /// Train the ExID teacher: behaviour cloning of a rule file on a dataset's states.
     Teacher(teacher::TeacherArgs),
-    /// Train a learner (dqn, bc, cql, bcq, qr-dqn, rem, exid) on a dataset, in a run folder;
+    /// Train MOPO's dynamics ensemble on a dataset (shared by every MOPO seed on it).
+    Dynamics(dynamics::DynamicsArgs),
+    /// Train a learner (dqn, bc, cql, bcq, qr-dqn, rem, exid; sac, cql-sac, td3-bc, exid-sac;
+    /// mopo) on a dataset, in a run folder;
     /// running it again on the same folder resumes from the checkpoint.
     Train(train::TrainArgs),
     /// Run a sweep spec's grid of cells (env × dataset × algorithm × protocol × seed) on a local
@@ -104,6 +108,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Rules(command) => rules::run(command, &printer),
         Command::Eval(args) => eval::run(args, &printer),
         Command::Teacher(args) => teacher::run(args, &printer),
+        Command::Dynamics(args) => dynamics::run(args, &printer),
         Command::Train(args) => train::run(args, &printer),
         Command::Runs(command) => runs::run(command, &printer),
         Command::Sweep(args) => sweep::run(args, &printer),

@@ -30,6 +30,9 @@ pub struct TrainArgs {
     /// ExID: the rule file for coverage (default: the teacher's own).
     #[arg(long)]
     pub rules: Option<PathBuf>,
+    /// MOPO: the dynamics model made by `exid dynamics` from this dataset.
+    #[arg(long)]
+    pub dynamics: Option<PathBuf>,
     /// A settings file: `[train]` and `[algo.NAME]` tables (see envs/*/settings/).
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -87,6 +90,8 @@ pub struct TrainJob {
     pub algo: Algo,
     pub dataset: PathBuf,
     pub teacher: Option<PathBuf>,
+    /// MOPO's dynamics model folder.
+    pub dynamics: Option<PathBuf>,
     /// Coverage rules for ExID (default: the teacher's own).
     pub rules: Option<PathBuf>,
     /// Rules for the "+DK" evaluation beside the agent's.
@@ -122,6 +127,7 @@ pub fn run(args: TrainArgs, printer: &Printer) -> Result<()> {
         algo: args.algo,
         dataset: args.dataset,
         teacher: args.teacher,
+        dynamics: args.dynamics,
         rules: args.rules,
         with_rules: args.with_rules,
         settings,
@@ -155,7 +161,7 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
     let data = Dataset::load(&job.dataset)?;
     let spec = registry.get(&data.manifest.env.id)?;
     let continuous_env = spec.action_type == crate::envs::ActionType::Continuous;
-    if continuous_env != job.algo.is_continuous() {
+    if !job.algo.fits(continuous_env) {
         return Err(input_error!(
             "{} has {} actions and --algo {} is for {} ones (continuous: sac, cql-sac, td3-bc, exid-sac)",
             spec.id,
@@ -187,8 +193,17 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
         Some(file) => serde_json::json!({ "file": file, "sha256": hex::encode(Sha256::digest(std::fs::read(file)?)) }),
         None => serde_json::Value::Null,
     };
+    let (dynamics, dynamics_identity) = match (job.algo, &job.dynamics) {
+        (Algo::Mopo, Some(dir)) => {
+            let (model, identity) = load_dynamics(dir, &data, spec)?;
+            (Some(model), identity)
+        }
+        (Algo::Mopo, None) => return Err(input_error!("--algo mopo needs --dynamics DIR (made by `exid dynamics --dataset {}`)", job.dataset.display())),
+        (_, Some(_)) => return Err(input_error!("--dynamics is for --algo mopo only")),
+        _ => (None, serde_json::Value::Null),
+    };
     let continuous_identity = serde_json::to_value(&continuous)?;
-    let spec_for_learner = Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed: job.seed, config: job.algo_table.clone(), knowledge, continuous };
+    let spec_for_learner = Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed: job.seed, config: job.algo_table.clone(), knowledge, continuous, dynamics };
     let (mut learner, config) = algos::build(job.algo, spec_for_learner).with_context(|| job.config_source.clone())?;
 
     let mut identity = serde_json::json!({
@@ -204,6 +219,9 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
     }
     if !continuous_identity.is_null() {
         identity["continuous"] = continuous_identity;
+    }
+    if !dynamics_identity.is_null() {
+        identity["dynamics"] = dynamics_identity;
     }
     let run_file = job.out.join("run.json");
     if let Ok(text) = std::fs::read_to_string(&run_file) {
@@ -257,6 +275,23 @@ pub fn continuous_space(data: &crate::data::Transitions, spec: &EnvSpec) -> Resu
     Ok(algos::ContinuousSpace { low, high, observation_mean, observation_std })
 }
 
+/// A dynamics model folder (dynamics.json, dynamics.safetensors) made from `data`.
+pub fn load_dynamics(dir: &Path, data: &Dataset, spec: &EnvSpec) -> Result<(algos::dynamics::Ensemble, serde_json::Value)> {
+    let record_path = dir.join("dynamics.json");
+    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&record_path).map_err(|e| input_error!("{}: cannot read the dynamics record: {e}", record_path.display()))?)
+        .map_err(|e| input_error!("{}: not a dynamics record: {e}", record_path.display()))?;
+    if record["dataset_key"].as_str() != Some(data.manifest.key.as_str()) {
+        return Err(input_error!("{}: the model was trained on another dataset (key {}), not {} (key {})", dir.display(), record["dataset_key"], data.dir.display(), data.manifest.key));
+    }
+    let config: algos::dynamics::DynamicsConfig = serde_json::from_value(record["config"].clone()).context("the dynamics record's config")?;
+    let action: algos::dynamics::ActionInput = serde_json::from_value(record["action"].clone()).context("the dynamics record's action input")?;
+    let mut model = algos::dynamics::Ensemble::new(spec.features.len() as i64, action, &config, 0);
+    let weights = dir.join("dynamics.safetensors");
+    model.load(&weights)?;
+    let sha = hex::encode(Sha256::digest(std::fs::read(&weights)?));
+    Ok((model, serde_json::json!({ "dir": dir, "sha256": sha })))
+}
+
 /// Rebuild a run's learner from its run.json and checkpoint (for `exid eval --run`).
 pub fn restore(run: &Path) -> Result<(Box<dyn Learner>, EnvSpec)> {
     let run_file = run.join("run.json");
@@ -277,7 +312,14 @@ pub fn restore(run: &Path) -> Result<(Box<dyn Learner>, EnvSpec)> {
     };
     let seed = identity["seed"].as_u64().unwrap_or(0);
     let continuous: Option<algos::ContinuousSpace> = serde_json::from_value(identity["continuous"].clone()).context("run.json's continuous action space")?;
-    let (mut learner, _) = algos::build(algo, Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed, config, knowledge, continuous })?;
+    let dynamics = match identity["dynamics"]["dir"].as_str() {
+        Some(dir) => {
+            let data = Dataset::load(Path::new(identity["dataset"]["dir"].as_str().context("run.json names no dataset")?))?;
+            Some(load_dynamics(Path::new(dir), &data, &spec)?.0)
+        }
+        None => None,
+    };
+    let (mut learner, _) = algos::build(algo, Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed, config, knowledge, continuous, dynamics })?;
     let checkpoint = run.join("checkpoint/state.safetensors");
     let state: std::collections::BTreeMap<String, tch::Tensor> =
         tch::Tensor::read_safetensors(&checkpoint).map_err(|e| input_error!("{}: no readable checkpoint ({e})", checkpoint.display()))?.into_iter().collect();

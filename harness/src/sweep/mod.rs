@@ -266,6 +266,7 @@ pub fn run_cell(layout: &Layout, cell: &Cell, registry: &Registry, printer: &Pri
             algo: cell.learner,
             dataset: layout.dataset_dir(&cell.dataset),
             teacher: cell.teacher.as_ref().map(|t| layout.teacher_dir(t)),
+            dynamics: None,
             rules: cell.coverage.clone(),
             with_rules: cell.with_rules.clone(),
             settings: cell.settings.clone(),

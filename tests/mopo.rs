@@ -1,0 +1,135 @@
+//! MOPO: the dynamics ensemble fits a known linear system; MOPO with h = 0 is its base learner
+//! (Double DQN, SAC) bit for bit; with rollouts, a saved state (model buffer included) and the
+//! random streams continue exactly.
+
+use std::collections::BTreeMap;
+
+use exid::algos::dynamics::{ActionInput, DynamicsConfig, Ensemble};
+use exid::algos::{self, Algo, ContinuousSpace, Learner, Progress, Spec};
+use exid::data::Transitions;
+use exid::data::batch::TensorDataset;
+use exid::envs::Action;
+use rand::RngExt;
+use tch::Tensor;
+
+/// s' = A s + B a, r = c·s, never terminating; s ∈ [−1, 1]², a ∈ [−1, 1].
+fn linear_system(rows: usize, seed: u64) -> Transitions {
+    let mut rng = exid::seed::rng(seed, "linear-system");
+    let mut t = Transitions::empty(2, Some(1));
+    for _ in 0..rows {
+        let s = [rng.random::<f32>() * 2.0 - 1.0, rng.random::<f32>() * 2.0 - 1.0];
+        let a = rng.random::<f32>() * 2.0 - 1.0;
+        let next = [0.9 * s[0] + 0.2 * s[1], -0.1 * s[0] + 0.8 * s[1] + 0.5 * a];
+        t.push(&s, &Action::Continuous(vec![a]), (s[0] - 2.0 * s[1]) as f64, &next, false, false, true);
+    }
+    t
+}
+
+fn small_model() -> DynamicsConfig {
+    DynamicsConfig { members: 3, elites: 2, hidden: vec![64, 64], max_epochs: 60, ..DynamicsConfig::default() }
+}
+
+#[test]
+fn the_dynamics_ensemble_fits_a_known_linear_system() {
+    let data = TensorDataset::new(&linear_system(3000, 1));
+    let mut model = Ensemble::new(2, ActionInput::Continuous(1), &small_model(), 0);
+    let fit = model.fit(&data, &data.actions, 0).unwrap();
+    assert_eq!(fit.elites.len(), 2);
+    let fresh = TensorDataset::new(&linear_system(500, 2));
+    let p = model.predict(&fresh.observations, &fresh.actions);
+    for k in 0..2 {
+        let state_error = f64::try_from((p.next_mean.get(k) - &fresh.next_observations).abs().mean(tch::Kind::Float)).unwrap();
+        let reward_error = f64::try_from((p.reward_mean.get(k) - &fresh.rewards).abs().mean(tch::Kind::Float)).unwrap();
+        let done_max = f64::try_from(p.terminated.get(k).max()).unwrap();
+        let done_mean = f64::try_from(p.terminated.get(k).mean(tch::Kind::Float)).unwrap();
+        assert!(state_error < 0.03, "elite {k}: mean |s' error| {state_error}");
+        assert!(reward_error < 0.05, "elite {k}: mean |r error| {reward_error}");
+        // Rollouts end a branch where the probability exceeds 0.5.
+        assert!(done_max < 0.5 && done_mean < 0.05, "elite {k}: termination probability up to {done_max} (mean {done_mean}) on data that never ends");
+    }
+}
+
+/// One-step discrete data: state x, two actions, reward 1 for action (x > 0).
+fn discrete_data(rows: usize) -> Transitions {
+    let mut rng = exid::seed::rng(3, "discrete");
+    let mut t = Transitions::empty(2, None);
+    for _ in 0..rows {
+        let s = [rng.random::<f32>() * 2.0 - 1.0, rng.random::<f32>() * 2.0 - 1.0];
+        let a = rng.random_range(0..2i64);
+        let good = (s[0] > 0.0) == (a == 1);
+        t.push(&s, &Action::Discrete(a), if good { 1.0 } else { 0.0 }, &[s[1], s[0]], rng.random::<f32>() < 0.1, false, true);
+    }
+    t
+}
+
+fn space() -> ContinuousSpace {
+    ContinuousSpace { low: vec![-1.0], high: vec![1.0], observation_mean: vec![0.0, 0.0], observation_std: vec![0.58, 0.58] }
+}
+
+fn build(algo: Algo, config: &str, continuous: bool, seed: u64, data: &TensorDataset) -> Box<dyn Learner> {
+    let dynamics = (algo == Algo::Mopo).then(|| {
+        let action = if continuous { ActionInput::Continuous(1) } else { ActionInput::Discrete(2) };
+        let mut model = Ensemble::new(2, action, &DynamicsConfig { max_epochs: 3, ..small_model() }, 0);
+        let actions = if continuous { data.actions.shallow_clone() } else { data.actions.shallow_clone() };
+        model.fit(data, &actions, 0).unwrap();
+        model
+    });
+    let spec = Spec {
+        observation_dim: 2,
+        actions: if continuous { 1 } else { 2 },
+        seed,
+        config: toml::from_str(config).unwrap(),
+        knowledge: None,
+        continuous: continuous.then(space),
+        dynamics,
+    };
+    algos::build(algo, spec).unwrap().0
+}
+
+fn train(learner: &mut dyn Learner, data: &TensorDataset, steps: u64, seed: u64) -> Vec<f64> {
+    let mut sampler = exid::seed::rng(seed, "batches");
+    (0..steps)
+        .map(|step| learner.update(&data.sample(&mut sampler, 32), Progress { step, unit: 0, step_in_unit: step }).iter().map(|(_, t)| t.double_value(&[])).sum())
+        .collect()
+}
+
+fn state(learner: &dyn Learner) -> BTreeMap<String, Tensor> {
+    learner.state().into_iter().filter(|(name, _)| !name.starts_with("mopo.")).collect()
+}
+
+#[test]
+fn mopo_with_horizon_zero_is_its_base_learner_bit_for_bit() {
+    for continuous in [false, true] {
+        let data = TensorDataset::new(&if continuous { linear_system(400, 4) } else { discrete_data(400) });
+        let (base_algo, base, table) = if continuous { (Algo::Sac, "hidden = [32, 32]\n", "sac") } else { (Algo::Dqn, "hidden = [32, 32]\n", "dqn") };
+        let mut plain = build(base_algo, base, continuous, 7, &data);
+        let mut mopo = build(Algo::Mopo, &format!("horizon = 0\npenalty = 0.0\n[{table}]\n{base}"), continuous, 7, &data);
+        assert_eq!(train(plain.as_mut(), &data, 150, 1), train(mopo.as_mut(), &data, 150, 1), "continuous {continuous}: same statistics");
+        let (a, b) = (state(plain.as_ref()), state(mopo.as_ref()));
+        assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+        for (name, tensor) in &a {
+            assert!(tensor.equal(&b[name]), "continuous {continuous}: {name} differs from the base learner");
+        }
+        let mut rolling = build(Algo::Mopo, &format!("horizon = 2\nrollout_every = 50\nrollout_starts = 64\n[{table}]\n{base}"), continuous, 7, &data);
+        assert_ne!(train(plain.as_mut(), &data, 60, 2), train(rolling.as_mut(), &data, 60, 2), "continuous {continuous}: model data must change the run");
+    }
+}
+
+#[test]
+fn mopo_with_rollouts_resumes_exactly() {
+    for continuous in [false, true] {
+        let data = TensorDataset::new(&if continuous { linear_system(400, 5) } else { discrete_data(400) });
+        let table = if continuous { "sac" } else { "dqn" };
+        let config = format!("horizon = 3\nrollout_every = 20\nrollout_starts = 50\n[{table}]\nhidden = [32, 32]\n");
+        let mut learner = build(Algo::Mopo, &config, continuous, 9, &data);
+        train(learner.as_mut(), &data, 50, 1);
+        let saved: BTreeMap<String, Tensor> = learner.state().into_iter().map(|(n, t)| (n, t.copy())).collect();
+        assert!(saved.contains_key("mopo.buffer.observations"), "the model buffer is part of the state");
+        let streams = learner.streams();
+        let straight = train(learner.as_mut(), &data, 50, 2);
+        let mut restored = build(Algo::Mopo, &config, continuous, 99, &data);
+        restored.load_state(&saved).unwrap();
+        restored.load_streams(&streams).unwrap();
+        assert_eq!(straight, train(restored.as_mut(), &data, 50, 2), "continuous {continuous}: resumed MOPO continues bit for bit");
+    }
+}
