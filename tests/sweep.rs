@@ -132,6 +132,41 @@ fn cell_keys_change_with_every_setting_and_with_nothing_else() {
     assert_eq!(changed(&base, &scratch.keys(SPEC)), with_rules, "the coverage rules reach ExID and CQL's +DK, not BC");
 }
 
+/// Algorithms run where their action type fits; MOPO cells carry a dynamics plan whose settings
+/// reach their keys and no others.
+#[test]
+fn continuous_and_model_based_cells_go_where_they_fit_and_dynamics_reach_only_mopo() {
+    let scratch = Scratch::new();
+    let spec = format!(
+        "{}\n[[env]]\nid = \"simglucose-adult001-v0\"\nsettings = {{ fair = \"{}\" }}\ndatasets = [{{ kind = \"expert\" }}]\n\n[[algo]]\nname = \"sac\"\n\n[[algo]]\nname = \"mopo\"\n",
+        SPEC,
+        root().join("envs/simglucose/settings/simglucose-fair.toml").display()
+    );
+    let path = scratch.dir.path().join("sweep.toml");
+    std::fs::write(&path, &spec).unwrap();
+    let sweep = Sweep::load(&path, &Registry::load_default().unwrap()).unwrap();
+    let on = |algo: &str| -> Vec<String> {
+        let mut envs: Vec<String> = sweep.cells.iter().filter(|c| c.algo == algo).map(|c| c.env.clone()).collect();
+        envs.dedup();
+        envs
+    };
+    assert_eq!(on("sac"), ["simglucose-adult001-v0"]);
+    assert_eq!(on("cql"), ["CartPole-v1"]);
+    assert_eq!(on("mopo"), ["CartPole-v1", "simglucose-adult001-v0"]);
+    assert!(sweep.cells.iter().all(|c| (c.algo == "mopo") == c.dynamics.is_some()), "dynamics plans exactly for MOPO cells");
+    let keys = |text: &str| -> std::collections::BTreeMap<String, String> {
+        std::fs::write(&path, text).unwrap();
+        Sweep::load(&path, &Registry::load_default().unwrap()).unwrap().cells.iter().map(|c| (format!("{} {} {}", c.env, c.algo, c.seed), c.key.clone())).collect()
+    };
+    let base = keys(&spec);
+    let edited = keys(&spec.replace("[teacher]", "[dynamics]\nmembers = 5\nelites = 3\n\n[teacher]"));
+    let mut moved = changed(&base, &edited);
+    moved.sort();
+    let mut mopo: Vec<String> = base.keys().filter(|k| k.contains(" mopo ")).cloned().collect();
+    mopo.sort();
+    assert_eq!(moved, mopo, "the dynamics settings reach the MOPO cells and only them");
+}
+
 #[test]
 fn a_malformed_sweep_spec_is_refused_with_the_field_and_line() {
     let scratch = Scratch::new();

@@ -14,8 +14,8 @@ pub struct Series {
 }
 
 /// Colours that stay apart in print and for common colour-vision deficiencies (Okabe–Ito, its
-/// eight with black last).
-pub const PALETTE: [RGBColor; 8] = [
+/// eight with black last), then four more for reports of more than eight algorithms).
+pub const PALETTE: [RGBColor; 12] = [
     RGBColor(0, 114, 178),
     RGBColor(213, 94, 0),
     RGBColor(0, 158, 115),
@@ -24,6 +24,11 @@ pub const PALETTE: [RGBColor; 8] = [
     RGBColor(86, 180, 233),
     RGBColor(240, 228, 66),
     RGBColor(0, 0, 0),
+    // Beyond Okabe-Ito's eight: Paul Tol's wine, indigo, olive and a dark grey.
+    RGBColor(136, 34, 85),
+    RGBColor(51, 34, 136),
+    RGBColor(153, 153, 51),
+    RGBColor(102, 102, 102),
 ];
 pub const GREY: RGBColor = RGBColor(190, 190, 190);
 

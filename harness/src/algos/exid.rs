@@ -138,7 +138,7 @@ pub fn regularizer(q: &Tensor, covered: &Tensor, teacher_actions: &Tensor, detac
 }
 
 /// mean over the mask of `values` (0 for an empty mask).
-fn masked_mean(values: &Tensor, mask: &Tensor) -> f64 {
+pub(crate) fn masked_mean(values: &Tensor, mask: &Tensor) -> f64 {
     f64::try_from((values * mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0)).unwrap_or(f64::NAN)
 }
 

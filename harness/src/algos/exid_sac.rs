@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
 use super::cql_sac::{CqlSac, CqlSacConfig};
+use super::exid::masked_mean;
 use super::teacher::Teacher;
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
@@ -85,10 +86,6 @@ pub struct ExidSac {
     config: ExidSacConfig,
     teacher_updates: u64,
     events: Vec<serde_json::Value>,
-}
-
-fn masked_mean(values: &Tensor, mask: &Tensor) -> f64 {
-    f64::try_from((values * mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0)).unwrap_or(f64::NAN)
 }
 
 impl ExidSac {

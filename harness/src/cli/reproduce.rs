@@ -21,6 +21,9 @@ pub enum Suite {
     /// 5 seeds under the fair protocol, plus the authors' protocol for ExID and CQL (many hours
     /// on 2 cores: use --only to run a part, or a cluster).
     Paper,
+    /// simglucose (SAC, CQL-SAC, TD3+BC, continuous ExID, MOPO) and discrete MOPO on CartPole,
+    /// MOPO's tuning grid, 2 seeds (about half an hour on 2 cores).
+    Continuous,
 }
 
 impl Suite {
@@ -28,6 +31,7 @@ impl Suite {
         match self {
             Suite::Quick => "quick",
             Suite::Paper => "paper",
+            Suite::Continuous => "continuous",
         }
     }
 }

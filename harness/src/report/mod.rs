@@ -34,6 +34,8 @@ struct Run {
     final_return: f64,
     best: Option<f64>,
     teacher_updates: Option<u64>,
+    /// The environment's in-range measure at the final evaluation (simglucose: time in range).
+    in_range: Option<f64>,
     /// (step or episode, return): frozen-policy evaluations (fair) or the last-10 average (interleaved).
     curve: Vec<(f64, f64)>,
     reference: Option<(f64, f64)>,
@@ -57,6 +59,10 @@ pub struct Group {
     pub best_mean: Option<f64>,
     pub best_std: Option<f64>,
     pub teacher_updates: Option<Vec<u64>>,
+    /// Mean and standard deviation over seeds of the final in-range share, in % (environments
+    /// that define the measure: simglucose's time in range).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub in_range: Option<(f64, f64)>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -139,7 +145,7 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> R
             (Some(random), Some(expert)) if expert != random => Some((random, expert)),
             _ => None,
         };
-        let exid = cell["learner"].as_str() == Some("exid");
+        let exid = matches!(cell["learner"].as_str(), Some("exid" | "exid-sac"));
         let run = cell_dir.join("run");
         let curve = match mode {
             Protocol::Fair => csv_column(&run.join("evaluations.csv"), "mean_return")?,
@@ -156,6 +162,7 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> R
             final_return: summary["final_return"].as_f64().context("final.json: final_return")?,
             best: summary["best"][1].as_f64(),
             teacher_updates: exid.then(|| summary["teacher_updates"].as_u64().unwrap_or(0)),
+            in_range: summary["final_in_range"].as_f64(),
             curve,
             reference,
             dataset_dir: PathBuf::from(text(&record["dataset_dir"])),
@@ -168,6 +175,7 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> R
                 final_return: with_rules["final_return"].as_f64().context("final.json: with_rules.final_return")?,
                 best: with_rules["best"][1].as_f64(),
                 teacher_updates: None,
+                in_range: None,
                 curve: csv_column(&run.join("evaluations-with-rules.csv"), "mean_return")?,
                 ..base.clone()
             });
@@ -228,6 +236,10 @@ fn summarise(key: &GroupKey, runs: &[&Run]) -> Group {
         best_mean,
         best_std,
         teacher_updates: runs[0].exid.then(|| runs.iter().filter_map(|r| r.teacher_updates).collect()),
+        in_range: {
+            let shares: Vec<f64> = runs.iter().filter_map(|r| r.in_range.map(|v| 100.0 * v)).collect();
+            (!shares.is_empty() && shares.len() == runs.len()).then(|| crate::eval::mean_std(&shares))
+        },
     }
 }
 
@@ -444,10 +456,21 @@ fn markdown(report: &Report, dir: &Path) -> String {
     };
     for (protocol, mode) in protocols {
         md.push_str(&format!("## Protocol `{protocol}` — {}\n\n", protocol_caption(mode)));
-        md.push_str("| env | dataset | algorithm | seeds | final return | final IQM [95% CI] | best | teacher updates |\n|---|---|---|---|---|---|---|---|\n");
+        let with_in_range = report.groups.iter().any(|g| &g.protocol == protocol && g.in_range.is_some());
+        if with_in_range {
+            md.push_str("*in range*: the share of evaluation steps inside the environment's in-range measure (simglucose: time in range, CGM 70–180 mg/dL), final evaluation, % (mean ± std over seeds).\n\n");
+            md.push_str("| env | dataset | algorithm | seeds | final return | final IQM [95% CI] | best | in range | teacher updates |\n|---|---|---|---|---|---|---|---|---|\n");
+        } else {
+            md.push_str("| env | dataset | algorithm | seeds | final return | final IQM [95% CI] | best | teacher updates |\n|---|---|---|---|---|---|---|---|\n");
+        }
         for g in report.groups.iter().filter(|g| &g.protocol == protocol) {
+            let in_range = match (with_in_range, g.in_range) {
+                (false, _) => String::new(),
+                (true, Some((m, s))) => format!(" {m:.1} ± {s:.1} |"),
+                (true, None) => " – |".to_string(),
+            };
             md.push_str(&format!(
-                "| {} | {} | {} | {} | {} ± {} | {} [{}, {}] | {} | {} |\n",
+                "| {} | {} | {} | {} | {} ± {} | {} [{}, {}] | {} |{in_range} {} |\n",
                 g.env,
                 g.dataset,
                 g.algo,

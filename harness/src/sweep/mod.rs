@@ -66,6 +66,10 @@ impl Layout {
         self.root.join("teachers").join(&plan.env).join(format!("{labels}-{}", short_hash(&plan.identity)))
     }
 
+    pub fn dynamics_dir(&self, plan: &spec::DynamicsPlan) -> PathBuf {
+        self.root.join("dynamics").join(&plan.env).join(format!("{}-{}", plan.dataset.label, short_hash(&plan.identity)))
+    }
+
     pub fn cell_dir(&self, key: &str) -> PathBuf {
         self.root.join("cells").join(key)
     }
@@ -120,6 +124,13 @@ pub fn prepare(layout: &Layout, cells: &[&Cell], registry: &Registry, printer: &
                     done.push(dir);
                 }
             }
+            if let Some(plan) = &cell.dynamics {
+                let dir = layout.dynamics_dir(plan);
+                if !done.contains(&dir) {
+                    ensure_dynamics(layout, plan, &dir, printer)?;
+                    done.push(dir);
+                }
+            }
         }
         drop(lock);
     }
@@ -167,6 +178,21 @@ fn ensure_teacher(layout: &Layout, plan: &TeacherPlan, dir: &Path, printer: &Pri
     }
     let made = crate::cli::teacher::train(&plan.rules, &data_dir, &config, plan.config.seed, 10, dir, printer)?;
     printer.note(format!("teacher for {} in {}: agreement {:.3} on covered states", plan.env, dir.display(), made.agreement.on_covered));
+    Ok(())
+}
+
+fn ensure_dynamics(layout: &Layout, plan: &spec::DynamicsPlan, dir: &Path, printer: &Printer) -> Result<()> {
+    let data_dir = layout.dataset_dir(&plan.dataset);
+    let data_key = data::read_manifest(&data_dir)?.key;
+    if let Ok(text) = std::fs::read_to_string(dir.join("dynamics.json")) {
+        let record: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+        let same = record["dataset_key"].as_str() == Some(data_key.as_str()) && record["config"] == serde_json::to_value(&plan.config)? && record["seed"].as_u64() == Some(plan.seed);
+        if same && dir.join("dynamics.safetensors").is_file() {
+            return Ok(());
+        }
+    }
+    let fit = crate::cli::dynamics::train(&data_dir, &plan.config, plan.seed, dir, printer)?;
+    printer.note(format!("dynamics for {} in {}: {} epochs, elites {:?}", plan.env, dir.display(), fit.epochs, fit.elites));
     Ok(())
 }
 
@@ -266,7 +292,7 @@ pub fn run_cell(layout: &Layout, cell: &Cell, registry: &Registry, printer: &Pri
             algo: cell.learner,
             dataset: layout.dataset_dir(&cell.dataset),
             teacher: cell.teacher.as_ref().map(|t| layout.teacher_dir(t)),
-            dynamics: None,
+            dynamics: cell.dynamics.as_ref().map(|d| layout.dynamics_dir(d)),
             rules: cell.coverage.clone(),
             with_rules: cell.with_rules.clone(),
             settings: cell.settings.clone(),

@@ -11,7 +11,9 @@
 //! [[env]]     id, coverage (rules), teacher (rules), settings = { fair = "…-fair.toml", … },
 //!             datasets = [{ kind = "replay", omission = "…toml", fraction = 0.1, label = "…" }]
 //! [[algo]]    name, learner (default: name), protocols (default ["fair"]), with_rules (also
-//!             evaluate "+DK" in its fair-protocol cells), config (over the settings' [algo.NAME]), envs
+//!             evaluate "+DK" in its fair-protocol cells), config (over the settings' [algo.NAME]), envs;
+//!             an algorithm runs only on the environments whose action type it can learn
+//! [dynamics]  seed, and `exid dynamics` settings (members, elites, hidden, …) for MOPO's models
 //! ```
 //! Relative paths are relative to the spec file's folder.
 
@@ -40,6 +42,9 @@ struct RawSpec {
     data: RawData,
     #[serde(default)]
     teacher: RawTeacher,
+    /// MOPO's dynamics ensemble (one per dataset, shared by every MOPO cell on it).
+    #[serde(default)]
+    dynamics: RawDynamics,
     protocol: Spanned<BTreeMap<String, RawProtocol>>,
     env: Spanned<Vec<RawEnv>>,
     algo: Spanned<Vec<RawAlgo>>,
@@ -61,6 +66,16 @@ impl Default for RawData {
     fn default() -> Self {
         RawData { seed: default_data_seed(), steps: None }
     }
+}
+
+/// MOPO's dynamics training, as `exid dynamics` takes it (unknown fields are refused when the
+/// rest is read as a `DynamicsConfig`; serde's flatten cannot deny them here).
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+pub struct RawDynamics {
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(flatten)]
+    pub config: toml::Table,
 }
 
 /// The teacher's training, as `exid teacher` takes it.
@@ -165,6 +180,16 @@ pub struct TeacherPlan {
     pub identity: serde_json::Value,
 }
 
+/// MOPO's dynamics ensemble for one dataset.
+#[derive(Debug, Clone, Serialize)]
+pub struct DynamicsPlan {
+    pub env: String,
+    pub dataset: DatasetPlan,
+    pub config: crate::algos::dynamics::DynamicsConfig,
+    pub seed: u64,
+    pub identity: serde_json::Value,
+}
+
 /// One run of the grid.
 #[derive(Debug, Clone, Serialize)]
 pub struct Cell {
@@ -180,6 +205,7 @@ pub struct Cell {
     pub algo_table: toml::Table,
     pub settings_file: PathBuf,
     pub teacher: Option<TeacherPlan>,
+    pub dynamics: Option<DynamicsPlan>,
     pub coverage: Option<PathBuf>,
     pub with_rules: Option<PathBuf>,
     /// Features of the report's coverage map (not part of the key: it changes no result).
@@ -241,6 +267,8 @@ impl Sweep {
         let protocols = raw.protocol.get_ref();
         let env_ids: Vec<&str> = raw.env.get_ref().iter().map(|e| e.id.get_ref().as_str()).collect();
         let mut cells = Vec::new();
+        let dynamics_config: crate::algos::dynamics::DynamicsConfig = crate::algos::dynamics::DynamicsConfig::deserialize(toml::Value::Table(raw.dynamics.config.clone()))
+            .map_err(|e| input_error!("{}: [dynamics]: {}", path.display(), e.to_string().trim_end()))?;
         for env in raw.env.get_ref() {
             let spec = registry.get(env.id.get_ref()).map_err(|e| input_error!("{}: `id`: {e:#}", at(env.id.span().start)))?;
             let behaviour_steps = raw.data.steps.or(spec.collect.steps).unwrap_or(100_000);
@@ -311,6 +339,10 @@ impl Sweep {
                         continue;
                     }
                 }
+                // An algorithm runs on the environments whose action type it can learn.
+                if !learner.fits(spec.action_type == crate::envs::ActionType::Continuous) {
+                    continue;
+                }
                 let algo_protocols: Vec<&Spanned<String>> = match &algo.protocols {
                     Some(list) => list.iter().collect(),
                     None => Vec::new(),
@@ -327,7 +359,7 @@ impl Sweep {
                         return Err(input_error!("{}: algorithm '{name}': {}", at(offset), crate::error::unknown_name("protocol", protocol_name, known)));
                     };
                     let teacher = match learner {
-                        Algo::Exid => {
+                        Algo::Exid | Algo::ExidSac => {
                             let Some(rules) = teacher_rules.clone().or_else(|| coverage.clone()) else {
                                 return Err(input_error!("{}: {} needs `teacher` (or `coverage`) rules for algorithm '{name}' (ExID)", at(env.id.span().start), spec.id));
                             };
@@ -339,7 +371,7 @@ impl Sweep {
                         _ => None,
                     };
                     let coverage_for_cell = match learner {
-                        Algo::Exid => coverage.clone().or_else(|| teacher_rules.clone()),
+                        Algo::Exid | Algo::ExidSac => coverage.clone().or_else(|| teacher_rules.clone()),
                         _ => None,
                     };
                     let with_rules = match (algo.with_rules, coverage.clone().or_else(|| teacher_rules.clone())) {
@@ -361,14 +393,24 @@ impl Sweep {
                         merge(&mut algo_table, &algo.config);
                         // "+DK" rows come from frozen-policy evaluations, which the interleaved protocol does not make.
                         let with_rules = if settings.protocol == crate::run::settings::Protocol::Interleaved { None } else { with_rules.clone() };
+                        let dynamics = (learner == Algo::Mopo).then(|| DynamicsPlan {
+                            env: spec.id.clone(),
+                            dataset: dataset.clone(),
+                            config: dynamics_config.clone(),
+                            seed: raw.dynamics.seed,
+                            identity: serde_json::json!({ "dataset": dataset.identity, "config": dynamics_config, "seed": raw.dynamics.seed }),
+                        });
                         for &seed in raw.seeds.get_ref() {
-                            let key_material = serde_json::json!({
+                            let mut key_material = serde_json::json!({
                                 "env": spec.id, "dataset": dataset.identity, "learner": learner, "config": algo_table,
                                 "settings": settings, "seed": seed,
                                 "teacher": teacher.as_ref().map(|t| &t.identity),
                                 "coverage_sha256": coverage_for_cell.as_deref().map(sha256_file).transpose()?,
                                 "with_rules_sha256": with_rules.as_deref().map(sha256_file).transpose()?,
                             });
+                            if let Some(plan) = &dynamics {
+                                key_material["dynamics"] = plan.identity.clone(); // only MOPO cells: other keys stay as they were
+                            }
                             let key = hex::encode(&Sha256::digest(key_material.to_string().as_bytes())[..8]);
                             cells.push(Cell {
                                 key,
@@ -382,6 +424,7 @@ impl Sweep {
                                 algo_table: algo_table.clone(),
                                 settings_file: settings_file.clone(),
                                 teacher: teacher.clone(),
+                                dynamics: dynamics.clone(),
                                 coverage: coverage_for_cell.clone(),
                                 with_rules: with_rules.clone(),
                                 map: map.clone(),
