@@ -534,7 +534,8 @@ pub fn markdown(bench: &LearnersBench, settings: &Settings) -> String {
                 _ => format!("d3rlpy Discrete{}", algo.to_uppercase()),
             };
             let goal_text = if goal.is_nan() { "–".to_string() } else { format!("≥ {goal}: {}", verdict(paired.summary.median, goal)) };
-            others.push_str(&format!("| exid {algo} vs {label} | {} | {} | {} | {goal_text} |\n", own.summary.show(0), reference.summary.show(0), paired.summary.show(2)));
+            let ours = if algo == "exid" { "ExID".to_string() } else { algo.to_uppercase() };
+            others.push_str(&format!("| exid's {ours} vs {label} | {} | {} | {} | {goal_text} |\n", own.summary.show(0), reference.summary.show(0), paired.summary.show(2)));
         }
         if !others.is_empty() {
             text.push_str("| comparison | exid | reference | exid ÷ reference | goal |\n|---|---|---|---|---|\n");
