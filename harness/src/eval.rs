@@ -55,8 +55,7 @@ pub fn evaluate(env: &mut Env, policy: &mut dyn Policy, settings: &EvalSettings)
             return_ += step.reward;
             steps += 1;
             if let Some((column, m)) = &measure {
-                let value = step.observation[*column] as f64;
-                inside += usize::from(value >= m.low && value <= m.high);
+                inside += usize::from(m.contains(step.observation[*column]));
             }
             if step.terminated || step.truncated {
                 break step.terminated;

@@ -111,19 +111,15 @@ impl ExidSac {
 
     /// Whether to apply L_r this step (false when the teacher was updated instead, or skipped).
     #[allow(clippy::too_many_arguments)]
-    fn gate(&mut self, batch: &Batch, states: &Tensor, policy: &Tensor, taught: &Tensor, mismatch: &Tensor, progress: Progress) -> bool {
+    /// `q_policy` and `q_teacher`: min_k Q_k(s, a_π) and min_k Q_k(s, a_t) of the update's own
+    /// forwards, detached.
+    fn gate(&mut self, batch: &Batch, states: &Tensor, (policy, q_policy): (&Tensor, &Tensor), (taught, q_teacher): (&Tensor, &Tensor), mismatch: &Tensor, progress: Progress) -> bool {
         let c = &self.config;
         let count = f64::try_from(mismatch.sum(Kind::Float)).unwrap_or(0.0);
         if progress.unit < c.warm_start || count == 0.0 {
             return true;
         }
-        let (mu_critic, mu_teacher) = tch::no_grad(|| {
-            let value = |actions: &Tensor| {
-                let (q1, q2) = self.cql.sac.critic.q(states, actions);
-                masked_mean(&q1.minimum(&q2), mismatch)
-            };
-            (value(policy), value(taught))
-        });
+        let (mu_critic, mu_teacher) = (masked_mean(q_policy, mismatch), masked_mean(q_teacher, mismatch));
         if mu_teacher >= mu_critic {
             return true;
         }
@@ -170,10 +166,12 @@ impl Learner for ExidSac {
         let (p1, p2) = self.cql.sac.critic.q(&terms.states, &policy);
         let (t1, t2) = self.cql.sac.critic.q(&terms.states, &taught);
         let (t1, t2) = if self.config.detach_teacher_q { (t1.detach(), t2.detach()) } else { (t1, t2) };
+        let q_policy = p1.minimum(&p2).detach();
+        let q_teacher = t1.minimum(&t2).detach();
         let per_state = (p1 - t1).square() + (p2 - t2).square();
         let regularizer = (per_state * &mismatch).sum(Kind::Float) / mismatch.sum(Kind::Float).clamp_min(1.0) * self.config.regularizer_factor;
         let states = terms.states.shallow_clone();
-        let apply = self.gate(batch, &states, &policy, &taught, &mismatch, progress);
+        let apply = self.gate(batch, &states, (&policy, &q_policy), (&taught, &q_teacher), &mismatch, progress);
         let mut loss = self.cql.critic_loss(&terms, &penalty);
         if apply {
             loss = loss + &regularizer * self.config.lambda;

@@ -167,14 +167,14 @@ impl Mopo {
             let pick: Vec<i64> = (0..n).map(|_| self.rollouts.random_range(0..k)).collect();
             let pick = Tensor::from_slice(&pick);
             let d = self.model.state_dim();
-            let std = p.std.permute([1, 0, 2]); // [N, K, d + 1]
-            let chosen_std = std.gather(1, &pick.view([n, 1, 1]).expand([n, 1, d + 1], false), false).squeeze_dim(1);
-            let mean = p.next_mean.permute([1, 0, 2]).gather(1, &pick.view([n, 1, 1]).expand([n, 1, d], false), false).squeeze_dim(1);
+            // Row i of every prediction from elite pick[i].
+            let rows = Tensor::arange(n, (Kind::Int64, tch::Device::Cpu));
+            let chosen = |values: &Tensor| values.index(&[Some(&pick), Some(&rows)]);
             let noise = crate::nets::normal(&mut self.rollouts, &[n, d], 1.0);
-            let next = mean + chosen_std.narrow(1, 0, d) * noise;
-            let reward = p.reward_mean.permute([1, 0]).gather(1, &pick.view([n, 1]), false).squeeze_dim(1);
-            let done_p = p.terminated.permute([1, 0]).gather(1, &pick.view([n, 1]), false).squeeze_dim(1);
-            let uncertainty = std.square().sum_dim_intlist([2].as_slice(), false, Kind::Float).sqrt().amax([1], false);
+            let next = chosen(&p.next_mean) + chosen(&p.std).narrow(1, 0, d) * noise;
+            let reward = chosen(&p.reward_mean);
+            let done_p = chosen(&p.terminated);
+            let uncertainty = p.std.square().sum_dim_intlist([2].as_slice(), false, Kind::Float).sqrt().amax([0], false);
             let penalised = &reward - &uncertainty * c.penalty;
             let terminated = done_p.gt(0.5).to_kind(Kind::Float);
             penalties.push(uncertainty.mean(Kind::Float).double_value(&[]));

@@ -63,18 +63,23 @@ pub struct Space {
 
 impl Space {
     pub fn new(spec: &Spec) -> Result<Space> {
-        let ContinuousSpace { low, high, observation_mean, observation_std } =
-            spec.continuous.clone().ok_or_else(|| input_error!("continuous learners need a continuous action space (its bounds) and the dataset's statistics"))?;
-        if low.len() as i64 != spec.actions || high.len() != low.len() || low.iter().zip(&high).any(|(l, h)| !(h > l)) {
-            return Err(input_error!("the action bounds {low:?}..{high:?} do not describe {} action dimension(s) with low < high", spec.actions));
+        let space = spec.continuous.as_ref().ok_or_else(|| input_error!("continuous learners need a continuous action space (its bounds) and the dataset's statistics"))?;
+        Space::of(space, spec.actions)
+    }
+
+    /// The space of `dims` action dimensions described by `space`.
+    pub fn of(space: &ContinuousSpace, dims: i64) -> Result<Space> {
+        let ContinuousSpace { low, high, observation_mean, observation_std } = space;
+        if low.len() as i64 != dims || high.len() != low.len() || low.iter().zip(high).any(|(l, h)| !(h > l)) {
+            return Err(input_error!("the action bounds {low:?}..{high:?} do not describe {dims} action dimension(s) with low < high"));
         }
         let std: Vec<f32> = observation_std.iter().map(|s| if *s > 1e-6 { *s } else { 1.0 }).collect();
         Ok(Space {
-            low: Tensor::from_slice(&low),
-            high: Tensor::from_slice(&high),
-            mean: Tensor::from_slice(&observation_mean),
+            low: Tensor::from_slice(low),
+            high: Tensor::from_slice(high),
+            mean: Tensor::from_slice(observation_mean),
             std: Tensor::from_slice(&std),
-            dims: spec.actions,
+            dims,
         })
     }
 

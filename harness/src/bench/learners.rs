@@ -144,6 +144,9 @@ pub struct LearnersBench {
     pub reference_versions: serde_json::Value,
 }
 
+/// The algorithms with a PyTorch reference (and an update shape for the matmul bound).
+const BENCHMARKED: [Algo; 6] = [Algo::Dqn, Algo::Cql, Algo::Bcq, Algo::QrDqn, Algo::Rem, Algo::Exid];
+
 /// The tolerance of the agreement check: both sides run libtorch 2.13.0 on the same weights and
 /// batches; only the order of float reductions may differ.
 const AGREEMENT_TOLERANCE: f64 = 1e-4;
@@ -151,6 +154,10 @@ const AGREEMENT_TOLERANCE: f64 = 1e-4;
 pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<LearnersBench> {
     if settings.repeats == 0 || settings.batches.is_empty() || settings.algos.is_empty() {
         bail!(crate::error::InputError("--repeats, --batches and --algos must not be empty".into()));
+    }
+    if let Some(algo) = settings.algos.iter().find(|a| !BENCHMARKED.contains(a)) {
+        let known: Vec<&str> = BENCHMARKED.iter().map(|a| a.name()).collect();
+        bail!(crate::error::InputError(format!("--algos {}: the learner benchmark has references for {} only", algo.name(), known.join(", "))));
     }
     let registry = Registry::load_default()?;
     let data = Dataset::load(&inputs.dataset)?;
@@ -372,9 +379,7 @@ impl UpdateShape {
             Algo::Bcq => (actions, 3, 2),                // Q, imitation, target at s'; Q, imitation at s
             Algo::QrDqn => (actions * 50, 1, 1),         // target at s'
             Algo::Rem => (actions * 200, 1, 1),          // target at s'
-            Algo::Bc => (actions, 0, 1),
-            // Not benchmarked (continuous): the shape of a plain critic step.
-            Algo::Sac | Algo::CqlSac | Algo::Td3Bc | Algo::ExidSac | Algo::Mopo => (1, 2, 1),
+            other => unreachable!("{} is refused before the benchmark starts", other.name()),
         };
         UpdateShape { layers: vec![(inputs, 256), (256, 256), (256, 256)], outputs, forward_only, with_backward }
     }

@@ -162,7 +162,7 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
                 let data = Dataset::load(&dataset)?;
                 let column = crate::envs::feature_index(&data.manifest.env.features, &measure.feature)?;
                 let t = &data.transitions;
-                let inside = (0..t.len()).filter(|&row| (measure.low..=measure.high).contains(&(t.next_observation(row)[column] as f64))).count();
+                let inside = (0..t.len()).filter(|&row| measure.contains(t.next_observation(row)[column])).count();
                 printer.result(format!("in range     {:.1}% of next states with {} in [{}, {}] ({})", 100.0 * inside as f64 / t.len().max(1) as f64, measure.feature, measure.low, measure.high, measure.name));
             }
             if let Some(omitted) = m.get("omitted") {

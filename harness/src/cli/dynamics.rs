@@ -65,17 +65,9 @@ pub fn train(dataset: &Path, config: &DynamicsConfig, seed: u64, out: &Path, pri
     let (action, actions) = match spec.action_type {
         ActionType::Discrete => (ActionInput::Discrete(spec.actions.len() as i64), tensors.actions.shallow_clone()),
         ActionType::Continuous => {
-            let space = crate::cli::train::continuous_space(&data.transitions, spec)?;
-            let learner_spec = crate::algos::Spec {
-                observation_dim: spec.features.len() as i64,
-                actions: spec.actions.len() as i64,
-                seed: 0,
-                config: toml::Table::new(),
-                knowledge: None,
-                continuous: Some(space),
-                dynamics: None,
-            };
-            let space = crate::algos::sac::Space::new(&learner_spec)?;
+            let env = crate::envs::Env::make(spec)?;
+            let space = crate::cli::train::continuous_space(&data.transitions, spec, env.action_space())?;
+            let space = crate::algos::sac::Space::of(&space, spec.actions.len() as i64)?;
             (ActionInput::Continuous(spec.actions.len() as i64), space.to_unit(&tensors.actions))
         }
     };

@@ -170,7 +170,8 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
             if continuous_env { "discrete" } else { "continuous" }
         ));
     }
-    let continuous = if continuous_env { Some(continuous_space(&data.transitions, spec)?) } else { None };
+    let mut env = Env::make(spec)?;
+    let continuous = if continuous_env { Some(continuous_space(&data.transitions, spec, env.action_space())?) } else { None };
     let mut settings = job.settings.clone();
     let uses_teacher = matches!(job.algo, Algo::Exid | Algo::ExidSac);
     if !uses_teacher {
@@ -195,7 +196,7 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
     };
     let (dynamics, dynamics_identity) = match (job.algo, &job.dynamics) {
         (Algo::Mopo, Some(dir)) => {
-            let (model, identity) = load_dynamics(dir, &data, spec)?;
+            let (model, identity) = load_dynamics(dir, &data.manifest.key, spec)?;
             (Some(model), identity)
         }
         (Algo::Mopo, None) => return Err(input_error!("--algo mopo needs --dynamics DIR (made by `exid dynamics --dataset {}`)", job.dataset.display())),
@@ -234,7 +235,6 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
         let record = serde_json::json!({ "identity": identity, "provenance": crate::provenance::Provenance::collect() });
         crate::fsio::write_atomic(&run_file, serde_json::to_string_pretty(&record)?.as_bytes())?;
     }
-    let mut env = Env::make(spec)?;
     let tensors = TensorDataset::new(&data.transitions);
     crate::run::train(&job.out, learner.as_mut() as &mut dyn Learner, &tensors, &mut env, &settings, job.seed, dk_rules.as_ref().map(|r| &r.program), printer)
 }
@@ -244,11 +244,11 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
 /// (a policy learned offline has no evidence beyond its data, and an actor squashed onto a box
 /// far wider than the data, such as an insulin pump's 0–30 U/min for basal rates near 0.02,
 /// could hardly express them), and the per-feature mean and standard deviation of the states.
-pub fn continuous_space(data: &crate::data::Transitions, spec: &EnvSpec) -> Result<algos::ContinuousSpace> {
+pub fn continuous_space(data: &crate::data::Transitions, spec: &EnvSpec, action_space: &crate::envs::Space) -> Result<algos::ContinuousSpace> {
     let crate::data::Actions::Continuous { values, dims } = &data.actions else {
         return Err(input_error!("{}: the dataset holds discrete actions", spec.id));
     };
-    let (low_env, high_env) = match Env::make(spec)?.action_space() {
+    let (low_env, high_env) = match action_space {
         crate::envs::Space::Box { low, high } => (low.clone(), high.clone()),
         crate::envs::Space::Discrete { .. } => return Err(input_error!("{} has a discrete action space", spec.id)),
     };
@@ -275,13 +275,13 @@ pub fn continuous_space(data: &crate::data::Transitions, spec: &EnvSpec) -> Resu
     Ok(algos::ContinuousSpace { low, high, observation_mean, observation_std })
 }
 
-/// A dynamics model folder (dynamics.json, dynamics.safetensors) made from `data`.
-pub fn load_dynamics(dir: &Path, data: &Dataset, spec: &EnvSpec) -> Result<(algos::dynamics::Ensemble, serde_json::Value)> {
+/// A dynamics model folder (dynamics.json, dynamics.safetensors) made from the dataset whose key is `dataset_key`.
+pub fn load_dynamics(dir: &Path, dataset_key: &str, spec: &EnvSpec) -> Result<(algos::dynamics::Ensemble, serde_json::Value)> {
     let record_path = dir.join("dynamics.json");
     let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&record_path).map_err(|e| input_error!("{}: cannot read the dynamics record: {e}", record_path.display()))?)
         .map_err(|e| input_error!("{}: not a dynamics record: {e}", record_path.display()))?;
-    if record["dataset_key"].as_str() != Some(data.manifest.key.as_str()) {
-        return Err(input_error!("{}: the model was trained on another dataset (key {}), not {} (key {})", dir.display(), record["dataset_key"], data.dir.display(), data.manifest.key));
+    if record["dataset_key"].as_str() != Some(dataset_key) {
+        return Err(input_error!("{}: the model was trained on another dataset (key {}), not this one (key {dataset_key})", dir.display(), record["dataset_key"]));
     }
     let config: algos::dynamics::DynamicsConfig = serde_json::from_value(record["config"].clone()).context("the dynamics record's config")?;
     let action: algos::dynamics::ActionInput = serde_json::from_value(record["action"].clone()).context("the dynamics record's action input")?;
@@ -314,8 +314,8 @@ pub fn restore(run: &Path) -> Result<(Box<dyn Learner>, EnvSpec)> {
     let continuous: Option<algos::ContinuousSpace> = serde_json::from_value(identity["continuous"].clone()).context("run.json's continuous action space")?;
     let dynamics = match identity["dynamics"]["dir"].as_str() {
         Some(dir) => {
-            let data = Dataset::load(Path::new(identity["dataset"]["dir"].as_str().context("run.json names no dataset")?))?;
-            Some(load_dynamics(Path::new(dir), &data, &spec)?.0)
+            let key = identity["dataset"]["key"].as_str().context("run.json names no dataset key")?;
+            Some(load_dynamics(Path::new(dir), key, &spec)?.0)
         }
         None => None,
     };

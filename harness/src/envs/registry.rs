@@ -51,6 +51,13 @@ pub struct InRange {
     pub high: f64,
 }
 
+impl InRange {
+    /// Whether an observed value of the feature counts as in range (bounds included).
+    pub fn contains(&self, value: f32) -> bool {
+        (self.low..=self.high).contains(&(value as f64))
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ActionType {

@@ -22,7 +22,7 @@ pub struct Adam {
     pub eps: f64,
     /// Trainable variables by name (sorted, so state tensors line up across save and load),
     /// with their place in the flat buffers.
-    params: Vec<(String, Tensor, Slot)>,
+    params: Vec<(String, Slot)>,
     /// Every variable's values, gradients and moments, concatenated in `params` order.
     values: Tensor,
     grads: Tensor,
@@ -54,21 +54,23 @@ impl Adam {
         let variables: BTreeMap<String, Tensor> = store.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
         let mut offset = 0;
         let mut params = Vec::new();
+        let mut tensors = Vec::new();
         for (name, tensor) in variables {
             let slot = Slot { offset, shape: tensor.size() };
             offset += slot.numel();
-            params.push((name, tensor, slot));
+            params.push((name, slot));
+            tensors.push(tensor);
         }
         let options = (Kind::Float, store.device());
         let values = Tensor::zeros([offset], options);
         let grads = Tensor::zeros([offset], options);
-        if !params.is_empty() {
+        if !tensors.is_empty() {
             // Give every variable a gradient (one backward of their sum), so that autograd
             // accumulates into it in place from now on, then point values and gradients at the
             // flat buffers.
-            let total = params.iter().map(|(_, p, _)| p.sum(Kind::Float)).reduce(|a, b| a + b).expect("non-empty");
+            let total = tensors.iter().map(|p| p.sum(Kind::Float)).reduce(|a, b| a + b).expect("non-empty");
             total.backward();
-            for (_, param, slot) in params.iter_mut() {
+            for (param, (_, slot)) in tensors.iter_mut().zip(&params) {
                 let flat_value = slot.of(&values);
                 tch::no_grad(|| flat_value.shallow_clone().copy_(param));
                 param.set_data(&flat_value);
@@ -109,15 +111,10 @@ impl Adam {
         self.step();
     }
 
-    /// The variables' gradients, for tests and diagnostics.
-    pub fn gradients(&self) -> Vec<(String, Tensor)> {
-        self.params.iter().map(|(name, _, slot)| (name.clone(), slot.of(&self.grads))).collect()
-    }
-
     /// The state as named tensors, for a checkpoint (prefix them to share a file).
     pub fn state(&self) -> Vec<(String, Tensor)> {
         let mut state = vec![("step".to_string(), Tensor::from(self.step))];
-        for (name, _, slot) in &self.params {
+        for (name, slot) in &self.params {
             state.push((format!("m.{name}"), slot.of(&self.first)));
             state.push((format!("v.{name}"), slot.of(&self.second)));
         }
@@ -128,10 +125,10 @@ impl Adam {
     pub fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> anyhow::Result<()> {
         let step = state.get("step").ok_or_else(|| anyhow::anyhow!("the optimizer state has no step count"))?;
         self.step = i64::try_from(step)?;
-        for (name, param, slot) in &self.params {
+        for (name, slot) in &self.params {
             for (prefix, flat) in [("m", &self.first), ("v", &self.second)] {
                 let saved = state.get(&format!("{prefix}.{name}")).ok_or_else(|| anyhow::anyhow!("the optimizer state lacks {prefix}.{name}"))?;
-                anyhow::ensure!(saved.size() == param.size(), "the optimizer state {prefix}.{name} has shape {:?}, expected {:?}", saved.size(), param.size());
+                anyhow::ensure!(saved.size() == slot.shape, "the optimizer state {prefix}.{name} has shape {:?}, expected {:?}", saved.size(), slot.shape);
                 tch::no_grad(|| slot.of(flat).copy_(saved));
             }
         }
