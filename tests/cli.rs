@@ -105,3 +105,27 @@ fn help_and_version_work() {
     assert!(text(&exid(&["envs", "check", "--help"]).stdout).contains("--seed"));
     assert!(text(&exid(&["--version"]).stdout).starts_with("exid "));
 }
+
+#[test]
+fn the_behaviour_controller_is_evaluated_on_the_learners_episodes_with_its_time_in_range() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = |kind: &str, name: &str| {
+        let out = dir.path().join(name);
+        let output = exid(&["eval", "--policy", &format!("controller:{kind}"), "--env", "simglucose-adult001-v0", "--episodes", "1", "--seed", "3", "--out", out.to_str().unwrap()]);
+        assert!(output.status.success(), "{}", text(&output.stderr));
+        let stdout = text(&output.stdout);
+        assert!(stdout.contains("time in range") && stdout.contains('%'), "{stdout}");
+        let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap();
+        let episode = record["report"]["episodes"][0].clone();
+        assert_eq!(episode["steps"], 480, "a whole simulated day: {episode}");
+        assert!((0.0..=1.0).contains(&episode["in_range"].as_f64().unwrap()), "{episode}");
+        record["report"].clone()
+    };
+    let expert = report("expert", "a.json");
+    assert_eq!(expert, report("expert", "b.json"), "the same seed gives the same episodes");
+    assert_ne!(expert, report("noisy", "c.json"), "the noisy controller doses otherwise");
+
+    let refused = exid(&["eval", "--policy", "controller:expert", "--env", "CartPole-v1", "--episodes", "1"]);
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(text(&refused.stderr).contains("its behaviour is online-dqn, not a fixed controller"), "{}", text(&refused.stderr));
+}

@@ -179,3 +179,42 @@ def make(env_id, config):
     let error = env.step(&Action::Discrete(2)).unwrap_err();
     assert!(error.to_string().contains("outside the action space Discrete(2)"), "{error}");
 }
+
+/// Kovatchev et al.'s risk index of one glucose reading (mg/dL), as simglucose computes it.
+fn risk_index(glucose: f64) -> f64 {
+    10.0 * (1.509 * (glucose.ln().powf(1.084) - 5.381)).powi(2)
+}
+
+#[test]
+fn simglucose_rewards_are_the_level_risk_by_default_and_upstream_risk_diff_on_request() {
+    let registry = registry();
+    let spec = registry.get("simglucose-adult001-v0").unwrap();
+    assert_eq!(spec.config["reward"], "risk", "the shipped default");
+    let day = |reward: &str| {
+        let mut spec = spec.clone();
+        spec.config["reward"] = reward.into();
+        let mut env = Env::make(&spec).unwrap();
+        let first = env.reset(Some(3)).unwrap();
+        let steps: Vec<_> = (0..30).map(|_| env.step(&Action::Continuous(vec![0.01])).unwrap()).collect();
+        (first, steps)
+    };
+    // Each step pays minus the risk of its own newest reading (cgm_0 of the next observation).
+    let (first, level) = day("risk");
+    for step in &level {
+        let expected = -risk_index(step.observation[0] as f64);
+        assert!((step.reward - expected).abs() < 1e-3 * (1.0 + expected.abs()), "{} vs {expected}", step.reward);
+    }
+    // Upstream's risk_diff telescopes: the rewards after the first step sum to the risk of the
+    // first step's reading minus the last one's. (The first step's reward starts from a reading
+    // the reset does not show: upstream measures the sensor again for the first observation.)
+    let (same_first, diff) = day("risk_diff");
+    assert_eq!(same_first, first, "the reward does not change the simulation");
+    let total: f64 = diff[1..].iter().map(|s| s.reward).sum();
+    let expected = risk_index(diff[0].observation[0] as f64) - risk_index(diff.last().unwrap().observation[0] as f64);
+    assert!((total - expected).abs() < 1e-3 * (1.0 + expected.abs()), "{total} vs {expected}");
+
+    let mut unknown = spec.clone();
+    unknown.config["reward"] = "tir".into();
+    let message = format!("{:#}", Env::make(&unknown).err().expect("an unknown reward is refused"));
+    assert!(message.contains("unknown simglucose reward 'tir' (known: risk, risk_diff)"), "{message}");
+}

@@ -12,6 +12,14 @@ The observation is a window of the last `history` CGM readings (mg/dL, newest fi
 state is closer to Markov; the action is the basal insulin rate in U/min. An episode ends when
 blood glucose leaves (10, 600) mg/dL (terminated) or after `max_episode_steps` 3-minute steps
 (truncated; 480 = 24 h).
+
+Reward (`reward` in the config):
+- "risk": minus the risk index (Kovatchev et al.'s LBGI + HBGI) of the step's newest CGM reading,
+  a level reward: each step pays for its own glycaemic risk: 0 at 112 mg/dL, about -7.8 at both
+  ends of the 70-180 range, -18 at 54, -34 at 300, -100 at 600 mg/dL.
+- "risk_diff": upstream's default, the risk of the previous reading minus the current one. It
+  telescopes: an episode's return is its first reading's risk minus its last one's, whatever
+  happened in between, so it says little about the day itself.
 """
 
 from collections import deque
@@ -25,10 +33,19 @@ from simglucose.actuator.pump import INSULIN_PUMP_PARA_FILE, InsulinPump
 from simglucose.controller.base import Action
 from simglucose.patient.t1dpatient import PATIENT_PARA_FILE, T1DPatient
 from simglucose.sensor.cgm import SENSOR_PARA_FILE, CGMSensor
+from simglucose.analysis.risk import risk_index
 from simglucose.simulation.env import T1DSimEnv, risk_diff
 from simglucose.simulation.scenario_gen import RandomScenario
 
 _TABLES = {}
+
+
+def negative_risk(cgm_last_hour):
+    """Minus the risk index of the newest CGM reading (a level reward; see the module text)."""
+    return -float(risk_index([cgm_last_hour[-1]], 1)[2])
+
+
+REWARDS = {"risk": negative_risk, "risk_diff": risk_diff}
 
 
 def _row(path, name):
@@ -54,7 +71,10 @@ class FastParams(SimpleNamespace):
 class Simglucose(gym.Env):
     metadata = {"render_modes": []}
 
-    def __init__(self, patient, history=4, sensor="Dexcom", pump="Insulet"):
+    def __init__(self, patient, history=4, sensor="Dexcom", pump="Insulet", reward="risk_diff"):
+        if reward not in REWARDS:
+            raise ValueError(f"unknown simglucose reward {reward!r} (known: {', '.join(REWARDS)})")
+        self._reward = REWARDS[reward]
         self.patient_name = patient
         self.history = int(history)
         self._patient_params = FastParams(_row(PATIENT_PARA_FILE, patient))
@@ -83,7 +103,7 @@ class Simglucose(gym.Env):
 
     def step(self, action):
         basal = float(np.asarray(action, dtype=np.float64).reshape(-1)[0])
-        result = self._sim.step(Action(basal=basal, bolus=0), reward_fun=risk_diff)
+        result = self._sim.step(Action(basal=basal, bolus=0), reward_fun=self._reward)
         cgm = float(result.observation.CGM)
         self._cgm.appendleft(cgm)
         info = {"bg": float(result.info["bg"]), "cgm": cgm, "meal": float(result.info["meal"]),

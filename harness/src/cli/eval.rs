@@ -6,7 +6,7 @@ use anyhow::Result;
 use clap::Args;
 
 use crate::envs::{Action, Env, EnvSpec, Policy, RandomPolicy, Registry, Space};
-use crate::eval::{EvalSettings, evaluate};
+use crate::eval::{EvalReport, EvalSettings, evaluate};
 use crate::fsio::write_atomic;
 use crate::knowledge::{Fallback, RulePolicy, RuleSet};
 use crate::printer::Printer;
@@ -15,7 +15,8 @@ use crate::{input_error, seed};
 
 #[derive(Debug, Args)]
 pub struct EvalArgs {
-    /// The policy: `rules:FILE` (a rule file acting alone) or `random`.
+    /// The policy: `rules:FILE` (a rule file acting alone), `random`, or `controller:KIND` (the
+    /// environment's behaviour controller that made its `expert`, `noisy` or `random` data; simglucose).
     #[arg(long, required_unless_present = "run", conflicts_with = "run")]
     pub policy: Option<String>,
     /// A trained run folder: evaluate its agent (greedy, frozen).
@@ -63,17 +64,21 @@ pub fn run(args: EvalArgs, printer: &Printer) -> Result<()> {
     } else if policy_name == "random" {
         let mut policy = random("eval-random-policy");
         (evaluate(&mut env, &mut policy as &mut dyn Policy, &settings)?, None)
+    } else if let Some(kind) = policy_name.strip_prefix("controller:") {
+        let mut policy = crate::collect::behaviour_controller(spec, &mut env, kind, seed::rng(args.seed, "eval-controller"))?;
+        (evaluate(&mut env, &mut policy, &settings)?, None)
     } else {
-        return Err(input_error!("unknown policy '{policy_name}' (expected rules:FILE or random)"));
+        return Err(input_error!("unknown policy '{policy_name}' (expected rules:FILE, random or controller:KIND)"));
     };
     printer.result(format!(
-        "{} on {}: return {:.2} ± {:.2} over {} episodes (seed {}){}",
+        "{} on {}: return {:.2} ± {:.2} over {} episodes (seed {}){}{}",
         policy_name,
         spec.id,
         report.mean_return,
         report.std_return,
         report.episodes.len(),
         args.seed,
+        in_range_text(spec, &report),
         coverage.map(|c| format!("; rules fired on {:.1}% of visited states", 100.0 * c)).unwrap_or_default()
     ));
     if let Some(out) = &args.out {
@@ -141,12 +146,13 @@ fn run_agent(run: &std::path::Path, args: &EvalArgs, printer: &Printer) -> Resul
         }
     };
     printer.result(format!(
-        "{label} on {}: return {:.2} ± {:.2} over {} episodes (seed {}){}",
+        "{label} on {}: return {:.2} ± {:.2} over {} episodes (seed {}){}{}",
         spec.id,
         report.mean_return,
         report.std_return,
         report.episodes.len(),
         args.seed,
+        in_range_text(&spec, &report),
         ruled.map(|r| format!("; rules acted on {:.1}% of visited states", 100.0 * r)).unwrap_or_default()
     ));
     if let Some(out) = &args.out {
@@ -154,4 +160,12 @@ fn run_agent(run: &std::path::Path, args: &EvalArgs, printer: &Printer) -> Resul
         write_atomic(out, serde_json::to_string_pretty(&record)?.as_bytes())?;
     }
     Ok(())
+}
+
+/// "; time in range 71.2%" where the environment defines an in-range measure.
+fn in_range_text(spec: &EnvSpec, report: &EvalReport) -> String {
+    match (&spec.in_range, report.mean_in_range) {
+        (Some(measure), Some(share)) => format!("; {} {:.1}%", measure.name, 100.0 * share),
+        _ => String::new(),
+    }
 }

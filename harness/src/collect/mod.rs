@@ -211,6 +211,25 @@ fn generate(env: &mut Env, spec: &EnvSpec, recipe: &Recipe, steps: usize, run_se
     Ok(kinds)
 }
 
+/// The behaviour controller that makes an environment's `expert`, `noisy` or `random` data, to
+/// evaluate it on the same episodes as the learners (`exid eval --policy controller:KIND`).
+pub fn behaviour_controller(spec: &EnvSpec, env: &mut Env, kind: &str, rng: rand_pcg::Pcg64) -> Result<controller::BasalController> {
+    let behaviour = spec.collect.behaviour.as_deref().unwrap_or("online-dqn");
+    if behaviour != "basal-controller" {
+        return Err(input_error!(
+            "{}: its behaviour is {behaviour}, not a fixed controller (controller:KIND evaluates the basal-controller of simglucose)",
+            spec.id
+        ));
+    }
+    let variant = match kind {
+        "expert" => controller::Variant::Expert,
+        "noisy" => controller::Variant::Noisy,
+        "random" => controller::Variant::Random,
+        other => return Err(input_error!("unknown controller kind '{other}' (expected expert, noisy or random)")),
+    };
+    Ok(controller::BasalController { basal: env.attribute("basal_rate")? as f32, variant, rng })
+}
+
 /// The first `rows` transitions; the cut episode's last row is marked truncated.
 fn head(t: &Transitions, rows: usize) -> Transitions {
     let mut part = t.select(&(0..rows).collect::<Vec<_>>());
