@@ -288,3 +288,54 @@ fn a_failing_cell_is_reported_with_its_log_and_the_others_finish() {
     let status = text(&exid(&["sweep", path.to_str().unwrap(), "--out", out.to_str().unwrap(), "--status"]).stdout);
     assert!(status.contains("3 cells: 2 done, 0 running, 1 failed") && status.contains(&log), "{status}");
 }
+
+/// A fixed behaviour controller (simglucose's) is evaluated once on the fair cells' evaluation
+/// episodes and reported beside the learners; data of no single controller (`mixed`) gets none.
+#[test]
+fn the_behaviour_controller_is_reported_on_the_learners_evaluation_episodes() {
+    let scratch = tempfile::tempdir().unwrap();
+    let spec = scratch.path().join("glucose.toml");
+    std::fs::write(
+        &spec,
+        r#"
+description = "behaviour beside the learners"
+seeds = [1, 2]
+[data]
+seed = 5
+steps = 600
+[protocol.fair]
+train = { steps = 40, batch = 32, log_every = 20, eval_every = 40, eval_episodes = 2, checkpoint_every = 40 }
+
+[[env]]
+id = "simglucose-adult001-v0"
+settings = { fair = "SETTINGS" }
+datasets = [{ kind = "expert" }, { kind = "mixed" }]
+
+[[algo]]
+name = "td3-bc"
+"#
+        .replace("SETTINGS", &root().join("envs/simglucose/settings/simglucose-fair.toml").display().to_string()),
+    )
+    .unwrap();
+    let sweep_dir = scratch.path().join("sweep");
+    let output = exid(&["-q", "sweep", spec.to_str().unwrap(), "--out", sweep_dir.to_str().unwrap(), "--jobs", "2"]);
+    assert!(output.status.success(), "{}", text(&output.stderr));
+    let report = report_tables(&sweep_dir);
+    let groups = report["groups"].as_array().unwrap();
+    let of = |algo: &str, dataset: &str| groups.iter().find(|g| g["algo"] == algo && g["dataset"] == dataset).cloned();
+    let behaviour = of("behaviour", "expert").expect("a behaviour row for the controller's expert data");
+    assert!(of("behaviour", "mixed").is_none(), "mixed data is no single controller's");
+    assert_eq!(of("td3-bc", "expert").unwrap()["seeds"], serde_json::json!([1, 2]));
+    assert_eq!(behaviour["seeds"], serde_json::json!([0]), "one evaluation, not seeds");
+
+    // The same episodes as `exid eval --policy controller:expert` with the cells' evaluation settings.
+    let eval_out = scratch.path().join("eval.json");
+    let eval = exid(&["-q", "eval", "--policy", "controller:expert", "--env", "simglucose-adult001-v0", "--episodes", "2", "--seed", "0", "--out", eval_out.to_str().unwrap()]);
+    assert!(eval.status.success(), "{}", text(&eval.stderr));
+    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&eval_out).unwrap()).unwrap();
+    assert_eq!(behaviour["final_returns"][0], record["report"]["mean_return"]);
+    let in_range = behaviour["in_range"][0].as_f64().unwrap();
+    assert!((in_range - 100.0 * record["report"]["mean_in_range"].as_f64().unwrap()).abs() < 1e-9, "{in_range}");
+    let markdown = std::fs::read_to_string(sweep_dir.with_extension("report").join("report.md")).unwrap();
+    assert!(markdown.contains("| simglucose-adult001-v0 | expert | behaviour | 1 |"), "{markdown}");
+}

@@ -21,7 +21,10 @@ use crate::printer::Printer;
 use crate::run::settings::Protocol;
 use stats::{REPLICATES, bootstrap_ci, iqm, mean};
 
-/// One finished cell (or its "+DK" evaluation) as the report sees it.
+/// The label of a fixed behaviour controller evaluated on the learners' episodes (simglucose).
+pub const BEHAVIOUR: &str = "behaviour";
+
+/// One finished cell (or its "+DK" evaluation, or its data's behaviour controller) as the report sees it.
 #[derive(Debug, Clone)]
 struct Run {
     env: String,
@@ -128,6 +131,7 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> R
         .collect();
     cell_dirs.sort();
     let mut runs = Vec::new();
+    let mut behaviour: BTreeMap<(String, String, String), Run> = BTreeMap::new();
     let found = cell_dirs.len();
     let mut finished = 0;
     for cell_dir in cell_dirs {
@@ -180,8 +184,25 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> R
                 ..base.clone()
             });
         }
+        // The behaviour controller on the same evaluation episodes (one entry per dataset, drawn
+        // as a flat line at the cells' evaluation steps).
+        if let Some(return_) = record["behaviour_evaluation"]["mean_return"].as_f64() {
+            behaviour.entry((base.protocol.clone(), base.env.clone(), base.dataset.clone())).or_insert_with(|| Run {
+                algo: BEHAVIOUR.to_string(),
+                exid: false,
+                seed: 0,
+                final_return: return_,
+                best: None,
+                teacher_updates: None,
+                in_range: record["behaviour_evaluation"]["mean_in_range"].as_f64(),
+                curve: base.curve.iter().map(|&(x, _)| (x, return_)).collect(),
+                map: None,
+                ..base.clone()
+            });
+        }
         runs.push(base);
     }
+    runs.extend(behaviour.into_values());
     // Cells of different settings under the same labels (an edited spec run into the same folder)
     // would be averaged together: refuse, and say how to choose.
     let mut seen: BTreeMap<(String, String, String, String, u64), &Run> = BTreeMap::new();
@@ -445,6 +466,12 @@ fn markdown(report: &Report, dir: &Path) -> String {
          IQM with a bootstrap 95% CI over seeds (5,000 resamples; with 3 seeds the IQM is the mean and the CI is wide). \
          \"+DK\": the agent acting by the coverage rules wherever they fire. Teacher updates are listed per seed.\n\n",
     );
+    if report.groups.iter().any(|g| g.algo == BEHAVIOUR) {
+        md.push_str(
+            "*behaviour*: the fixed controller that made the data (its `expert`, `noisy` or `random` kind), evaluated on \
+             the same evaluation episodes as the learners (`exid eval --policy controller:KIND`); one evaluation, not seeds.\n\n",
+        );
+    }
     let protocols: Vec<(&String, Protocol)> = {
         let mut seen: Vec<(&String, Protocol)> = Vec::new();
         for g in &report.groups {

@@ -3,6 +3,9 @@
 //!
 //! DIR/datasets/ENV/sSEED-nSTEPS/KIND      collected data (content-keyed by `exid collect`)
 //! DIR/datasets/ENV/sSEED-nSTEPS/LABEL-H   reduced data (reused while parent and spec match)
+//! DIR/datasets/ENV/sSEED-nSTEPS/behaviour-KIND-eNxS.json
+//!                                         a fixed behaviour controller (simglucose's) evaluated
+//!                                         on the fair cells' N evaluation episodes of seed S
 //! DIR/teachers/ENV/LABELS-H               ExID teachers
 //! DIR/cells/KEY/cell.json                 what the cell is (labels, settings, reference returns)
 //! DIR/cells/KEY/run/                      the run folder of `exid train`
@@ -51,6 +54,20 @@ impl Layout {
 
     pub fn collect_dir(&self, env: &str, seed: u64, steps: usize) -> PathBuf {
         self.root.join("datasets").join(env).join(format!("s{seed}-n{steps}"))
+    }
+
+    /// Where the behaviour controller of a fair cell's data is evaluated on the cell's evaluation
+    /// episodes; None where the behaviour is not a fixed controller (a learned online DQN is not
+    /// kept) or the data is no single controller's (`mixed`).
+    pub fn behaviour_evaluation(&self, cell: &Cell, registry: &Registry) -> Result<Option<PathBuf>> {
+        let spec = registry.get(&cell.env)?;
+        let controller = spec.collect.behaviour.as_deref() == Some("basal-controller");
+        let kind = matches!(cell.dataset.kind, collect::Kind::Expert | collect::Kind::Noisy | collect::Kind::Random);
+        if !controller || !kind || cell.settings.protocol != crate::run::settings::Protocol::Fair {
+            return Ok(None);
+        }
+        let name = format!("behaviour-{}-e{}x{}.json", cell.dataset.kind.name(), cell.settings.eval_episodes, cell.settings.eval_seed);
+        Ok(Some(self.collect_dir(&cell.env, cell.dataset.behaviour_seed, cell.dataset.behaviour_steps).join(name)))
     }
 
     pub fn dataset_dir(&self, plan: &DatasetPlan) -> PathBuf {
@@ -131,6 +148,12 @@ pub fn prepare(layout: &Layout, cells: &[&Cell], registry: &Registry, printer: &
                     done.push(dir);
                 }
             }
+            if let Some(file) = layout.behaviour_evaluation(cell, registry)? {
+                if !done.contains(&file) {
+                    ensure_behaviour_evaluation(cell, &file, registry, printer)?;
+                    done.push(file);
+                }
+            }
         }
         drop(lock);
     }
@@ -193,6 +216,23 @@ fn ensure_dynamics(layout: &Layout, plan: &spec::DynamicsPlan, dir: &Path, print
     }
     let fit = crate::cli::dynamics::train(&data_dir, &plan.config, plan.seed, dir, printer)?;
     printer.note(format!("dynamics for {} in {}: {} epochs, elites {:?}", plan.env, dir.display(), fit.epochs, fit.elites));
+    Ok(())
+}
+
+fn ensure_behaviour_evaluation(cell: &Cell, file: &Path, registry: &Registry, printer: &Printer) -> Result<()> {
+    if file.is_file() {
+        return Ok(());
+    }
+    let spec = registry.get(&cell.env)?;
+    let mut env = crate::envs::Env::make(spec)?;
+    let settings = crate::eval::EvalSettings { episodes: cell.settings.eval_episodes, seed: cell.settings.eval_seed };
+    let kind = cell.dataset.kind.name();
+    // The same stream `exid eval --policy controller:KIND --seed S` uses.
+    let mut controller = collect::behaviour_controller(spec, &mut env, kind, crate::seed::rng(settings.seed, "eval-controller"))?;
+    let report = crate::eval::evaluate(&mut env, &mut controller, &settings)?;
+    printer.note(format!("behaviour controller ({kind}) of {} on the cells' {} evaluation episodes: return {:.2}", cell.env, settings.episodes, report.mean_return));
+    let record = serde_json::json!({ "policy": format!("controller:{kind}"), "env": cell.env, "seed": settings.seed, "report": report, "provenance": crate::provenance::Provenance::collect() });
+    crate::fsio::write_atomic(file, serde_json::to_string_pretty(&record)?.as_bytes())?;
     Ok(())
 }
 
@@ -286,7 +326,7 @@ pub fn run_cell(layout: &Layout, cell: &Cell, registry: &Registry, printer: &Pri
     }
     let _ = std::fs::remove_file(dir.join("failed.json"));
     let outcome = prepare(layout, &[cell], registry, printer).and_then(|()| {
-        let record = cell_record(layout, cell)?;
+        let record = cell_record(layout, cell, registry)?;
         crate::fsio::write_atomic(&dir.join("cell.json"), serde_json::to_string_pretty(&record)?.as_bytes())?;
         let job = TrainJob {
             algo: cell.learner,
@@ -316,8 +356,8 @@ pub fn run_cell(layout: &Layout, cell: &Cell, registry: &Registry, printer: &Pri
 }
 
 /// cell.json: the cell's labels and settings, the data's reference returns (for normalised
-/// scores) and the teacher's, for `exid report`.
-fn cell_record(layout: &Layout, cell: &Cell) -> Result<serde_json::Value> {
+/// scores), the teacher's, and the behaviour controller's on the same episodes, for `exid report`.
+fn cell_record(layout: &Layout, cell: &Cell, registry: &Registry) -> Result<serde_json::Value> {
     let collected = layout.collect_dir(&cell.env, cell.dataset.behaviour_seed, cell.dataset.behaviour_steps).join(cell.dataset.kind.name());
     let reference = data::read_manifest(&collected)?.metrics["tq_reference"].clone();
     let dataset = data::read_manifest(&layout.dataset_dir(&cell.dataset))?;
@@ -327,8 +367,13 @@ fn cell_record(layout: &Layout, cell: &Cell) -> Result<serde_json::Value> {
         .and_then(|dir| std::fs::read_to_string(dir.join("teacher.json")).ok())
         .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
         .map(|record| record["evaluation"]["mean_return"].clone());
+    let behaviour = match layout.behaviour_evaluation(cell, registry)? {
+        Some(file) => Some(serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(&file).with_context(|| format!("reading {}", file.display()))?)?["report"].clone()),
+        None => None,
+    };
     Ok(serde_json::json!({
         "cell": cell,
+        "behaviour_evaluation": behaviour.map(|r| serde_json::json!({ "mean_return": r["mean_return"], "mean_in_range": r["mean_in_range"] })),
         "dataset_dir": layout.dataset_dir(&cell.dataset),
         "dataset_transitions": dataset.counts.transitions,
         "dataset_return": dataset.metrics["returns"]["mean"],
