@@ -336,6 +336,11 @@ name = "td3-bc"
     assert_eq!(behaviour["final_returns"][0], record["report"]["mean_return"]);
     let in_range = behaviour["in_range"][0].as_f64().unwrap();
     assert!((in_range - 100.0 * record["report"]["mean_in_range"].as_f64().unwrap()).abs() < 1e-9, "{in_range}");
+    // Both datasets come from one behaviour run: both are normalised by its references or neither
+    // is (where its expert return is not above its random one).
+    let unnormalised = report["unnormalised"].as_array().unwrap().len();
+    let normalised = report["aggregate"].as_array().unwrap().iter().any(|a| a["algo"] == "td3-bc");
+    assert!((unnormalised, normalised) == (0, true) || (unnormalised, normalised) == (2, false), "{unnormalised} {normalised}");
     let markdown = std::fs::read_to_string(sweep_dir.with_extension("report").join("report.md")).unwrap();
     assert!(markdown.contains("| simglucose-adult001-v0 | expert | behaviour | 1 |"), "{markdown}");
 }

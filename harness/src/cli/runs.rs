@@ -107,7 +107,9 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
          evaluation episode (online information leaks into training; ExID alone pauses above a return \
          threshold); *final* is the average of the last 10 episodes, *best* the best such average. \"+DK\": the \
          agent acting by the rules wherever they fire. Teacher updates are per seed. The suite is the folder of \
-         `scripts/learners` that holds the runs: *full* (unreduced data), *fair*, *fair-authors-regularizer* (ExID \
+         `scripts/learners` that holds the runs: *full* (unreduced CartPole data of behaviour runs 3 and 2, \
+         envs/classic/settings/cartpole-full-fair.toml), *full-authors-settings* (run 3 with the reduced-data \
+         settings: lr 1e-3, batch 32, 30,000 steps), *fair*, *fair-authors-regularizer* (ExID \
          under the fair protocol with the authors' regulariser: no stop-gradient on Q(s, a_t), factor 2), \
          *interleaved* (the authors' protocol and regulariser).\n\n",
     );

@@ -96,6 +96,9 @@ pub struct Report {
     pub groups: Vec<Group>,
     pub aggregate: Vec<Aggregate>,
     pub improvement: Vec<Improvement>,
+    /// Tasks (protocol, env, dataset, R_random, R_expert) whose expert return is not above the
+    /// random one: left out of the normalised aggregates and profiles.
+    pub unnormalised: Vec<(String, String, String, f64, f64)>,
     pub figures: Vec<String>,
 }
 
@@ -264,8 +267,22 @@ fn summarise(key: &GroupKey, runs: &[&Run]) -> Group {
     }
 }
 
+/// None where the behaviour run's expert return is not above its random one (simglucose's
+/// basal controller: uniform doses up to 3× basal give more insulin on average and a better
+/// return): there the scale would invert or explode.
 fn normalised(run: &Run) -> Option<f64> {
-    run.reference.map(|(random, expert)| (run.final_return - random) / (expert - random))
+    run.reference.filter(|(random, expert)| expert > random).map(|(random, expert)| (run.final_return - random) / (expert - random))
+}
+
+/// Tasks (protocol, env, dataset) left out of the normalised aggregates, with their references.
+fn unnormalised_tasks(runs: &[Run]) -> Vec<(String, String, String, f64, f64)> {
+    let mut tasks: Vec<(String, String, String, f64, f64)> = runs
+        .iter()
+        .filter_map(|r| r.reference.filter(|(random, expert)| expert <= random).map(|(random, expert)| (r.protocol.clone(), r.env.clone(), r.dataset.clone(), random, expert)))
+        .collect();
+    tasks.sort_by(|a, b| (&a.0, &a.1, &a.2).cmp(&(&b.0, &b.1, &b.2)));
+    tasks.dedup_by(|a, b| (&a.0, &a.1, &a.2) == (&b.0, &b.1, &b.2));
+    tasks
 }
 
 /// Per protocol and algorithm: each task's normalised final returns (tasks: env × dataset).
@@ -525,6 +542,18 @@ fn markdown(report: &Report, dir: &Path) -> String {
                 md.push_str(&format!("| {} | {} | {} | {:.3} [{:.3}, {:.3}] | {:.3} |\n", a.algo, a.tasks, a.runs, a.normalised_iqm, a.normalised_iqm_ci.0, a.normalised_iqm_ci.1, a.normalised_mean));
             }
         }
+        let left_out: Vec<String> = report
+            .unnormalised
+            .iter()
+            .filter(|t| &t.0 == protocol)
+            .map(|(_, env, dataset, random, expert)| format!("{env} {dataset} (expert {expert:.1}, random {random:.1})"))
+            .collect();
+        if !left_out.is_empty() {
+            md.push_str(&format!(
+                "\nNot normalised, because the behaviour run's expert return is not above its random one (the scale would invert): {}.\n",
+                left_out.join("; ")
+            ));
+        }
         let improvement: Vec<&Improvement> = report.improvement.iter().filter(|i| &i.protocol == protocol).collect();
         if !improvement.is_empty() {
             md.push_str(&format!(
@@ -586,7 +615,7 @@ pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<St
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let tasks = normalised_tasks(&runs);
     let figures = figures(&runs, &groups, &tasks, out)?;
-    let report = Report { cells_found: found, cells_finished: finished, aggregate: aggregate(&tasks), improvement: improvements(&groups), groups, figures };
+    let report = Report { cells_found: found, cells_finished: finished, aggregate: aggregate(&tasks), improvement: improvements(&groups), unnormalised: unnormalised_tasks(&runs), groups, figures };
     let provenance = crate::provenance::Provenance::collect();
     let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, dir), provenance.markdown());
     crate::fsio::write_atomic(&out.join("report.md"), md.as_bytes())?;

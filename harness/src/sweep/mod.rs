@@ -150,7 +150,7 @@ pub fn prepare(layout: &Layout, cells: &[&Cell], registry: &Registry, printer: &
             }
             if let Some(file) = layout.behaviour_evaluation(cell, registry)? {
                 if !done.contains(&file) {
-                    ensure_behaviour_evaluation(cell, &file, registry, printer)?;
+                    ensure_behaviour_evaluation(layout, cell, &file, registry, printer)?;
                     done.push(file);
                 }
             }
@@ -219,9 +219,16 @@ fn ensure_dynamics(layout: &Layout, plan: &spec::DynamicsPlan, dir: &Path, print
     Ok(())
 }
 
-fn ensure_behaviour_evaluation(cell: &Cell, file: &Path, registry: &Registry, printer: &Printer) -> Result<()> {
-    if file.is_file() {
-        return Ok(());
+fn ensure_behaviour_evaluation(layout: &Layout, cell: &Cell, file: &Path, registry: &Registry, printer: &Printer) -> Result<()> {
+    // Valid while the collected data it stands beside is the same (the environment's config, its
+    // reward included, and the simulator versions are in that key).
+    let collected = layout.collect_dir(&cell.env, cell.dataset.behaviour_seed, cell.dataset.behaviour_steps).join(cell.dataset.kind.name());
+    let data_key = data::read_manifest(&collected)?.key;
+    if let Ok(text) = std::fs::read_to_string(file) {
+        let record: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+        if record["dataset_key"].as_str() == Some(data_key.as_str()) {
+            return Ok(());
+        }
     }
     let spec = registry.get(&cell.env)?;
     let mut env = crate::envs::Env::make(spec)?;
@@ -231,7 +238,7 @@ fn ensure_behaviour_evaluation(cell: &Cell, file: &Path, registry: &Registry, pr
     let mut controller = collect::behaviour_controller(spec, &mut env, kind, crate::seed::rng(settings.seed, "eval-controller"))?;
     let report = crate::eval::evaluate(&mut env, &mut controller, &settings)?;
     printer.note(format!("behaviour controller ({kind}) of {} on the cells' {} evaluation episodes: return {:.2}", cell.env, settings.episodes, report.mean_return));
-    let record = serde_json::json!({ "policy": format!("controller:{kind}"), "env": cell.env, "seed": settings.seed, "report": report, "provenance": crate::provenance::Provenance::collect() });
+    let record = serde_json::json!({ "policy": format!("controller:{kind}"), "env": cell.env, "seed": settings.seed, "dataset_key": data_key, "report": report, "provenance": crate::provenance::Provenance::collect() });
     crate::fsio::write_atomic(file, serde_json::to_string_pretty(&record)?.as_bytes())?;
     Ok(())
 }
