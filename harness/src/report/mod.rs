@@ -390,7 +390,8 @@ fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, out: &Path) 
                     (x as f64, mean(ys), lo, hi)
                 })
                 .collect();
-            curves.push(Curve { label: format!("{algo} ({} seeds)", runs.len()), color: color_of(algo), points });
+            let label = if algo == BEHAVIOUR { format!("{algo} (the same episodes)") } else { format!("{algo} ({} seeds)", runs.len()) };
+            curves.push(Curve { label, color: color_of(algo), points });
         }
         let stem = dir.join(slug(&["curves", env, dataset, protocol]));
         let x_label = match mode {
