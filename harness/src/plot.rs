@@ -196,8 +196,10 @@ where
         y1 = y1.max(v).max(hi);
     }
     let (y0, y1) = padded(y0, y1);
-    // Headroom for the legend in the upper right, above the highest interval.
-    let y1 = y1 + (y1 - y0) * 0.04 * series.len() as f64;
+    // Headroom for the legend in the upper right, above the highest interval: the legend takes
+    // about 26 px per series of the plot's ~520 px, so the data keeps the rest.
+    let legend_share = ((26.0 * series.len() as f64 + 24.0) / 520.0).min(0.8);
+    let y1 = y1 + (y1 - y0) * legend_share / (1.0 - legend_share);
     let width = 1.0 / (series.len() as f64 + 1.0);
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
