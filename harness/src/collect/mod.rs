@@ -211,6 +211,21 @@ fn generate(env: &mut Env, spec: &EnvSpec, recipe: &Recipe, steps: usize, run_se
     Ok(kinds)
 }
 
+/// The fixed controller variant that makes `kind` data, where the environment's behaviour is one
+/// (simglucose's basal controller); None for a learned behaviour and for `replay` or `mixed` data,
+/// which no single controller makes.
+pub fn controller_variant(spec: &EnvSpec, kind: Kind) -> Option<controller::Variant> {
+    if spec.collect.behaviour.as_deref() != Some("basal-controller") {
+        return None;
+    }
+    match kind {
+        Kind::Expert => Some(controller::Variant::Expert),
+        Kind::Noisy => Some(controller::Variant::Noisy),
+        Kind::Random => Some(controller::Variant::Random),
+        Kind::Replay | Kind::Mixed => None,
+    }
+}
+
 /// The behaviour controller that makes an environment's `expert`, `noisy` or `random` data, to
 /// evaluate it on the same episodes as the learners (`exid eval --policy controller:KIND`).
 pub fn behaviour_controller(spec: &EnvSpec, env: &mut Env, kind: &str, rng: rand_pcg::Pcg64) -> Result<controller::BasalController> {
@@ -221,12 +236,11 @@ pub fn behaviour_controller(spec: &EnvSpec, env: &mut Env, kind: &str, rng: rand
             spec.id
         ));
     }
-    let variant = match kind {
-        "expert" => controller::Variant::Expert,
-        "noisy" => controller::Variant::Noisy,
-        "random" => controller::Variant::Random,
-        other => return Err(input_error!("unknown controller kind '{other}' (expected expert, noisy or random)")),
-    };
+    let variant = Kind::ALL
+        .into_iter()
+        .find(|k| k.name() == kind)
+        .and_then(|k| controller_variant(spec, k))
+        .ok_or_else(|| input_error!("unknown controller kind '{kind}' (expected expert, noisy or random)"))?;
     Ok(controller::BasalController { basal: env.attribute("basal_rate")? as f32, variant, rng })
 }
 

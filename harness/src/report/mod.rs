@@ -267,22 +267,24 @@ fn summarise(key: &GroupKey, runs: &[&Run]) -> Group {
     }
 }
 
-/// None where the behaviour run's expert return is not above its random one (simglucose's
-/// basal controller: uniform doses up to 3× basal give more insulin on average and a better
-/// return): there the scale would invert or explode.
+/// Whether a behaviour run's (random, expert) returns make a scale: not where the expert return is
+/// not above the random one (simglucose's basal controller: uniform doses up to 3× basal give more
+/// insulin on average and a better return), where the scale would invert or explode.
+fn scales(reference: &(f64, f64)) -> bool {
+    reference.1 > reference.0
+}
+
 fn normalised(run: &Run) -> Option<f64> {
-    run.reference.filter(|(random, expert)| expert > random).map(|(random, expert)| (run.final_return - random) / (expert - random))
+    run.reference.filter(scales).map(|(random, expert)| (run.final_return - random) / (expert - random))
 }
 
 /// Tasks (protocol, env, dataset) left out of the normalised aggregates, with their references.
 fn unnormalised_tasks(runs: &[Run]) -> Vec<(String, String, String, f64, f64)> {
-    let mut tasks: Vec<(String, String, String, f64, f64)> = runs
+    let tasks: BTreeMap<(String, String, String), (f64, f64)> = runs
         .iter()
-        .filter_map(|r| r.reference.filter(|(random, expert)| expert <= random).map(|(random, expert)| (r.protocol.clone(), r.env.clone(), r.dataset.clone(), random, expert)))
+        .filter_map(|r| r.reference.filter(|reference| !scales(reference)).map(|reference| ((r.protocol.clone(), r.env.clone(), r.dataset.clone()), reference)))
         .collect();
-    tasks.sort_by(|a, b| (&a.0, &a.1, &a.2).cmp(&(&b.0, &b.1, &b.2)));
-    tasks.dedup_by(|a, b| (&a.0, &a.1, &a.2) == (&b.0, &b.1, &b.2));
-    tasks
+    tasks.into_iter().map(|((protocol, env, dataset), (random, expert))| (protocol, env, dataset, random, expert)).collect()
 }
 
 /// Per protocol and algorithm: each task's normalised final returns (tasks: env × dataset).

@@ -61,20 +61,22 @@ impl Layout {
     /// kept) or the data is no single controller's (`mixed`).
     pub fn behaviour_evaluation(&self, cell: &Cell, registry: &Registry) -> Result<Option<PathBuf>> {
         let spec = registry.get(&cell.env)?;
-        let controller = spec.collect.behaviour.as_deref() == Some("basal-controller");
-        let kind = matches!(cell.dataset.kind, collect::Kind::Expert | collect::Kind::Noisy | collect::Kind::Random);
-        if !controller || !kind || cell.settings.protocol != crate::run::settings::Protocol::Fair {
+        if collect::controller_variant(spec, cell.dataset.kind).is_none() || cell.settings.protocol != crate::run::settings::Protocol::Fair {
             return Ok(None);
         }
         let name = format!("behaviour-{}-e{}x{}.json", cell.dataset.kind.name(), cell.settings.eval_episodes, cell.settings.eval_seed);
         Ok(Some(self.collect_dir(&cell.env, cell.dataset.behaviour_seed, cell.dataset.behaviour_steps).join(name)))
     }
 
+    /// The collected (unreduced) data a dataset plan starts from.
+    pub fn collected_dir(&self, plan: &DatasetPlan) -> PathBuf {
+        self.collect_dir(&plan.env, plan.behaviour_seed, plan.behaviour_steps).join(plan.kind.name())
+    }
+
     pub fn dataset_dir(&self, plan: &DatasetPlan) -> PathBuf {
-        let collected = self.collect_dir(&plan.env, plan.behaviour_seed, plan.behaviour_steps);
         match plan.omission {
-            None => collected.join(plan.kind.name()),
-            Some(_) => collected.join(format!("{}-{}", plan.label, short_hash(&plan.identity))),
+            None => self.collected_dir(plan),
+            Some(_) => self.collect_dir(&plan.env, plan.behaviour_seed, plan.behaviour_steps).join(format!("{}-{}", plan.label, short_hash(&plan.identity))),
         }
     }
 
@@ -166,7 +168,7 @@ fn ensure_reduced(layout: &Layout, plan: &DatasetPlan, dir: &Path, registry: &Re
     if let Some(fraction) = plan.fraction {
         spec.fraction = fraction;
     }
-    let parent_dir = layout.collect_dir(&plan.env, plan.behaviour_seed, plan.behaviour_steps).join(plan.kind.name());
+    let parent_dir = layout.collected_dir(plan);
     let parent_manifest = data::read_manifest(&parent_dir)?;
     let expected = data::reduce::key(&parent_manifest.key, &spec);
     if let Ok(manifest) = data::read_manifest(dir) {
@@ -222,7 +224,7 @@ fn ensure_dynamics(layout: &Layout, plan: &spec::DynamicsPlan, dir: &Path, print
 fn ensure_behaviour_evaluation(layout: &Layout, cell: &Cell, file: &Path, registry: &Registry, printer: &Printer) -> Result<()> {
     // Valid while the collected data it stands beside is the same (the environment's config, its
     // reward included, and the simulator versions are in that key).
-    let collected = layout.collect_dir(&cell.env, cell.dataset.behaviour_seed, cell.dataset.behaviour_steps).join(cell.dataset.kind.name());
+    let collected = layout.collected_dir(&cell.dataset);
     let data_key = data::read_manifest(&collected)?.key;
     if let Ok(text) = std::fs::read_to_string(file) {
         let record: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
@@ -365,7 +367,7 @@ pub fn run_cell(layout: &Layout, cell: &Cell, registry: &Registry, printer: &Pri
 /// cell.json: the cell's labels and settings, the data's reference returns (for normalised
 /// scores), the teacher's, and the behaviour controller's on the same episodes, for `exid report`.
 fn cell_record(layout: &Layout, cell: &Cell, registry: &Registry) -> Result<serde_json::Value> {
-    let collected = layout.collect_dir(&cell.env, cell.dataset.behaviour_seed, cell.dataset.behaviour_steps).join(cell.dataset.kind.name());
+    let collected = layout.collected_dir(&cell.dataset);
     let reference = data::read_manifest(&collected)?.metrics["tq_reference"].clone();
     let dataset = data::read_manifest(&layout.dataset_dir(&cell.dataset))?;
     let teacher = cell.teacher.as_ref().map(|t| layout.teacher_dir(t));
