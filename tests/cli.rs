@@ -125,6 +125,17 @@ fn the_behaviour_controller_is_evaluated_on_the_learners_episodes_with_its_time_
     assert_eq!(expert, report("expert", "b.json"), "the same seed gives the same episodes");
     assert_ne!(expert, report("noisy", "c.json"), "the noisy controller doses otherwise");
 
+    // Uniform doses over the pump's 0–30 U/min end the day early (glucose below 10 mg/dL): the
+    // steps not lived count as out of range, so the share is over the whole day's 480 steps.
+    let out = dir.path().join("random.json");
+    let output = exid(&["eval", "--policy", "random", "--env", "simglucose-adult001-v0", "--episodes", "1", "--seed", "3", "--out", out.to_str().unwrap()]);
+    assert!(output.status.success(), "{}", text(&output.stderr));
+    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap();
+    let episode = &record["report"]["episodes"][0];
+    let (steps, share) = (episode["steps"].as_u64().unwrap() as f64, episode["in_range"].as_f64().unwrap());
+    assert!(episode["terminated"].as_bool().unwrap() && steps < 480.0, "{episode}");
+    assert!(share <= steps / 480.0 && ((share * 480.0) - (share * 480.0).round()).abs() < 1e-9, "{episode}");
+
     let refused = exid(&["eval", "--policy", "controller:expert", "--env", "CartPole-v1", "--episodes", "1"]);
     assert_eq!(refused.status.code(), Some(2));
     assert!(text(&refused.stderr).contains("its behaviour is online-dqn, not a fixed controller"), "{}", text(&refused.stderr));

@@ -19,7 +19,10 @@ pub struct Episode {
     pub steps: usize,
     /// Ended inside the MDP (not by the time limit).
     pub terminated: bool,
-    /// The environment's in-range measure (simglucose: time in range) over the episode's steps.
+    /// The environment's in-range measure (simglucose: time in range) over the episode's steps; an
+    /// episode that ended by termination before the time limit counts the steps it did not live
+    /// as out of range (simglucose ends an episode when glucose leaves 10–600 mg/dL: an early end
+    /// is the worst outcome, not a shorter day).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub in_range: Option<f64>,
 }
@@ -45,6 +48,7 @@ pub fn evaluate(env: &mut Env, policy: &mut dyn Policy, settings: &EvalSettings)
         let column = crate::envs::feature_index(&env.spec().features, &m.feature).expect("checked when the registry loaded");
         (column, m)
     });
+    let time_limit = env.spec().config.get("max_episode_steps").and_then(serde_json::Value::as_u64).map(|l| l as usize);
     let mut episodes = Vec::with_capacity(settings.episodes);
     for index in 0..settings.episodes {
         let seed = episode_seed(settings, index);
@@ -62,7 +66,8 @@ pub fn evaluate(env: &mut Env, policy: &mut dyn Policy, settings: &EvalSettings)
             }
             observation = step.observation;
         };
-        let in_range = measure.as_ref().map(|_| inside as f64 / steps.max(1) as f64);
+        let lived_or_limit = if terminated { time_limit.map_or(steps, |limit| limit.max(steps)) } else { steps };
+        let in_range = measure.as_ref().map(|_| inside as f64 / lived_or_limit.max(1) as f64);
         episodes.push(Episode { seed, return_, steps, terminated, in_range });
     }
     let returns: Vec<f64> = episodes.iter().map(|e| e.return_).collect();
