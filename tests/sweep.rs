@@ -138,7 +138,7 @@ fn cell_keys_change_with_every_setting_and_with_nothing_else() {
 fn continuous_and_model_based_cells_go_where_they_fit_and_dynamics_reach_only_mopo() {
     let scratch = Scratch::new();
     let spec = format!(
-        "{}\n[[env]]\nid = \"simglucose-adult001-v0\"\nsettings = {{ fair = \"{}\" }}\ndatasets = [{{ kind = \"expert\" }}]\n\n[[algo]]\nname = \"sac\"\n\n[[algo]]\nname = \"mopo\"\n",
+        "{}\n[[env]]\nid = \"simglucose-adult001-v0\"\nsettings = {{ fair = \"{}\" }}\ndatasets = [{{ kind = \"expert\" }}, {{ kind = \"random\" }}]\n\n[[algo]]\nname = \"sac\"\n\n[[algo]]\nname = \"td3-bc\"\ndatasets = [\"random\"]\n\n[[algo]]\nname = \"mopo\"\ndatasets = [\"expert\", \"reduced-replay\"]\n",
         SPEC,
         root().join("envs/simglucose/settings/simglucose-fair.toml").display()
     );
@@ -153,6 +153,10 @@ fn continuous_and_model_based_cells_go_where_they_fit_and_dynamics_reach_only_mo
     assert_eq!(on("sac"), ["simglucose-adult001-v0"]);
     assert_eq!(on("cql"), ["CartPole-v1"]);
     assert_eq!(on("mopo"), ["CartPole-v1", "simglucose-adult001-v0"]);
+    let datasets_of = |algo: &str| -> std::collections::BTreeSet<String> { sweep.cells.iter().filter(|c| c.algo == algo).map(|c| c.dataset.label.clone()).collect() };
+    assert_eq!(datasets_of("sac"), ["expert".to_string(), "random".to_string()].into(), "no `datasets`: every dataset it fits");
+    assert_eq!(datasets_of("td3-bc"), ["random".to_string()].into(), "`datasets` keeps the labels it names");
+    assert_eq!(datasets_of("mopo"), ["expert".to_string(), "reduced-replay".to_string()].into());
     assert!(sweep.cells.iter().all(|c| (c.algo == "mopo") == c.dynamics.is_some()), "dynamics plans exactly for MOPO cells");
     let keys = |text: &str| -> std::collections::BTreeMap<String, String> {
         std::fs::write(&path, text).unwrap();
@@ -180,6 +184,7 @@ fn a_malformed_sweep_spec_is_refused_with_the_field_and_line() {
         (SPEC.replace("omission = \"omission.toml\" }", "omission = \"omission.toml\" }, { kind = \"replay\", omission = \"omission.toml\", fraction = 0.5 }"), vec!["sweep.toml:19", "labelled 'reduced-replay'"]),
         (SPEC.replace("map = [\"theta\", \"theta_dot\"]", "map = [\"theta\", \"omega\"]"), vec!["sweep.toml:18", "`map`", "omega"]),
         (SPEC.replace("seeds = [1, 2]", "seeds = []"), vec!["sweep.toml:3", "at least one seed"]),
+        (SPEC.replace("name = \"bc\"", "name = \"bc\"\ndatasets = [\"reduced-expert\"]"), vec!["sweep.toml:31", "'reduced-expert', which labels no dataset", "reduced-replay"]),
     ];
     for (spec, expected) in cases {
         let path = scratch.dir.path().join("sweep.toml");

@@ -11,8 +11,8 @@
 //! [[env]]     id, coverage (rules), teacher (rules), settings = { fair = "…-fair.toml", … },
 //!             datasets = [{ kind = "replay", omission = "…toml", fraction = 0.1, label = "…" }]
 //! [[algo]]    name, learner (default: name), protocols (default ["fair"]), with_rules (also
-//!             evaluate "+DK" in its fair-protocol cells), config (over the settings' [algo.NAME]), envs;
-//!             an algorithm runs only on the environments whose action type it can learn
+//!             evaluate "+DK" in its fair-protocol cells), config (over the settings' [algo.NAME]), envs,
+//!             datasets (labels); an algorithm runs only on the environments whose action type it can learn
 //! [dynamics]  seed, and `exid dynamics` settings (members, elites, hidden, …) for MOPO's models
 //! ```
 //! Relative paths are relative to the spec file's folder.
@@ -149,6 +149,8 @@ struct RawAlgo {
     config: toml::Table,
     /// Only these environments (default: all).
     envs: Option<Vec<Spanned<String>>>,
+    /// Only the datasets with these labels (default: all).
+    datasets: Option<Vec<Spanned<String>>>,
 }
 
 /// One dataset a cell learns from: a collected kind, optionally reduced by an omission spec.
@@ -266,6 +268,8 @@ impl Sweep {
         }
         let protocols = raw.protocol.get_ref();
         let env_ids: Vec<&str> = raw.env.get_ref().iter().map(|e| e.id.get_ref().as_str()).collect();
+        // Every label an [[algo]]'s `datasets` names must be some env's dataset (checked after the loop).
+        let mut dataset_labels: std::collections::BTreeSet<String> = std::collections::BTreeSet::new();
         let mut cells = Vec::new();
         let dynamics_config: crate::algos::dynamics::DynamicsConfig = crate::algos::dynamics::DynamicsConfig::deserialize(toml::Value::Table(raw.dynamics.config.clone()))
             .map_err(|e| input_error!("{}: [dynamics]: {}", path.display(), e.to_string().trim_end()))?;
@@ -310,6 +314,7 @@ impl Sweep {
                     return Err(input_error!("{}: two datasets of {} are labelled '{label}'; give one a `label`", at(env.datasets.span().start), spec.id));
                 }
                 let settings = check_protocols(&dataset.settings)?;
+                dataset_labels.insert(label.clone());
                 datasets.push(DatasetPlan { env: spec.id.clone(), label, kind: dataset.kind, behaviour_seed: raw.data.seed, behaviour_steps, omission, fraction: dataset.fraction, settings, identity });
             }
             let coverage = env.coverage.as_ref().map(|c| file(c, "coverage")).transpose()?;
@@ -380,6 +385,9 @@ impl Sweep {
                         (true, None) => return Err(input_error!("{}: algorithm '{name}' asks for `with_rules`, but {} declares no `coverage` rules", at(algo.name.span().start), spec.id)),
                     };
                     for dataset in &datasets {
+                        if algo.datasets.as_ref().is_some_and(|only| !only.iter().any(|l| l.get_ref() == &dataset.label)) {
+                            continue;
+                        }
                         let Some(settings_file) = dataset.settings.get(protocol_name).or_else(|| env_settings.get(protocol_name)).cloned() else {
                             return Err(input_error!("{}: {} has no `settings` for protocol '{protocol_name}' (algorithm '{name}' runs under it, on dataset '{}')", at(env.id.span().start), spec.id, dataset.label));
                         };
@@ -432,6 +440,12 @@ impl Sweep {
                         }
                     }
                 }
+            }
+        }
+        for algo in raw.algo.get_ref() {
+            if let Some(unknown) = algo.datasets.iter().flatten().find(|l| !dataset_labels.contains(l.get_ref())) {
+                let known: Vec<&str> = dataset_labels.iter().map(String::as_str).collect();
+                return Err(input_error!("{}: `datasets` names '{}', which labels no dataset of this sweep (labels: {})", at(unknown.span().start), unknown.get_ref(), known.join(", ")));
             }
         }
         let mut seen: BTreeMap<&str, &Cell> = BTreeMap::new();
