@@ -1,6 +1,7 @@
 //! A real single-node Slurm (Debian's slurm-wlm and munge, installed by scripts/test): the tiny
 //! sweep as a job array reports exactly as the same sweep run locally; a task told to stop
 //! before its time limit checkpoints and requeues itself; a resubmission runs only what is left.
+//! The cluster's MaxArraySize is 4, so the six cells go in as two job arrays.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -64,7 +65,7 @@ impl Cluster {
                 "ClusterName=exidtest\nSlurmctldHost={host}\nAuthType=auth/munge\nSlurmUser=root\nSlurmdUser=root\nSlurmctldPort=6817\nSlurmdPort=6818\n\
                  StateSaveLocation={d}/state\nSlurmdSpoolDir={d}/spool\nSlurmctldPidFile={d}/slurmctld.pid\nSlurmdPidFile={d}/slurmd.pid\n\
                  SlurmctldLogFile={d}/slurmctld.log\nSlurmdLogFile={d}/slurmd.log\nProctrackType=proctrack/linuxproc\nTaskPlugin=task/none\n\
-                 SelectType=select/cons_tres\nSelectTypeParameters=CR_Core\nSchedulerType=sched/backfill\nReturnToService=2\nMaxArraySize=1001\n\
+                 SelectType=select/cons_tres\nSelectTypeParameters=CR_Core\nSchedulerType=sched/backfill\nReturnToService=2\nMaxArraySize=4\n\
                  NodeName={host} CPUs={cpus} RealMemory={}\nPartitionName=local Nodes={host} Default=YES MaxTime=INFINITE State=UP\n",
                 mem_kib * 9 / 10 / 1024
             ),
@@ -121,14 +122,17 @@ fn done_count(dir: &Path, conf: &Path) -> usize {
     line.split("cells: ").nth(1).and_then(|rest| rest.split(' ').next()).and_then(|n| n.parse().ok()).unwrap_or(0)
 }
 
-/// Submit the sweep's unfinished cells; the array job id and how many tasks it has.
-fn submit(dir: &Path, conf: &Path) -> (String, usize) {
+/// Submit the sweep's unfinished cells; the job ids of the cells' arrays and how many tasks they
+/// have in all.
+fn submit(dir: &Path, conf: &Path) -> (Vec<String>, usize) {
     let output = exid(&["sweep", &spec(), "--out", dir.to_str().unwrap(), "--launcher", "slurm", "--time", "10", "--max-parallel", "2", "--submit"], conf);
     let stdout = text(&output.stdout);
     assert!(output.status.success(), "{stdout}{}", text(&output.stderr));
-    let job = stdout.split("cells job array ").nth(1).and_then(|rest| rest.split(' ').next()).unwrap().to_string();
-    let tasks = stdout.split_whitespace().next().unwrap().parse().unwrap();
-    (job, tasks)
+    let ids = stdout.split("cells job array").nth(1).and_then(|rest| rest.split(" (after").next()).unwrap();
+    let jobs: Vec<String> = ids.trim_start_matches('s').split(',').map(|id| id.trim().to_string()).collect();
+    let tasks: usize = stdout.split_whitespace().next().unwrap().parse().unwrap();
+    assert_eq!(jobs.len(), tasks.div_ceil(4), "arrays of at most MaxArraySize = 4 tasks: {stdout}");
+    (jobs, tasks)
 }
 
 fn wait_until(what: &str, cluster: &Cluster, limit: Duration, mut done: impl FnMut() -> bool) {
@@ -185,25 +189,27 @@ fn a_sweep_runs_as_a_slurm_job_array_checkpoints_on_the_pre_timeout_signal_and_r
     // 2. The pre-timeout signal (what `--signal=B:USR1@…` delivers) makes running tasks
     //    checkpoint and requeue; then the array is cancelled and the sweep resubmitted.
     let dir = work.path().join("interrupted");
-    let (job, _) = submit(&dir, &conf);
+    let (jobs, _) = submit(&dir, &conf);
     wait_until("a cell in training", &cluster, Duration::from_secs(180), || {
         std::fs::read_dir(dir.join("cells")).map(|cells| cells.filter_map(|c| c.ok()).any(|c| c.path().join("run/checkpoint").is_dir() && !c.path().join("run/final.json").exists())).unwrap_or(false)
     });
     // Tasks in a state transition refuse signals for a moment ("try again later"): repeat the
     // warning (exid takes a repeated SIGUSR1 as the same request) until one task has acted on it.
     wait_until("a task to checkpoint and requeue", &cluster, Duration::from_secs(120), || {
-        run("scancel", &["--signal=USR1", "--batch", &job], &conf);
+        // The first array holds the running tasks (the next waits for it to end).
+        run("scancel", &["--signal=USR1", "--batch", &jobs[0]], &conf);
         std::thread::sleep(Duration::from_secs(2));
         slurm_outputs(&dir).contains("requeueing")
     });
     // Requeueing tasks refuse changes for a moment ("try again later").
     wait_until("scancel to be accepted", &cluster, Duration::from_secs(60), || {
-        let cancel = run("scancel", &[&job], &conf);
+        // The later arrays first: each waits for the one before it to end.
+        let cancel = run("scancel", &jobs.iter().rev().map(String::as_str).collect::<Vec<_>>(), &conf);
         cancel.status.success() && !text(&cancel.stderr).contains("error")
     });
     wait_until("the queue to empty", &cluster, Duration::from_secs(60), || queue_empty(&conf));
     let finished = done_count(&dir, &conf);
-    assert!(finished < CELLS, "the sweep finished before it could be interrupted: {}", status(&dir, &conf));
+    assert!(finished < CELLS, "the sweep finished before it could be interrupted: {}\n{}", status(&dir, &conf), slurm_outputs(&dir));
     let (_, tasks) = submit(&dir, &conf);
     assert_eq!(tasks, CELLS - finished, "the resubmission must hold only the unfinished cells");
     wait_until("the resubmitted array", &cluster, Duration::from_secs(300), || done_count(&dir, &conf) == CELLS && queue_empty(&conf));

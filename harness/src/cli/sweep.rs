@@ -151,8 +151,12 @@ fn slurm(args: &SweepArgs, spec_path: &std::path::Path, layout: &Layout, cells: 
         signal_before: args.signal_before,
     };
     let scripts = sweep::slurm::write(layout, spec_path, &args.only, &pending, &options)?;
+    let arrays = match scripts.arrays.len() {
+        1 => String::new(),
+        n => format!(" in {n} job arrays of at most MaxArraySize = {}", scripts.arrays[0].1),
+    };
     printer.result(format!(
-        "{} of {} cells to run ({done} done): wrote {} ({} tasks) and {} ({} environments)",
+        "{} of {} cells to run ({done} done): wrote {} ({} tasks{arrays}) and {} ({} environments)",
         scripts.tasks,
         cells.len(),
         scripts.cells.display(),
@@ -161,14 +165,16 @@ fn slurm(args: &SweepArgs, spec_path: &std::path::Path, layout: &Layout, cells: 
         scripts.envs
     ));
     if args.submit {
-        let (prepare, array) = sweep::slurm::submit(&scripts)?;
-        printer.result(format!("submitted: preparation job {prepare}, cells job array {array} (after {prepare}); `exid sweep {} --out {} --status` follows it", crate::paths::shown(spec_path), layout.root.display()));
-    } else {
+        let (prepare, arrays) = sweep::slurm::submit(&scripts)?;
+        let (noun, order) = if arrays.len() == 1 { ("array", "") } else { ("arrays", if args.max_parallel.is_some() { ", one after another" } else { "" }) };
         printer.result(format!(
-            "submit with: job=$(sbatch --parsable {}) && sbatch --dependency=afterok:$job --kill-on-invalid-dep=yes {}",
-            scripts.prepare.display(),
-            scripts.cells.display()
+            "submitted: preparation job {prepare}, cells job {noun} {} (after {prepare}{order}); `exid sweep {} --out {} --status` follows it",
+            arrays.join(", "),
+            crate::paths::shown(spec_path),
+            layout.root.display()
         ));
+    } else {
+        printer.result(format!("submit with: {}", scripts.submit_commands()));
     }
     Ok(())
 }

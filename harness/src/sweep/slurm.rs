@@ -8,6 +8,11 @@
 //! with `--signal`), passes it to exid, which checkpoints at its next safe point and exits 75; the
 //! task then requeues itself and resumes from the checkpoint. A later resubmission of the sweep
 //! leaves finished cells out, so it also finishes only what is left.
+//!
+//! A job array's task indices stay below the cluster's `MaxArraySize` (1001 by default; the paper
+//! suite has 1,485 cells), so the cells go in as consecutive arrays of at most that many tasks,
+//! each reading its keys from its own offset into `cells.txt`. With `--max-parallel` each array
+//! starts after the previous one ended, so the limit holds for the whole sweep.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -37,6 +42,67 @@ pub struct Scripts {
     pub cells: PathBuf,
     pub tasks: usize,
     pub envs: usize,
+    /// The job arrays the cells go in as: (first line of `cells.txt`, counting from 0; tasks).
+    pub arrays: Vec<(usize, usize)>,
+    max_parallel: Option<usize>,
+}
+
+/// Slurm's default `MaxArraySize`.
+pub const DEFAULT_MAX_ARRAY_SIZE: usize = 1001;
+
+/// The cluster's `MaxArraySize` (`scontrol show config`); Slurm's default where it cannot be read.
+pub fn max_array_size() -> usize {
+    let Ok(output) = Command::new("scontrol").args(["show", "config"]).output() else {
+        return DEFAULT_MAX_ARRAY_SIZE;
+    };
+    String::from_utf8_lossy(&output.stdout)
+        .lines()
+        .find_map(|line| {
+            let (name, value) = line.split_once('=')?;
+            (name.trim() == "MaxArraySize").then(|| value.trim().parse().ok()).flatten()
+        })
+        .filter(|&size: &usize| size > 0)
+        .unwrap_or(DEFAULT_MAX_ARRAY_SIZE)
+}
+
+/// Consecutive arrays of at most `max_array_size` tasks covering `tasks` cells.
+pub fn split_arrays(tasks: usize, max_array_size: usize) -> Vec<(usize, usize)> {
+    let size = max_array_size.max(1);
+    (0..tasks).step_by(size).map(|start| (start, size.min(tasks - start))).collect()
+}
+
+impl Scripts {
+    /// `--array` for the array of `tasks` tasks.
+    fn array_spec(&self, tasks: usize) -> String {
+        match self.max_parallel {
+            Some(k) => format!("0-{}%{}", tasks - 1, k.max(1)),
+            None => format!("0-{}", tasks - 1),
+        }
+    }
+
+    /// sbatch's arguments for array `index` (after `first`, the job it waits for; with
+    /// `--max-parallel` also after the previous array).
+    fn array_args(&self, index: usize, first: &str, previous: Option<&str>) -> Vec<String> {
+        let (offset, tasks) = self.arrays[index];
+        let mut after = format!("afterok:{first}");
+        if let (Some(previous), Some(_)) = (previous, self.max_parallel) {
+            after.push_str(&format!(",afterany:{previous}"));
+        }
+        vec![format!("--array={}", self.array_spec(tasks)), format!("--export=ALL,EXID_CELL_OFFSET={offset}"), format!("--dependency={after}"), "--kill-on-invalid-dep=yes".to_string()]
+    }
+
+    /// The shell commands that submit both scripts by hand.
+    pub fn submit_commands(&self) -> String {
+        let mut lines = vec![format!("prepare=$(sbatch --parsable {})", self.prepare.display())];
+        let mut previous: Option<String> = None;
+        for index in 0..self.arrays.len() {
+            let job = format!("cells{index}");
+            let args = self.array_args(index, "$prepare", previous.as_deref().map(|p| format!("${p}")).as_deref());
+            lines.push(format!("{job}=$(sbatch --parsable {} {})", args.join(" "), self.cells.display()));
+            previous = Some(job);
+        }
+        lines.join(" && ")
+    }
 }
 
 fn quote(text: &str) -> String {
@@ -103,13 +169,12 @@ pub fn write(layout: &Layout, spec: &Path, only: &[String], pending: &[&Cell], o
     );
     crate::fsio::write_atomic(&prepare, prepare_text.as_bytes())?;
 
-    let array = match options.max_parallel {
-        Some(k) => format!("0-{}%{}", pending.len() - 1, k.max(1)),
-        None => format!("0-{}", pending.len() - 1),
-    };
-    let cells = folder.join("cells.sbatch");
+    let arrays = split_arrays(pending.len(), max_array_size());
+    let scripts = Scripts { folder: folder.clone(), prepare, cells: folder.join("cells.sbatch"), tasks: pending.len(), envs: envs.len(), arrays, max_parallel: options.max_parallel };
+    // The script's own --array covers the first array; `submit` names each array's range and offset.
+    let array = scripts.array_spec(scripts.arrays[0].1);
     let cells_text = format!(
-        "{}#SBATCH --signal=B:USR1@{}\n#SBATCH --requeue\n{}set -uo pipefail\nKEY=$(sed -n \"$((SLURM_ARRAY_TASK_ID + 1))p\" {list}/cells.txt)\nmkdir -p {dir}/cells/\"$KEY\"\necho \"== exid: cell $KEY (task ${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}, job $SLURM_JOB_ID, on $(hostname)) ==\"\n\
+        "{}#SBATCH --signal=B:USR1@{}\n#SBATCH --requeue\n{}set -uo pipefail\nKEY=$(sed -n \"$((${{EXID_CELL_OFFSET:-0}} + SLURM_ARRAY_TASK_ID + 1))p\" {list}/cells.txt)\nmkdir -p {dir}/cells/\"$KEY\"\necho \"== exid: cell $KEY (task ${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}, job $SLURM_JOB_ID, on $(hostname)) ==\"\n\
 # The cell's own output goes where the local pool puts it.\n\
 {exid} --quiet --threads \"${{SLURM_CPUS_PER_TASK:-1}}\" sweep {spec} --out {dir} --cell \"$KEY\" >> {dir}/cells/\"$KEY\"/log.txt 2>&1 &\nchild=$!\n\
 # Slurm's pre-timeout SIGUSR1 reaches this shell only (B:); pass it on so that exid checkpoints.\n\
@@ -121,8 +186,8 @@ while kill -0 \"$child\" 2>/dev/null; do status=0; wait \"$child\" || status=$?;
         options.signal_before,
         intro("exid: one task per unfinished cell of the sweep; each runs `exid sweep SPEC --out DIR --cell KEY`."),
     );
-    crate::fsio::write_atomic(&cells, cells_text.as_bytes())?;
-    Ok(Scripts { folder, prepare, cells, tasks: pending.len(), envs: envs.len() })
+    crate::fsio::write_atomic(&scripts.cells, cells_text.as_bytes())?;
+    Ok(scripts)
 }
 
 fn sbatch(args: &[&str], script: &Path) -> Result<String> {
@@ -140,9 +205,27 @@ fn sbatch(args: &[&str], script: &Path) -> Result<String> {
     Ok(text.trim().split(';').next().unwrap_or_default().to_string())
 }
 
-/// Submit the preparation, then the cells to start once it succeeded; the two job ids.
-pub fn submit(scripts: &Scripts) -> Result<(String, String)> {
+/// Submit the preparation, then the cells' arrays to start once it succeeded; the preparation's
+/// job id and the arrays'.
+pub fn submit(scripts: &Scripts) -> Result<(String, Vec<String>)> {
     let prepare = sbatch(&[], &scripts.prepare)?;
-    let cells = sbatch(&[&format!("--dependency=afterok:{prepare}"), "--kill-on-invalid-dep=yes"], &scripts.cells)?;
-    Ok((prepare, cells))
+    let mut arrays: Vec<String> = Vec::new();
+    for index in 0..scripts.arrays.len() {
+        let args = scripts.array_args(index, &prepare, arrays.last().map(String::as_str));
+        arrays.push(sbatch(&args.iter().map(String::as_str).collect::<Vec<_>>(), &scripts.cells)?);
+    }
+    Ok((prepare, arrays))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::split_arrays;
+
+    #[test]
+    fn cells_split_into_arrays_below_the_max_array_size() {
+        assert_eq!(split_arrays(1485, 1001), vec![(0, 1001), (1001, 484)]);
+        assert_eq!(split_arrays(1001, 1001), vec![(0, 1001)]);
+        assert_eq!(split_arrays(6, 4), vec![(0, 4), (4, 2)]);
+        assert_eq!(split_arrays(3, 0), vec![(0, 1), (1, 1), (2, 1)], "a size of 0 is read as 1");
+    }
 }
