@@ -166,7 +166,8 @@ fn slurm(args: &SweepArgs, spec_path: &std::path::Path, layout: &Layout, cells: 
     ));
     if args.submit {
         let (prepare, arrays) = sweep::slurm::submit(&scripts)?;
-        let (noun, order) = if arrays.len() == 1 { ("array", "") } else { ("arrays", if args.max_parallel.is_some() { ", one after another" } else { "" }) };
+        let noun = if arrays.len() == 1 { "array" } else { "arrays" };
+        let order = if scripts.chained() { ", one after another" } else { "" };
         printer.result(format!(
             "submitted: preparation job {prepare}, cells job {noun} {} (after {prepare}{order}); `exid sweep {} --out {} --status` follows it",
             arrays.join(", "),

@@ -80,12 +80,18 @@ impl Scripts {
         }
     }
 
-    /// sbatch's arguments for array `index` (after `first`, the job it waits for; with
-    /// `--max-parallel` also after the previous array).
+    /// Whether each array waits for the one before it (with `--max-parallel`, so that the throttle
+    /// holds for the whole sweep).
+    pub fn chained(&self) -> bool {
+        self.max_parallel.is_some() && self.arrays.len() > 1
+    }
+
+    /// sbatch's arguments for array `index` (after `first`, the job it waits for, and when
+    /// chained after `previous`, the array before it).
     fn array_args(&self, index: usize, first: &str, previous: Option<&str>) -> Vec<String> {
         let (offset, tasks) = self.arrays[index];
         let mut after = format!("afterok:{first}");
-        if let (Some(previous), Some(_)) = (previous, self.max_parallel) {
+        if let Some(previous) = previous.filter(|_| self.chained()) {
             after.push_str(&format!(",afterany:{previous}"));
         }
         vec![format!("--array={}", self.array_spec(tasks)), format!("--export=ALL,EXID_CELL_OFFSET={offset}"), format!("--dependency={after}"), "--kill-on-invalid-dep=yes".to_string()]
@@ -94,12 +100,10 @@ impl Scripts {
     /// The shell commands that submit both scripts by hand.
     pub fn submit_commands(&self) -> String {
         let mut lines = vec![format!("prepare=$(sbatch --parsable {})", self.prepare.display())];
-        let mut previous: Option<String> = None;
         for index in 0..self.arrays.len() {
-            let job = format!("cells{index}");
-            let args = self.array_args(index, "$prepare", previous.as_deref().map(|p| format!("${p}")).as_deref());
-            lines.push(format!("{job}=$(sbatch --parsable {} {})", args.join(" "), self.cells.display()));
-            previous = Some(job);
+            let previous = index.checked_sub(1).map(|p| format!("$cells{p}"));
+            let args = self.array_args(index, "$prepare", previous.as_deref());
+            lines.push(format!("cells{index}=$(sbatch --parsable {} {})", args.join(" "), self.cells.display()));
         }
         lines.join(" && ")
     }
