@@ -348,4 +348,8 @@ name = "td3-bc"
     assert!((unnormalised, normalised) == (0, true) || (unnormalised, normalised) == (2, false), "{unnormalised} {normalised}");
     let markdown = std::fs::read_to_string(sweep_dir.with_extension("report").join("report.md")).unwrap();
     assert!(markdown.contains("| simglucose-adult001-v0 | expert | behaviour | 1 |"), "{markdown}");
+    // Time in range gets its own chart beside the final returns.
+    let chart = "figures/in-range-simglucose-adult001-v0-fair.png";
+    assert!(markdown.contains(chart), "{markdown}");
+    assert!(std::fs::metadata(sweep_dir.with_extension("report").join(chart)).unwrap().len() > 1000);
 }

@@ -196,14 +196,14 @@ where
         y1 = y1.max(v).max(hi);
     }
     let (y0, y1) = padded(y0, y1);
-    // Headroom for the legend in the upper right, above the highest interval: the legend takes
-    // about 26 px per series of the plot's ~520 px, so the data keeps the rest.
-    let legend_share = ((26.0 * series.len() as f64 + 24.0) / 520.0).min(0.8);
-    let y1 = y1 + (y1 - y0) * legend_share / (1.0 - legend_share);
     let width = 1.0 / (series.len() as f64 + 1.0);
     root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, title_font(title, 1800))
+    // The legend gets its own column right of the plot: inside, it would hide points or need
+    // headroom that squeezes the data into part of the height.
+    let body = root.titled(title, title_font(title, 1800))?;
+    let longest = series.iter().map(|b| b.label.chars().count()).max().unwrap_or(0) as u32;
+    let (plot_area, legend_area) = body.split_horizontally(body.dim_in_pixel().0.saturating_sub(longest * 11 + 60));
+    let mut chart = ChartBuilder::on(&plot_area)
         .margin(20)
         .x_label_area_size(50)
         .y_label_area_size(80)
@@ -227,11 +227,11 @@ where
         let drawn: Vec<(usize, (f64, f64, f64))> = one.values.iter().enumerate().filter_map(|(g, v)| v.map(|v| (g, v))).collect();
         chart.draw_series(drawn.iter().map(|&(g, (_, lo, hi))| PathElement::new(vec![(x_of(g), lo), (x_of(g), hi)], color.stroke_width(3))))?;
         chart
-            .draw_series(drawn.iter().map(|&(g, (v, _, _))| Circle::new((x_of(g), v), 7, color.filled())))?
-            .label(one.label.clone())
-            .legend(move |(x, y)| Circle::new((x + 8, y), 6, color.filled()));
+            .draw_series(drawn.iter().map(|&(g, (v, _, _))| Circle::new((x_of(g), v), 7, color.filled())))?;
+        let row = 40 + 28 * series_index as i32;
+        legend_area.draw(&Circle::new((14, row), 6, color.filled()))?;
+        legend_area.draw(&Text::new(one.label.clone(), (28, row - 9), ("sans-serif", 18)))?;
     }
-    draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     root.present()?;
     Ok(())
 }

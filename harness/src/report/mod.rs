@@ -436,6 +436,38 @@ fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, out: &Path) 
         plot::intervals(&stem, &format!("{env}: final return — protocol {protocol} ({})", protocol_short(mode)), "final return (mean over seeds, bootstrap 95% CI)", &datasets, &bars)?;
         made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
     }
+    // Final in-range shares (simglucose: time in range), where the environment defines the measure:
+    // the clinical figure its users read first, beside the return.
+    let mut share_sets: BTreeMap<(String, String), BTreeMap<(String, String), Vec<f64>>> = BTreeMap::new();
+    for run in runs {
+        if let Some(share) = run.in_range {
+            share_sets.entry((run.protocol.clone(), run.env.clone())).or_default().entry((run.algo.clone(), run.dataset.clone())).or_default().push(100.0 * share);
+        }
+    }
+    for ((protocol, env), shares) in &share_sets {
+        let datasets: Vec<String> = shares.keys().map(|(_, d)| d.clone()).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
+        let algos: Vec<String> = shares.keys().map(|(a, _)| a.clone()).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
+        let bars: Vec<Bars> = algos
+            .iter()
+            .map(|algo| Bars {
+                label: algo.clone(),
+                color: color_of(algo),
+                values: datasets
+                    .iter()
+                    .map(|d| {
+                        shares.get(&(algo.clone(), d.clone())).map(|values| {
+                            let (lo, hi) = bootstrap_ci(&[values.clone()], mean, 2000, seed_of(&format!("in-range/{protocol}/{env}/{d}/{algo}")));
+                            (mean(values), lo, hi)
+                        })
+                    })
+                    .collect(),
+            })
+            .collect();
+        let stem = dir.join(slug(&["in-range", env, protocol]));
+        let mode = runs.iter().find(|r| &r.protocol == protocol && &r.env == env).map_or(Protocol::Fair, |r| r.mode);
+        plot::intervals(&stem, &format!("{env}: final share in range — protocol {protocol} ({})", protocol_short(mode)), "in range at the final evaluation, % (mean over seeds, 95% CI)", &datasets, &bars)?;
+        made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
+    }
     // Performance profiles over normalised scores, one per protocol.
     let protocols: std::collections::BTreeSet<&String> = tasks.keys().map(|(p, _)| p).collect();
     for protocol in protocols {
