@@ -22,7 +22,7 @@ pub enum Suite {
     /// on 2 cores: use --only to run a part, or a cluster).
     Paper,
     /// simglucose (SAC, CQL-SAC, TD3+BC, continuous ExID, MOPO) and discrete MOPO on CartPole,
-    /// MOPO's tuning grid, 2 seeds (about 45 minutes on 2 cores).
+    /// MOPO's tuning grid, 2 seeds (about 80 minutes on 2 cores).
     Continuous,
 }
 
