@@ -362,6 +362,28 @@ fn protocol_caption(mode: Protocol) -> &'static str {
     }
 }
 
+/// One series per algorithm, one point per dataset: `value_of(algo, dataset)` gives the point and
+/// the per-seed values whose bootstrap 95% CI of the mean is its interval (seeded by
+/// `seed_label/dataset/algo`).
+fn interval_bars(algos: &[String], datasets: &[String], color_of: &dyn Fn(&str) -> plotters::style::RGBColor, seed_label: &str, value_of: impl Fn(&str, &str) -> Option<(f64, Vec<f64>)>) -> Vec<Bars> {
+    algos
+        .iter()
+        .map(|algo| Bars {
+            label: algo.clone(),
+            color: color_of(algo),
+            values: datasets
+                .iter()
+                .map(|d| {
+                    value_of(algo, d).map(|(value, seeds)| {
+                        let (lo, hi) = bootstrap_ci(&[seeds], mean, 2000, seed_of(&format!("{seed_label}/{d}/{algo}")));
+                        (value, lo, hi)
+                    })
+                })
+                .collect(),
+        })
+        .collect()
+}
+
 fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, out: &Path) -> Result<Vec<String>> {
     let dir = out.join("figures");
     let mut made = Vec::new();
@@ -415,22 +437,9 @@ fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, out: &Path) 
     for ((protocol, env), groups_here) in &bar_sets {
         let datasets: Vec<String> = groups_here.iter().map(|g| g.dataset.clone()).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
         let algos: Vec<String> = groups_here.iter().map(|g| g.algo.clone()).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
-        let bars: Vec<Bars> = algos
-            .iter()
-            .map(|algo| Bars {
-                label: algo.clone(),
-                color: color_of(algo),
-                values: datasets
-                    .iter()
-                    .map(|d| {
-                        groups_here.iter().find(|g| &g.algo == algo && &g.dataset == d).map(|g| {
-                            let (lo, hi) = bootstrap_ci(&[g.final_returns.clone()], mean, 2000, seed_of(&format!("bars/{protocol}/{env}/{d}/{algo}")));
-                            (g.final_mean, lo, hi)
-                        })
-                    })
-                    .collect(),
-            })
-            .collect();
+        let bars = interval_bars(&algos, &datasets, &color_of, &format!("bars/{protocol}/{env}"), |algo, d| {
+            groups_here.iter().find(|g| g.algo == algo && g.dataset == d).map(|g| (g.final_mean, g.final_returns.clone()))
+        });
         let stem = dir.join(slug(&["final", env, protocol]));
         let mode = groups_here[0].mode;
         plot::intervals(&stem, &format!("{env}: final return — protocol {protocol} ({})", protocol_short(mode)), "final return (mean over seeds, bootstrap 95% CI)", &datasets, &bars)?;
@@ -447,22 +456,9 @@ fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, out: &Path) 
     for ((protocol, env), shares) in &share_sets {
         let datasets: Vec<String> = shares.keys().map(|(_, d)| d.clone()).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
         let algos: Vec<String> = shares.keys().map(|(a, _)| a.clone()).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
-        let bars: Vec<Bars> = algos
-            .iter()
-            .map(|algo| Bars {
-                label: algo.clone(),
-                color: color_of(algo),
-                values: datasets
-                    .iter()
-                    .map(|d| {
-                        shares.get(&(algo.clone(), d.clone())).map(|values| {
-                            let (lo, hi) = bootstrap_ci(&[values.clone()], mean, 2000, seed_of(&format!("in-range/{protocol}/{env}/{d}/{algo}")));
-                            (mean(values), lo, hi)
-                        })
-                    })
-                    .collect(),
-            })
-            .collect();
+        let bars = interval_bars(&algos, &datasets, &color_of, &format!("in-range/{protocol}/{env}"), |algo, d| {
+            shares.get(&(algo.to_string(), d.to_string())).map(|values| (mean(values), values.clone()))
+        });
         let stem = dir.join(slug(&["in-range", env, protocol]));
         let mode = runs.iter().find(|r| &r.protocol == protocol && &r.env == env).map_or(Protocol::Fair, |r| r.mode);
         plot::intervals(&stem, &format!("{env}: final share in range — protocol {protocol} ({})", protocol_short(mode)), "in range at the final evaluation, % (mean over seeds, 95% CI)", &datasets, &bars)?;
