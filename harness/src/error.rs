@@ -4,6 +4,7 @@
 //! - 0: success;
 //! - 1: the run failed (an environment raised, a check found a difference, I/O failed);
 //! - 2: the input is invalid (usage, an unknown name, a malformed file); nothing was written;
+//! - 70: an internal error, a bug (`main`'s panic hook);
 //! - 75: stopped by a signal after writing a checkpoint; the same command resumes.
 
 /// Invalid user input: an unknown name, a malformed file, a value out of range.
@@ -33,6 +34,35 @@ pub fn exit_code(error: &anyhow::Error) -> i32 {
     } else {
         EXIT_FAILURE
     }
+}
+
+/// An error chain as one line for the user: each cause once (libraries repeat their inner
+/// error in their own message), OS errors in words without "(os error N)", and a Rust debug
+/// rendering of an I/O error (`Os { code: 28, kind: StorageFull, message: "…" }`) as its message.
+pub fn render(error: &anyhow::Error) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    for cause in error.chain() {
+        let text = plain(&cause.to_string());
+        if text.is_empty() || parts.iter().any(|part| part.contains(&text)) {
+            continue;
+        }
+        parts.push(text);
+    }
+    parts.join(": ")
+}
+
+fn plain(text: &str) -> String {
+    let mut text = text.to_string();
+    if let (Some(start), Some(at)) = (text.find("IoError(Os {").or_else(|| text.find("Os {")), text.find("message: \"")) {
+        let message_start = at + "message: \"".len();
+        let message = text[message_start..].split('"').next().unwrap_or("").to_string();
+        text = format!("{}{message}", &text[..start]);
+    }
+    while let Some(at) = text.find(" (os error ") {
+        let end = text[at..].find(')').map_or(text.len(), |e| at + e + 1);
+        text.replace_range(at..end, "");
+    }
+    text.trim().to_string()
 }
 
 /// "did you mean" for an unknown name: the closest known names by Jaro-Winkler similarity.
@@ -70,6 +100,15 @@ mod tests {
         assert!(text.contains("known: CartPole-v1, MountainCar-v0"), "{text}");
         let far = unknown_name("environment", "NoSuch-v0", ["CartPole-v1"]).to_string();
         assert!(!far.contains("did you mean"), "{far}");
+    }
+
+    #[test]
+    fn rendered_chains_say_each_cause_once_and_in_words() {
+        let io = std::io::Error::from_raw_os_error(28);
+        let error = anyhow::Error::new(io).context(format!("error writing npy file: I/O error: {}", std::io::Error::from_raw_os_error(28))).context("writing data/transitions.npz");
+        assert_eq!(render(&error), "writing data/transitions.npz: error writing npy file: I/O error: No space left on device");
+        let debug = anyhow::anyhow!("safetensors error a/state.safetensors: IoError(Os {{ code: 28, kind: StorageFull, message: \"No space left on device\" }})");
+        assert_eq!(render(&debug), "safetensors error a/state.safetensors: No space left on device");
     }
 
     #[test]

@@ -168,6 +168,13 @@ impl Teacher {
         Ok(Agreement { states: states.size()[0] as usize, covered_states: covered_count, on_covered, mean_abs_error })
     }
 
+    /// The first parameter holding a NaN or an infinity, if any.
+    pub fn non_finite_parameter(&self) -> Option<String> {
+        let mut variables: Vec<(String, Tensor)> = self.store.variables().into_iter().collect();
+        variables.sort_by(|a, b| a.0.cmp(&b.0));
+        variables.into_iter().find(|(_, t)| !bool::try_from(t.isfinite().all()).unwrap_or(false)).map(|(name, _)| name)
+    }
+
     pub fn save(&self, path: &Path) -> Result<()> {
         self.store.save(path).with_context(|| format!("saving the teacher to {}", path.display()))
     }

@@ -61,7 +61,8 @@ pub enum DataCommand {
         #[arg(long)]
         json: bool,
     },
-    /// Verify a dataset's checksums and arrays (exit 2 on any mismatch).
+    /// Verify a dataset: checksums, array shapes and contents (finite values, actions in the
+    /// action space, episode counts) against its environment (exit 2 on any problem).
     Verify { datasets: Vec<PathBuf> },
     /// Export a dataset in another format (Minari: a dataset `minari.load_dataset` reads).
     Export {
@@ -114,9 +115,17 @@ pub fn collect(args: CollectArgs, printer: &Printer) -> Result<()> {
 }
 
 pub fn reduce(args: ReduceArgs, printer: &Printer) -> Result<()> {
+    crate::fsio::ensure_distinct(&args.out, &[&args.dataset])?;
+    crate::fsio::ensure_replaceable(&args.out, crate::fsio::DATASET)?;
     let registry = Registry::load_default()?;
     let parent = Dataset::load(&args.dataset)?;
-    let spec = OmissionSpec::load(&args.spec, |env| Ok(registry.get(env)?.features.clone()))?;
+    let dataset_env = parent.manifest.env.id.clone();
+    let spec = OmissionSpec::load(&args.spec, |env| {
+        if env != dataset_env {
+            return Err(crate::input_error!("the spec is for {env}, but dataset {} is from {dataset_env}", args.dataset.display()));
+        }
+        Ok(registry.get(env)?.features.clone())
+    })?;
     let (manifest, _) = crate::data::reduce::reduce(&parent, &spec, &args.out)?;
     let origin = &manifest.origin["reduction"];
     printer.result(format!(
@@ -191,6 +200,8 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
             Ok(())
         }
         DataCommand::Import { id, root, env, out } => {
+            crate::fsio::ensure_distinct(&out, &[&root])?;
+            crate::fsio::ensure_replaceable(&out, crate::fsio::DATASET)?;
             let registry = Registry::load_default()?;
             let spec = registry.get(&env)?;
             let transitions = crate::data::minari::import(&id, &root, spec.features.len(), spec.action_type, spec.actions.len())?;
@@ -224,7 +235,7 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
             for dataset in datasets {
                 let loaded = Dataset::load(&dataset)?;
                 verify_files(&dataset, &loaded.manifest)?;
-                printer.result(format!("ok  {} ({} transitions, checksums and arrays verified)", dataset.display(), loaded.transitions.len()));
+                printer.result(format!("ok  {} ({} transitions: checksums, arrays and contents verified)", dataset.display(), loaded.transitions.len()));
             }
             Ok(())
         }

@@ -56,6 +56,8 @@ pub fn train(dataset: &Path, config: &DynamicsConfig, seed: u64, out: &Path, pri
     if config.members < 1 || config.elites < 1 || config.elites > config.members || config.batch < 1 || !(config.lr > 0.0) {
         return Err(crate::input_error!("dynamics settings: members ≥ elites ≥ 1, batch ≥ 1 and lr > 0 are needed"));
     }
+    crate::fsio::ensure_distinct(out, &[dataset])?;
+    crate::fsio::ensure_replaceable(out, crate::fsio::DYNAMICS)?;
     let registry = Registry::load_default()?;
     let data = Dataset::load(dataset)?;
     let spec = registry.get(&data.manifest.env.id)?;
@@ -84,7 +86,7 @@ pub fn train(dataset: &Path, config: &DynamicsConfig, seed: u64, out: &Path, pri
         "fit": fit,
         "provenance": crate::provenance::Provenance::collect(),
     });
-    crate::fsio::publish_dir(out, |staging| {
+    crate::fsio::publish_dir(out, crate::fsio::DYNAMICS, |staging| {
         model.save(&staging.join("dynamics.safetensors"))?;
         std::fs::write(staging.join("dynamics.json"), serde_json::to_string_pretty(&record)?)?;
         Ok(())

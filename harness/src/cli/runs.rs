@@ -50,7 +50,13 @@ fn find_runs(dir: &Path, found: &mut Vec<PathBuf>) {
 pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
     let RunsCommand::Table { runs, out } = command;
     let mut dirs = Vec::new();
+    if runs.join("run.json").is_file() {
+        dirs.push(runs.clone()); // one run folder, given itself
+    }
     find_runs(&runs, &mut dirs);
+    if !runs.is_dir() {
+        return Err(crate::input_error!("{} is not a folder (name a run folder or a folder of runs)", runs.display()));
+    }
     if dirs.is_empty() {
         return Err(crate::input_error!("no run folders (run.json) under {}", runs.display()));
     }

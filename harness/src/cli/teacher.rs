@@ -69,6 +69,8 @@ pub struct Made {
 
 /// Distil `rules` on the states of `dataset` into a teacher folder `out` (written whole or not at all).
 pub fn train(rules: &Path, dataset: &Path, config: &TeacherConfig, seed: u64, episodes: usize, out: &Path, printer: &Printer) -> Result<Made> {
+    crate::fsio::ensure_distinct(out, &[dataset, rules])?;
+    crate::fsio::ensure_replaceable(out, crate::fsio::TEACHER)?;
     let registry = Registry::load_default()?;
     let data = Dataset::load(dataset)?;
     let spec = registry.get(&data.manifest.env.id)?;
@@ -86,6 +88,9 @@ pub fn train(rules: &Path, dataset: &Path, config: &TeacherConfig, seed: u64, ep
     let mut teacher = Teacher::new(spec.features.len(), &rules.program.action, bounds, config, &mut init);
     printer.note(format!("training the teacher on {} states of {} ({} epochs)…", data.transitions.len(), dataset.display(), config.epochs));
     teacher.train(&rules.program, &states, config, seed)?;
+    if let Some(name) = teacher.non_finite_parameter() {
+        anyhow::bail!("the teacher's training diverged: {name} holds non-finite values after {} epochs (lower --lr?); nothing was written", config.epochs);
+    }
     let agreement = teacher.agreement(&rules.program, &states)?;
     let evaluation = match episodes {
         0 => None,
@@ -101,7 +106,7 @@ pub fn train(rules: &Path, dataset: &Path, config: &TeacherConfig, seed: u64, ep
         "evaluation": evaluation,
         "provenance": crate::provenance::Provenance::collect(),
     });
-    crate::fsio::publish_dir(out, |staging| {
+    crate::fsio::publish_dir(out, crate::fsio::TEACHER, |staging| {
         teacher.save(&staging.join("teacher.safetensors"))?;
         std::fs::write(staging.join("teacher.json"), serde_json::to_string_pretty(&record)?)?;
         Ok(())

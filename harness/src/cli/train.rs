@@ -78,7 +78,10 @@ pub fn load_knowledge(teacher_dir: &Path, rules: Option<&Path>, spec: &EnvSpec) 
     let rule_set = RuleSet::load(&rules_file, spec)?;
     let config: TeacherConfig = serde_json::from_value(record["config"].clone()).context("the teacher record's config")?;
     let mut teacher = Teacher::new(spec.features.len(), &rule_set.program.action, None, &config, &mut crate::seed::rng(0, "unused"));
-    teacher.load(&teacher_dir.join("teacher.safetensors"))?;
+    teacher.load(&teacher_dir.join("teacher.safetensors")).map_err(|e| input_error!("{}: not a usable teacher folder: {}", teacher_dir.display(), crate::error::render(&e)))?;
+    if let Some(name) = teacher.non_finite_parameter() {
+        return Err(input_error!("{}: the teacher's weights hold non-finite values ({name}); train it again with `exid teacher`", teacher_dir.display()));
+    }
     let weights_sha = hex::encode(Sha256::digest(std::fs::read(teacher_dir.join("teacher.safetensors"))?));
     let identity = serde_json::json!({ "teacher": teacher_dir, "teacher_sha256": weights_sha, "rules": rules_file, "rules_sha256": hex::encode(Sha256::digest(std::fs::read(&rules_file)?)) });
     Ok((algos::exid::Knowledge { rules: rule_set.program, teacher }, identity))
@@ -157,8 +160,18 @@ pub fn run(args: TrainArgs, printer: &Printer) -> Result<()> {
 
 /// Train (or resume) one run folder.
 pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary> {
+    check_run_folder(&job.out)?;
+    crate::fsio::ensure_distinct(&job.out, &[&job.dataset])?;
     let registry = Registry::load_default()?;
     let data = Dataset::load(&job.dataset)?;
+    if job.settings.batch as usize > data.transitions.len() {
+        return Err(input_error!(
+            "[train] batch = {} is more than the {} transitions of {}: a minibatch samples the dataset, so it can be at most that large",
+            job.settings.batch,
+            data.transitions.len(),
+            job.dataset.display()
+        ));
+    }
     let spec = registry.get(&data.manifest.env.id)?;
     let continuous_env = spec.action_type == crate::envs::ActionType::Continuous;
     if !job.algo.fits(continuous_env) {
@@ -224,6 +237,9 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
     if !dynamics_identity.is_null() {
         identity["dynamics"] = dynamics_identity;
     }
+    std::fs::create_dir_all(&job.out).with_context(|| format!("creating {}", job.out.display()))?;
+    // Two trainings in one folder would write every metrics row twice; the second one waits for nothing.
+    let _lock = crate::fsio::lock_folder(&job.out.join(RUN_LOCK), "run folder")?;
     let run_file = job.out.join("run.json");
     if let Ok(text) = std::fs::read_to_string(&run_file) {
         let existing: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("reading {}", run_file.display()))?;
@@ -231,13 +247,30 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
             return Err(input_error!("{} holds a different run (algorithm, settings, dataset, seed or knowledge differ); choose another --out", job.out.display()));
         }
     } else {
-        std::fs::create_dir_all(&job.out).with_context(|| format!("creating {}", job.out.display()))?;
         let record = serde_json::json!({ "identity": identity, "provenance": crate::provenance::Provenance::collect() });
         crate::fsio::write_atomic(&run_file, serde_json::to_string_pretty(&record)?.as_bytes())?;
     }
     let tensors = TensorDataset::new(&data.transitions);
     crate::run::train(&job.out, learner.as_mut() as &mut dyn Learner, &tensors, &mut env, &settings, job.seed, dk_rules.as_ref().map(|r| &r.program), printer)
 }
+
+/// `--out` of a run is a new or empty folder, or a run folder (its run.json) to resume: never a
+/// file, nor a folder of someone else's files.
+fn check_run_folder(out: &Path) -> Result<()> {
+    match std::fs::symlink_metadata(out) {
+        Err(_) => Ok(()),
+        Ok(meta) if !meta.is_dir() => Err(input_error!("--out {} is a file, not a run folder", out.display())),
+        Ok(_) if out.join("run.json").is_file() => Ok(()),
+        Ok(_) => match std::fs::read_dir(out).map(|mut entries| entries.next()) {
+            Ok(None) => Ok(()),
+            Ok(Some(_)) if out.join(RUN_LOCK).is_file() && std::fs::read_dir(out).map(|e| e.count()).unwrap_or(0) == 1 => Ok(()),
+            Ok(Some(_)) => Err(input_error!("--out {} holds files but no run.json: it is not a run folder of exid's (choose another --out)", out.display())),
+            Err(error) => Err(input_error!("--out {}: {}", out.display(), crate::fsio::io_reason(&error))),
+        },
+    }
+}
+
+const RUN_LOCK: &str = "run.lock";
 
 /// The action box and observation statistics of a continuous learner: the range the dataset's
 /// actions span, widened by a tenth of it on each side and kept inside the environment's box

@@ -257,11 +257,13 @@ pub fn sha256_file(path: &Path) -> Result<String> {
 /// Write `transitions` and `manifest` (its `files` and `counts` are filled in here) as folder
 /// `dir`, whole or not at all. Returns the manifest as written.
 pub fn write(dir: &Path, transitions: &Transitions, mut manifest: Manifest) -> Result<Manifest> {
-    crate::fsio::publish_dir(dir, |staging| {
+    manifest.counts = Counts { transitions: transitions.len(), episodes: transitions.episodes().len() };
+    check_env(dir, &manifest.env)?;
+    check_content(&dir.join(ARRAYS_FILE), &manifest, transitions).context("refusing to write a dataset that no load would accept")?;
+    crate::fsio::publish_dir(dir, crate::fsio::DATASET, |staging| {
         let arrays = staging.join(ARRAYS_FILE);
         write_arrays(&arrays, transitions).with_context(|| format!("writing {}", dir.join(ARRAYS_FILE).display()))?;
         manifest.files = [(ARRAYS_FILE.to_string(), sha256_file(&arrays)?)].into();
-        manifest.counts = Counts { transitions: transitions.len(), episodes: transitions.episodes().len() };
         std::fs::write(staging.join(MANIFEST_FILE), serde_json::to_string_pretty(&manifest)?).context("writing the manifest")?;
         Ok(manifest)
     })
@@ -275,18 +277,27 @@ fn write_arrays(path: &Path, t: &Transitions) -> Result<()> {
         .compression_method(zip::CompressionMethod::Stored)
         .last_modified_time(zip::DateTime::default());
     let mut npz = NpzWriter::new_with_options(BufWriter::new(File::create(path)?), options);
-    npz.add_array("observations", &Array2::from_shape_vec((n, d), t.observations.clone())?)?;
-    match &t.actions {
-        Actions::Discrete(a) => npz.add_array("actions", &Array1::from_vec(a.clone()))?,
-        Actions::Continuous { values, dims } => npz.add_array("actions", &Array2::from_shape_vec((n, *dims), values.clone())?)?,
-    }
-    npz.add_array("rewards", &Array1::from_vec(t.rewards.clone()))?;
-    npz.add_array("next_observations", &Array2::from_shape_vec((n, d), t.next_observations.clone())?)?;
-    npz.add_array("terminated", &Array1::from_vec(t.terminated.clone()))?;
-    npz.add_array("truncated", &Array1::from_vec(t.truncated.clone()))?;
-    npz.add_array("episode_starts", &Array1::from_vec(t.episode_starts.clone()))?;
-    if let Some(index) = &t.parent_index {
-        npz.add_array("parent_index", &Array1::from_vec(index.clone()))?;
+    let added = (|| -> Result<()> {
+        npz.add_array("observations", &Array2::from_shape_vec((n, d), t.observations.clone())?)?;
+        match &t.actions {
+            Actions::Discrete(a) => npz.add_array("actions", &Array1::from_vec(a.clone()))?,
+            Actions::Continuous { values, dims } => npz.add_array("actions", &Array2::from_shape_vec((n, *dims), values.clone())?)?,
+        }
+        npz.add_array("rewards", &Array1::from_vec(t.rewards.clone()))?;
+        npz.add_array("next_observations", &Array2::from_shape_vec((n, d), t.next_observations.clone())?)?;
+        npz.add_array("terminated", &Array1::from_vec(t.terminated.clone()))?;
+        npz.add_array("truncated", &Array1::from_vec(t.truncated.clone()))?;
+        npz.add_array("episode_starts", &Array1::from_vec(t.episode_starts.clone()))?;
+        if let Some(index) = &t.parent_index {
+            npz.add_array("parent_index", &Array1::from_vec(index.clone()))?;
+        }
+        Ok(())
+    })();
+    if let Err(error) = added {
+        // A writer dropped unfinished prints its own error line to stderr (zip's Drop); the
+        // error is reported once, here, and the staging folder is removed by its owner.
+        std::mem::forget(npz);
+        return Err(error);
     }
     npz.finish()?.into_inner().map_err(|e| e.into_error())?.sync_all()?;
     Ok(())
@@ -297,9 +308,76 @@ impl Dataset {
     pub fn load(dir: &Path) -> Result<Dataset> {
         let manifest = read_manifest(dir)?;
         verify_files(dir, &manifest)?;
+        check_env(dir, &manifest.env)?;
         let transitions = read_arrays(&dir.join(ARRAYS_FILE), &manifest)?;
+        check_content(&dir.join(ARRAYS_FILE), &manifest, &transitions)?;
         Ok(Dataset { dir: dir.to_path_buf(), manifest, transitions })
     }
+}
+
+/// The manifest's environment is a registered one, with the same features, actions and action
+/// type: an edited id would otherwise feed CartPole states to a MountainCar network.
+fn check_env(dir: &Path, env: &EnvRecord) -> Result<()> {
+    let registry = crate::envs::Registry::load_default()?;
+    let manifest = dir.join(MANIFEST_FILE);
+    let spec = registry.get(&env.id).map_err(|e| input_error!("{}: field env.id: {e}", manifest.display()))?;
+    let differs = |field: &str, recorded: String, registered: String| {
+        input_error!("{}: field env.{field} is {recorded}, but {} has {registered}: the manifest does not describe {}", manifest.display(), env.id, env.id)
+    };
+    if env.features != spec.features {
+        return Err(differs("features", format!("[{}]", env.features.join(", ")), format!("[{}]", spec.features.join(", "))));
+    }
+    if env.actions != spec.actions {
+        return Err(differs("actions", format!("[{}]", env.actions.join(", ")), format!("[{}]", spec.actions.join(", "))));
+    }
+    if env.action_type != spec.action_type {
+        return Err(differs("action_type", format!("{:?}", env.action_type), format!("{:?}", spec.action_type)));
+    }
+    Ok(())
+}
+
+/// What the arrays hold, beyond their shapes: at least one transition, finite values, actions
+/// inside the action space, episode bookkeeping that agrees with the manifest.
+pub fn check_content(path: &Path, manifest: &Manifest, t: &Transitions) -> Result<()> {
+    let bad = |what: String| input_error!("{}: {what}", path.display());
+    if t.is_empty() {
+        return Err(bad("the dataset holds no transitions".into()));
+    }
+    let d = t.observation_dim.max(1);
+    for (name, values) in [("observations", &t.observations), ("next_observations", &t.next_observations)] {
+        if let Some(at) = values.iter().position(|v| !v.is_finite()) {
+            return Err(bad(format!("array '{name}' row {}, column {} ({}) is {}: every value must be finite", at / d, at % d, manifest.env.features.get(at % d).map_or("?", |s| s), values[at])));
+        }
+    }
+    if let Some(row) = t.rewards.iter().position(|v| !v.is_finite()) {
+        return Err(bad(format!("array 'rewards' row {row} is {}: every reward must be finite", t.rewards[row])));
+    }
+    match &t.actions {
+        Actions::Discrete(actions) => {
+            let count = manifest.env.actions.len() as i64;
+            if let Some(row) = actions.iter().position(|a| !(0..count).contains(a)) {
+                return Err(bad(format!("array 'actions' row {row} is {}, outside {}'s actions 0..{} ({})", actions[row], manifest.env.id, count - 1, manifest.env.actions.join(", "))));
+            }
+        }
+        Actions::Continuous { values, dims } => {
+            if let Some(at) = values.iter().position(|v| !v.is_finite()) {
+                return Err(bad(format!("array 'actions' row {}, column {} is {}: every action must be finite", at / dims, at % dims, values[at])));
+            }
+        }
+    }
+    if !t.episode_starts[0] {
+        return Err(bad("array 'episode_starts' row 0 is false: the first transition starts an episode".into()));
+    }
+    let episodes = t.episodes().len();
+    if episodes != manifest.counts.episodes {
+        return Err(bad(format!("the arrays hold {episodes} episodes, but the manifest's counts.episodes says {}", manifest.counts.episodes)));
+    }
+    if let Some(index) = &t.parent_index {
+        if let Some(row) = index.iter().position(|i| *i < 0) {
+            return Err(bad(format!("array 'parent_index' row {row} is {}: parent rows are not negative", index[row])));
+        }
+    }
+    Ok(())
 }
 
 pub fn read_manifest(dir: &Path) -> Result<Manifest> {

@@ -150,14 +150,14 @@ fn truncate_events(path: &Path, upto: u64) -> Result<()> {
 }
 
 fn save_checkpoint(dir: &Path, learner: &dyn Learner, position: &Position) -> Result<()> {
-    crate::fsio::publish_dir(&dir.join("checkpoint"), |staging| {
+    crate::fsio::publish_dir(&dir.join("checkpoint"), crate::fsio::CHECKPOINT, |staging| {
         let state = learner.state();
         for (name, tensor) in &state {
             if tensor.is_floating_point() && !bool::try_from(tensor.isfinite().all())? {
                 bail!("refusing to checkpoint: {name} holds non-finite values");
             }
         }
-        Tensor::write_safetensors(&state, staging.join("state.safetensors"))?;
+        Tensor::write_safetensors(&state, staging.join("state.safetensors")).with_context(|| format!("writing the checkpoint of {}", dir.display()))?;
         std::fs::write(staging.join("position.json"), serde_json::to_string_pretty(position)?)?;
         Ok(())
     })
