@@ -77,7 +77,7 @@ pub struct ReductionRecord {
 
 impl OmissionSpec {
     pub fn load(path: &Path, features_of: impl FnOnce(&str) -> Result<Vec<String>>) -> Result<OmissionSpec> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading omission spec {}", path.display()))?;
+        let text = crate::fsio::read_text(path, "omission spec")?;
         let file: SpecFile = toml::from_str(&text).map_err(|e| input_error!("{}: {}", path.display(), e.to_string().trim_end()))?;
         if !(file.fraction > 0.0 && file.fraction <= 1.0) {
             return Err(input_error!("{}: fraction = {} must be in (0, 1]", path.display(), file.fraction));

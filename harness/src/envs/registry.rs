@@ -187,7 +187,7 @@ impl Registry {
 }
 
 fn load_family(file: &Path) -> Result<Vec<EnvSpec>> {
-    let text = std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+    let text = crate::fsio::read_text(file, "environment family file")?;
     let family: FamilyFile =
         toml::from_str(&text).map_err(|error| input_error!("{}: {}", file.display(), error.to_string().trim_end()))?;
     let dir = file.parent().expect("a family file lies in a folder");

@@ -8,7 +8,7 @@ mod syntax;
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 
 pub use policy::{Fallback, RulePolicy};
 pub use program::{ActionSpec, Predicate, Prescribed, Prescription, Program};
@@ -29,7 +29,7 @@ pub struct RuleSet {
 
 impl RuleSet {
     pub fn load(path: &Path, spec: &EnvSpec) -> Result<RuleSet> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading rule file {}", path.display()))?;
+        let text = crate::fsio::read_text(path, "rule file")?;
         RuleSet::parse(&text, path, spec)
     }
 

@@ -13,6 +13,11 @@
 //! unary  := '-' unary | NUMBER | NAME | NAME '(' expr (',' expr)* ')' | '(' expr ')'
 //! ```
 //! `#` starts a comment. An `if` without `else` abstains when its condition is false.
+//!
+//! Limits, so that hostile input ends in an error instead of a stack overflow: a text of at most
+//! [`MAX_TEXT_BYTES`], nested at most [`MAX_DEPTH`] levels deep, where every operator of a chain
+//! (`a + b + c`, `x and y and z`) counts a level, because the tree it builds is that deep and every
+//! later pass (checks, compilation, evaluation, drop) walks it recursively. Lexing is linear.
 
 use std::fmt;
 
@@ -48,10 +53,21 @@ impl fmt::Display for Tok {
     }
 }
 
+/// The deepest nesting the parser accepts (see the module header).
+pub const MAX_DEPTH: usize = 256;
+/// The largest rule or predicate text accepted: far above any hand-written rule file.
+pub const MAX_TEXT_BYTES: usize = 1 << 20;
+
 const SYMBOLS: [&str; 17] = ["<=", ">=", "==", "!=", "<", ">", "+", "-", "*", "/", "(", ")", "{", "}", "[", "]", ","];
 const KEYWORDS: [&str; 7] = ["if", "else", "let", "and", "or", "not", "abstain"];
 
 fn lex(text: &str) -> Result<Vec<(Tok, Pos)>, SyntaxError> {
+    if text.len() > MAX_TEXT_BYTES {
+        return Err(SyntaxError {
+            pos: Pos { line: 1, col: 1 },
+            message: format!("the text is {} bytes, more than the {MAX_TEXT_BYTES} a rule or predicate may have", text.len()),
+        });
+    }
     let mut tokens = Vec::new();
     for (line_index, line) in text.lines().enumerate() {
         let chars: Vec<char> = line.chars().collect();
@@ -94,8 +110,9 @@ fn lex(text: &str) -> Result<Vec<(Tok, Pos)>, SyntaxError> {
                     i += 1;
                 }
                 tokens.push((Tok::Name(chars[start..i].iter().collect()), pos));
-            } else if let Some(symbol) = SYMBOLS.iter().find(|s| line[char_offset(line, i)..].starts_with(**s)) {
-                i += symbol.chars().count();
+            } else if let Some(symbol) = SYMBOLS.iter().find(|s| starts_with(&chars[i..], s)) {
+                // Symbols are ASCII: their length in bytes is their length in chars.
+                i += symbol.len();
                 tokens.push((Tok::Sym(symbol), pos));
             } else if c == '=' {
                 i += 1;
@@ -110,8 +127,8 @@ fn lex(text: &str) -> Result<Vec<(Tok, Pos)>, SyntaxError> {
     Ok(tokens)
 }
 
-fn char_offset(line: &str, chars: usize) -> usize {
-    line.char_indices().nth(chars).map_or(line.len(), |(offset, _)| offset)
+fn starts_with(chars: &[char], symbol: &str) -> bool {
+    symbol.chars().enumerate().all(|(k, c)| chars.get(k) == Some(&c))
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -185,10 +202,12 @@ pub struct Tree {
 struct Parser {
     tokens: Vec<(Tok, Pos)>,
     at: usize,
+    /// Levels of the tree being built above the current token (see [`MAX_DEPTH`]).
+    depth: usize,
 }
 
 pub fn parse_tree(text: &str) -> Result<Tree, SyntaxError> {
-    let mut parser = Parser { tokens: lex(text)?, at: 0 };
+    let mut parser = Parser { tokens: lex(text)?, at: 0, depth: 0 };
     let lets = parser.lets()?;
     if parser.peek() == &Tok::End {
         return Err(parser.error("expected a rule ('if …' or a leaf) after the bindings"));
@@ -200,7 +219,7 @@ pub fn parse_tree(text: &str) -> Result<Tree, SyntaxError> {
 
 /// A single expression (an omission predicate, for example).
 pub fn parse_expr(text: &str) -> Result<Expr, SyntaxError> {
-    let mut parser = Parser { tokens: lex(text)?, at: 0 };
+    let mut parser = Parser { tokens: lex(text)?, at: 0, depth: 0 };
     let expr = parser.expr()?;
     parser.expect_end()?;
     Ok(expr)
@@ -221,6 +240,28 @@ impl Parser {
             self.at += 1;
         }
         token
+    }
+
+    /// One level deeper, or an error at the current token past [`MAX_DEPTH`].
+    fn descend(&mut self) -> Result<(), SyntaxError> {
+        self.depth += 1;
+        if self.depth > MAX_DEPTH {
+            return Err(SyntaxError {
+                pos: self.pos(),
+                message: format!(
+                    "nested more than {MAX_DEPTH} levels deep (each parenthesis, 'if', 'not', sign and each operator of a chain counts one); split the rule with 'let' bindings"
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// Runs `parse` one level deeper.
+    fn nested<T>(&mut self, parse: impl FnOnce(&mut Self) -> Result<T, SyntaxError>) -> Result<T, SyntaxError> {
+        self.descend()?;
+        let value = parse(self);
+        self.depth -= 1;
+        value
     }
 
     fn error(&self, expected: &str) -> SyntaxError {
@@ -265,6 +306,10 @@ impl Parser {
     }
 
     fn node(&mut self) -> Result<Node, SyntaxError> {
+        self.nested(Self::node_here)
+    }
+
+    fn node_here(&mut self) -> Result<Node, SyntaxError> {
         if self.is_word("if") {
             let pos = self.advance().1;
             let cond = self.expr()?;
@@ -321,27 +366,36 @@ impl Parser {
     }
 
     fn expr(&mut self) -> Result<Expr, SyntaxError> {
-        let mut left = self.and()?;
-        while self.is_word("or") {
+        self.nested(|p| p.chain(Self::and, |tok| matches!(tok, Tok::Name(n) if n == "or").then_some(BinOp::Or)))
+    }
+
+    /// A left-associative chain `operand (op operand)*`; each operator is one level deeper.
+    fn chain(&mut self, operand: fn(&mut Self) -> Result<Expr, SyntaxError>, operator: fn(&Tok) -> Option<BinOp>) -> Result<Expr, SyntaxError> {
+        let outer = self.depth;
+        let mut left = operand(self)?;
+        let result = loop {
+            let Some(op) = operator(self.peek()) else { break Ok(left) };
             let pos = self.advance().1;
-            left = Expr::Binary(BinOp::Or, Box::new(left), Box::new(self.and()?), pos);
-        }
-        Ok(left)
+            if let Err(error) = self.descend() {
+                break Err(error);
+            }
+            match operand(self) {
+                Ok(right) => left = Expr::Binary(op, Box::new(left), Box::new(right), pos),
+                Err(error) => break Err(error),
+            }
+        };
+        self.depth = outer;
+        result
     }
 
     fn and(&mut self) -> Result<Expr, SyntaxError> {
-        let mut left = self.not()?;
-        while self.is_word("and") {
-            let pos = self.advance().1;
-            left = Expr::Binary(BinOp::And, Box::new(left), Box::new(self.not()?), pos);
-        }
-        Ok(left)
+        self.chain(Self::not, |tok| matches!(tok, Tok::Name(n) if n == "and").then_some(BinOp::And))
     }
 
     fn not(&mut self) -> Result<Expr, SyntaxError> {
         if self.is_word("not") {
             let pos = self.advance().1;
-            return Ok(Expr::Not(Box::new(self.not()?), pos));
+            return self.nested(|p| Ok(Expr::Not(Box::new(p.not()?), pos)));
         }
         self.comparison()
     }
@@ -367,29 +421,19 @@ impl Parser {
     }
 
     fn sum(&mut self) -> Result<Expr, SyntaxError> {
-        let mut left = self.product()?;
-        loop {
-            let op = match self.peek() {
-                Tok::Sym("+") => BinOp::Add,
-                Tok::Sym("-") => BinOp::Sub,
-                _ => return Ok(left),
-            };
-            let pos = self.advance().1;
-            left = Expr::Binary(op, Box::new(left), Box::new(self.product()?), pos);
-        }
+        self.chain(Self::product, |tok| match tok {
+            Tok::Sym("+") => Some(BinOp::Add),
+            Tok::Sym("-") => Some(BinOp::Sub),
+            _ => None,
+        })
     }
 
     fn product(&mut self) -> Result<Expr, SyntaxError> {
-        let mut left = self.unary()?;
-        loop {
-            let op = match self.peek() {
-                Tok::Sym("*") => BinOp::Mul,
-                Tok::Sym("/") => BinOp::Div,
-                _ => return Ok(left),
-            };
-            let pos = self.advance().1;
-            left = Expr::Binary(op, Box::new(left), Box::new(self.unary()?), pos);
-        }
+        self.chain(Self::unary, |tok| match tok {
+            Tok::Sym("*") => Some(BinOp::Mul),
+            Tok::Sym("/") => Some(BinOp::Div),
+            _ => None,
+        })
     }
 
     fn unary(&mut self) -> Result<Expr, SyntaxError> {
@@ -397,7 +441,7 @@ impl Parser {
         match self.peek().clone() {
             Tok::Sym("-") => {
                 self.advance();
-                Ok(Expr::Neg(Box::new(self.unary()?), pos))
+                self.nested(|p| Ok(Expr::Neg(Box::new(p.unary()?), pos)))
             }
             Tok::Num(value) => {
                 self.advance();
@@ -455,6 +499,32 @@ mod tests {
     fn numbers_with_exponents() {
         assert_eq!(parse_expr("1e-3").unwrap(), Expr::Num(1e-3, Pos { line: 1, col: 1 }));
         assert_eq!(parse_expr(".5").unwrap(), Expr::Num(0.5, Pos { line: 1, col: 1 }));
+    }
+
+    #[test]
+    fn deep_nesting_and_long_chains_are_refused_with_a_position_not_a_stack_overflow() {
+        let ok = format!("{}x{}", "(".repeat(MAX_DEPTH - 2), ")".repeat(MAX_DEPTH - 2));
+        assert!(parse_expr(&ok).is_ok());
+        let expressions = [
+            format!("{}x{}", "(".repeat(10_000), ")".repeat(10_000)),
+            format!("{}x", "-".repeat(10_000)),
+            format!("{}x > 0", "not ".repeat(10_000)),
+            format!("x > 0{}", " and x > 0".repeat(20_000)),
+            (0..20_000).map(|k| format!("x{k}")).collect::<Vec<_>>().join(" +\n"),
+        ];
+        let trees = ["if x > 0 { ".repeat(10_000) + "left" + &" }".repeat(10_000), "if x > 0 { left } else ".repeat(10_000) + "{ left }"];
+        let errors = expressions.iter().map(|text| parse_expr(text).unwrap_err()).chain(trees.iter().map(|text| parse_tree(text).unwrap_err()));
+        for error in errors {
+            assert!(error.message.contains("levels deep"), "{}", error.message);
+        }
+        let long_line = format!("{}x{}", "(".repeat(200), ")".repeat(200)) + &" + 1".repeat(50);
+        assert!(parse_expr(&long_line).is_ok());
+    }
+
+    #[test]
+    fn oversized_texts_are_refused() {
+        let error = parse_expr(&"1".repeat(MAX_TEXT_BYTES + 1)).unwrap_err();
+        assert!(error.message.contains("more than the"), "{}", error.message);
     }
 
     #[test]
