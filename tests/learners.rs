@@ -245,6 +245,9 @@ fn perturb(name: &str, value: &serde_json::Value) -> serde_json::Value {
         ("target_every", _) => json!(1),
         ("dropout", _) => json!(0.1),
         ("threshold", _) => json!(0.9),
+        // Discounts and probabilities stay in [0, 1], where settings must keep them.
+        ("gamma", _) => json!(0.9),
+        ("epsilon" | "tau" | "polyak" | "real_ratio", v) if v.is_f64() => json!(v.as_f64().unwrap() / 2.0),
         ("checks_per_unit", _) => json!(10),
         (_, serde_json::Value::Bool(b)) => json!(!b),
         (_, v) if v.is_u64() => json!(if v.as_u64() == Some(1) { 3 } else { v.as_u64().unwrap() / 2 + 1 }),

@@ -278,18 +278,23 @@ fn a_sweep_stopped_and_killed_at_arbitrary_points_ends_as_one_run_straight() {
 #[test]
 fn a_failing_cell_is_reported_with_its_log_and_the_others_finish() {
     let scratch = Scratch::new();
-    // CQL's config names a setting it does not have: its cells fail when they build the learner.
-    let spec = SPEC.replace("seeds = [1, 2]", "seeds = [1]").replace("with_rules = true", "config = { alpah = 0.5 }").replace("steps = 600", "steps = 200").replace("eval_every = 300", "eval_every = 200");
+    let spec = SPEC.replace("seeds = [1, 2]", "seeds = [1]").replace("steps = 600", "steps = 200").replace("eval_every = 300", "eval_every = 200");
     let path = scratch.dir.path().join("sweep.toml");
-    std::fs::write(&path, spec).unwrap();
     let out = scratch.dir.path().join("out");
+    // A setting CQL does not have is refused when the spec is read, before any cell runs.
+    std::fs::write(&path, spec.replace("with_rules = true", "config = { alpah = 0.5 }")).unwrap();
+    let refused = exid(&["sweep", path.to_str().unwrap(), "--out", out.to_str().unwrap(), "--list"]);
+    assert_eq!(refused.status.code(), Some(2), "{}", text(&refused.stderr));
+    assert!(text(&refused.stderr).contains("sweep.toml:") && text(&refused.stderr).contains("alpah"), "{}", text(&refused.stderr));
+    // A learning rate this large is valid but makes CQL's values overflow: its cell fails while it trains.
+    std::fs::write(&path, spec.replace("with_rules = true", "config = { lr = 1e30 }")).unwrap();
     let output = exid(&["sweep", path.to_str().unwrap(), "--out", out.to_str().unwrap(), "--jobs", "2"]);
     let stdout = text(&output.stdout);
     assert_eq!(output.status.code(), Some(1), "{stdout}{}", text(&output.stderr));
     assert!(stdout.contains("2 of 3 cells done") && stdout.contains("1 failed"), "{stdout}");
     let log = stdout.lines().find_map(|l| l.strip_prefix("failed: ")).and_then(|l| l.rsplit(": ").next()).unwrap().to_string();
     let logged = std::fs::read_to_string(&log).unwrap();
-    assert!(logged.contains("alpah"), "the log names the bad setting: {logged}");
+    assert!(logged.contains("training diverged"), "the log says why: {logged}");
     let status = text(&exid(&["sweep", path.to_str().unwrap(), "--out", out.to_str().unwrap(), "--status"]).stdout);
     assert!(status.contains("3 cells: 2 done, 0 running, 1 failed") && status.contains(&log), "{status}");
 }

@@ -174,9 +174,121 @@ pub struct ContinuousSpace {
     pub observation_std: Vec<f32>,
 }
 
-/// Parse `table` as config `C`, naming the algorithm and the field on error.
+/// Parse `table` as config `C`, naming the algorithm and the field on error; values out of their
+/// range (see [`check_values`]) are refused too.
 pub fn parse_config<C: serde::de::DeserializeOwned>(algo: Algo, table: &toml::Table) -> Result<C> {
-    C::deserialize(toml::Value::Table(table.clone())).map_err(|e| input_error!("[algo.{}]: {}", algo.name(), e.to_string().trim_end()))
+    let at = format!("[algo.{}]", algo.name());
+    check_values(table, &at)?;
+    C::deserialize(toml::Value::Table(table.clone())).map_err(|e| input_error!("{at}: {}", e.to_string().trim_end()))
+}
+
+impl Algo {
+    pub fn all() -> &'static [Algo] {
+        <Algo as clap::ValueEnum>::value_variants()
+    }
+
+    /// The algorithm named `name` as settings files and specs write it (`cql-sac`).
+    pub fn named(name: &str) -> Option<Algo> {
+        Algo::all().iter().copied().find(|algo| algo.name() == name)
+    }
+}
+
+/// Check `table` as `algo`'s settings without building a learner: unknown fields, wrong types
+/// and values out of range are refused. Returns the whole config, defaults filled in.
+pub fn check_config(algo: Algo, table: &toml::Table) -> Result<serde_json::Value> {
+    fn typed<C: serde::de::DeserializeOwned + Serialize>(algo: Algo, table: &toml::Table) -> Result<serde_json::Value> {
+        Ok(serde_json::to_value(parse_config::<C>(algo, table)?)?)
+    }
+    match algo {
+        Algo::Dqn => typed::<dqn::DqnConfig>(algo, table),
+        Algo::Bc => typed::<bc::BcConfig>(algo, table),
+        Algo::Cql => typed::<cql::CqlConfig>(algo, table),
+        Algo::Bcq => typed::<bcq::BcqConfig>(algo, table),
+        Algo::QrDqn => typed::<qrdqn::QrDqnConfig>(algo, table),
+        Algo::Rem => typed::<rem::RemConfig>(algo, table),
+        Algo::Exid => typed::<exid::ExidConfig>(algo, table),
+        Algo::Sac => typed::<sac::SacConfig>(algo, table),
+        Algo::CqlSac => typed::<cql_sac::CqlSacConfig>(algo, table),
+        Algo::Td3Bc => typed::<td3bc::Td3BcConfig>(algo, table),
+        Algo::ExidSac => typed::<exid_sac::ExidSacConfig>(algo, table),
+        Algo::Mopo => typed::<mopo::MopoConfig>(algo, table),
+    }
+}
+
+/// The ranges that settings values must lie in, by field name (the same name means the same
+/// thing in every learner): rates positive, discounts and probabilities in [0, 1], weights not
+/// negative, counts at least 1, and every number finite. Nested tables (MOPO's learner) too.
+pub fn check_values(table: &toml::Table, at: &str) -> Result<()> {
+    for (key, value) in table {
+        let field = format!("{at} {key}");
+        match value {
+            toml::Value::Table(inner) => check_values(inner, &format!("{at}.{key}"))?,
+            toml::Value::Array(items) => {
+                for item in items {
+                    if let Some(v) = number(item) {
+                        check_number(key, v, &field, true)?;
+                    }
+                }
+            }
+            other => {
+                if let Some(v) = number(other) {
+                    check_number(key, v, &field, false)?;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn number(value: &toml::Value) -> Option<f64> {
+    match value {
+        toml::Value::Float(v) => Some(*v),
+        toml::Value::Integer(v) => Some(*v as f64),
+        _ => None,
+    }
+}
+
+fn check_number(key: &str, value: f64, field: &str, in_array: bool) -> Result<()> {
+    let out_of = |range: &str| Err(input_error!("{field} = {value} is out of range: expected {range}"));
+    if !value.is_finite() {
+        return out_of("a finite number");
+    }
+    let count = in_array && key == "hidden"
+        || matches!(key, "batch" | "epochs" | "max_epochs" | "members" | "elites" | "heads" | "quantiles" | "mc_passes" | "target_every" | "policy_delay" | "update_every" | "cql_samples" | "patience");
+    match key {
+        _ if key == "lr" || key.ends_with("_lr") || key == "kappa" || key == "initial_alpha" || key == "teacher_clip" => {
+            if value <= 0.0 {
+                return out_of("a number above 0");
+            }
+        }
+        "gamma" | "polyak" | "real_ratio" | "threshold" | "epsilon" => {
+            if !(0.0..=1.0).contains(&value) {
+                return out_of("a number in [0, 1]");
+            }
+        }
+        "tau" => {
+            if !(value > 0.0 && value <= 1.0) {
+                return out_of("a number in (0, 1]");
+            }
+        }
+        "dropout" => {
+            if !(0.0..1.0).contains(&value) {
+                return out_of("a number in [0, 1)");
+            }
+        }
+        "alpha" | "cql_alpha" | "lambda" | "penalty" | "regularizer_factor" | "policy_noise" | "noise_clip" | "horizon" => {
+            if value < 0.0 {
+                return out_of("a number of at least 0");
+            }
+        }
+        _ if count => {
+            if value < 1.0 {
+                return out_of("a count of at least 1");
+            }
+        }
+        _ => {}
+    }
+    Ok(())
 }
 
 pub fn build(algo: Algo, spec: Spec) -> Result<(Box<dyn Learner>, serde_json::Value)> {

@@ -42,8 +42,8 @@ pub struct ReproduceArgs {
     #[arg(long, value_enum, default_value = "quick")]
     pub suite: Suite,
     /// Cells running at once (default: the cores).
-    #[arg(long)]
-    pub jobs: Option<usize>,
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=4096))]
+    pub jobs: Option<u64>,
     /// Only cells whose FIELD is VALUE (env, dataset, algo, protocol, seed), as `exid sweep --only`.
     #[arg(long, value_name = "FIELD=VALUE")]
     pub only: Vec<String>,
@@ -67,10 +67,10 @@ pub fn run(args: ReproduceArgs, printer: &Printer) -> Result<()> {
     }
     let layout = Layout::create(&args.work.unwrap_or_else(|| root.join("work/suites").join(args.suite.name())))?;
     let out = args.out.unwrap_or_else(|| root.join("results").join(args.suite.name()));
-    let outcome = super::sweep::pool(&spec_path, &layout, &cells, args.jobs, &args.only, printer)?;
+    let outcome = super::sweep::pool(&spec_path, &layout, &cells, args.jobs.map(|j| j as usize), &args.only, printer)?;
     let seconds = started.elapsed().as_secs_f64();
     // Report what finished even when some cells failed or were stopped; then say so.
-    let jobs = sweep::pool::jobs_or_cores(args.jobs);
+    let jobs = sweep::pool::jobs_or_cores(args.jobs.map(|j| j as usize));
     let scope = if args.only.is_empty() { format!("all {} cells", cells.len()) } else { format!("{} cells selected by --only {}", cells.len(), args.only.join(" --only ")) };
     let extra = format!(
         "## This reproduction\n\n- suite `{}` (`{}`): {}\n- scope: {scope}; {} run by this invocation, {} reused from earlier ones{}\n- wall time of this invocation: {:.0} s ({:.1} min) with {jobs} parallel cells, including data collection, teachers, training, evaluation\n\n",

@@ -18,8 +18,8 @@ pub struct SweepArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Cells running at once, each its own process with one libtorch thread (default: the cores).
-    #[arg(long)]
-    pub jobs: Option<usize>,
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=4096))]
+    pub jobs: Option<u64>,
     /// Only cells whose FIELD is VALUE (fields: env, dataset, algo, protocol, seed); repeat a
     /// field for several values, combine fields to narrow.
     #[arg(long, value_name = "FIELD=VALUE")]
@@ -131,7 +131,7 @@ pub fn run(args: SweepArgs, printer: &Printer) -> Result<()> {
     if args.launcher == Launcher::Slurm {
         return slurm(&args, &spec_path, &layout, &cells, printer);
     }
-    let outcome = pool(&spec_path, &layout, &cells, args.jobs, &args.only, printer)?;
+    let outcome = pool(&spec_path, &layout, &cells, args.jobs.map(|j| j as usize), &args.only, printer)?;
     conclude(&outcome, cells.len(), printer)
 }
 

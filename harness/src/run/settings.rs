@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use serde::{Deserialize, Serialize};
 
 use crate::input_error;
@@ -71,6 +71,9 @@ impl TrainSettings {
         if self.batch < 1 || self.eval_episodes == 0 {
             return Err(input_error!("[train] batch and eval_episodes must be at least 1"));
         }
+        if let Some(pause) = self.pause_above.filter(|p| !p.is_finite()) {
+            return Err(input_error!("[train] pause_above = {pause} must be a finite return"));
+        }
         if self.protocol == Protocol::Fair && self.checkpoint_every % self.log_every != 0 {
             return Err(input_error!(
                 "[train] checkpoint_every ({}) must be a multiple of log_every ({}): checkpoints fall on logged steps",
@@ -93,9 +96,23 @@ pub struct SettingsFile {
 }
 
 impl SettingsFile {
+    /// Read and check a settings file: `[train]` values and every `[algo.NAME]` table against
+    /// its algorithm (an unknown name is refused with the closest known ones, not ignored).
     pub fn load(path: &Path) -> Result<SettingsFile> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading settings file {}", path.display()))?;
-        toml::from_str(&text).map_err(|e| input_error!("{}: {}", path.display(), e.to_string().trim_end()))
+        let text = crate::fsio::read_text(path, "settings file")?;
+        let file: SettingsFile = toml::from_str(&text).map_err(|e| input_error!("{}: {}", path.display(), e.to_string().trim_end()))?;
+        crate::algos::check_values(&file.train, "[train]").map_err(|e| input_error!("{}: {e}", path.display()))?;
+        for (name, table) in &file.algo {
+            let algo = crate::algos::Algo::named(name).ok_or_else(|| {
+                let known: Vec<&str> = crate::algos::Algo::all().iter().map(|a| a.name()).collect();
+                input_error!("{}: [algo.{name}]: {}", path.display(), crate::error::unknown_name("algorithm", name, known))
+            })?;
+            let toml::Value::Table(table) = table else {
+                return Err(input_error!("{}: [algo.{name}] must be a table", path.display()));
+            };
+            crate::algos::check_config(algo, table).map_err(|e| input_error!("{}: {e}", path.display()))?;
+        }
+        Ok(file)
     }
 
     pub fn train(&self, path: &Path) -> Result<TrainSettings> {

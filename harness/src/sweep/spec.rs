@@ -244,7 +244,7 @@ fn merge(base: &mut toml::Table, overrides: &toml::Table) {
 
 impl Sweep {
     pub fn load(path: &Path, registry: &Registry) -> Result<Sweep> {
-        let text = std::fs::read_to_string(path).map_err(|e| input_error!("{}: cannot read the sweep spec: {e}", path.display()))?;
+        let text = crate::fsio::read_text(path, "sweep spec")?;
         Self::parse(&text, path, registry)
     }
 
@@ -399,6 +399,8 @@ impl Sweep {
                         settings.validate().map_err(|e| input_error!("{} with [protocol.{protocol_name}] train: {e}", settings_file.display()))?;
                         let mut algo_table = loaded.algo(learner.name(), &settings_file)?;
                         merge(&mut algo_table, &algo.config);
+                        crate::algos::check_config(learner, &algo_table)
+                            .map_err(|e| input_error!("{}: algorithm '{name}' (its config over {}): {e}", at(algo.name.span().start), settings_file.display()))?;
                         // "+DK" rows come from frozen-policy evaluations, which the interleaved protocol does not make.
                         let with_rules = if settings.protocol == crate::run::settings::Protocol::Interleaved { None } else { with_rules.clone() };
                         let dynamics = (learner == Algo::Mopo).then(|| DynamicsPlan {
