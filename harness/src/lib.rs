@@ -16,6 +16,7 @@ pub mod fsio;
 pub mod interrupt;
 pub mod knowledge;
 pub mod nets;
+pub mod numerics;
 pub mod paths;
 pub mod plot;
 pub mod printer;

@@ -12,6 +12,8 @@ pub struct Provenance {
     pub git_commit: String,
     pub machine: Machine,
     pub packages: Vec<(String, String)>,
+    /// The numerical path (see `numerics`): portable results are the same on every x86-64 CPU.
+    pub numerics: crate::numerics::Numerics,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -36,6 +38,7 @@ impl Provenance {
             git_commit: git_commit(),
             machine: Machine::describe(),
             packages,
+            numerics: crate::numerics::current(),
         }
     }
 
@@ -48,7 +51,7 @@ impl Provenance {
     pub fn markdown(&self) -> String {
         let packages: Vec<String> = self.packages.iter().map(|(name, version)| format!("{name} {version}")).collect();
         format!(
-            "- command: `{}`\n- exid {} (commit {})\n- machine: {}, {} cores, {:.0} GiB, {}\n- packages: {}\n",
+            "- command: `{}`\n- exid {} (commit {})\n- machine: {}, {} cores, {:.0} GiB, {}\n- packages: {}\n- numerics: {}\n",
             self.command,
             self.exid_version,
             self.git_commit,
@@ -56,7 +59,8 @@ impl Provenance {
             self.machine.cores,
             self.machine.memory_gib,
             self.machine.os,
-            packages.join(", ")
+            packages.join(", "),
+            self.numerics.describe()
         )
     }
 }
