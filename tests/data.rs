@@ -225,3 +225,50 @@ fn data_plot_draws_a_png_for_a_reduced_dataset() {
     assert_eq!(&bytes[1..4], b"PNG");
     assert!(bytes.len() > 10_000, "a real figure, {} bytes", bytes.len());
 }
+
+// Property test: a dataset whose array file was damaged in any bytes, with its checksum made to
+// match (so only the loader's own checks stand in the way), loads or is refused, never panics.
+mod properties {
+    use proptest::prelude::*;
+    use sha2::{Digest, Sha256};
+
+    fn damaged(source: &std::path::Path, dir: &std::path::Path, flips: &[(usize, u8)], cut: Option<usize>) {
+        std::fs::create_dir_all(dir).unwrap();
+        let mut bytes = std::fs::read(source.join("transitions.npz")).unwrap();
+        for &(at, value) in flips {
+            let at = at % bytes.len();
+            bytes[at] = value;
+        }
+        if let Some(cut) = cut {
+            bytes.truncate(cut % bytes.len());
+        }
+        std::fs::write(dir.join("transitions.npz"), &bytes).unwrap();
+        let mut manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(source.join("manifest.json")).unwrap()).unwrap();
+        manifest["files"]["transitions.npz"] = serde_json::json!(hex::encode(Sha256::digest(&bytes)));
+        std::fs::write(dir.join("manifest.json"), manifest.to_string()).unwrap();
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+        #[test]
+        fn damaged_array_files_load_or_are_refused_without_a_panic(
+            flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..12),
+            cut in proptest::option::of(any::<usize>()),
+        ) {
+            static SOURCE: std::sync::OnceLock<(tempfile::TempDir, std::path::PathBuf)> = std::sync::OnceLock::new();
+            let (_, source) = SOURCE.get_or_init(|| {
+                let tmp = tempfile::tempdir().unwrap();
+                let collected = super::collect_cartpole(&tmp.path().join("full"), 2, 300);
+                let dir = collected[0].dir.clone();
+                (tmp, dir)
+            });
+            let tmp = tempfile::tempdir().unwrap();
+            let dir = tmp.path().join("damaged");
+            damaged(source, &dir, &flips, cut);
+            if let Err(error) = exid::data::Dataset::load(&dir) {
+                prop_assert_eq!(exid::error::exit_code(&error), 2, "{:#}", error);
+            }
+        }
+    }
+}

@@ -190,3 +190,59 @@ fn rules_coverage_and_plot_from_the_cli() {
     assert_eq!(output.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&output.stderr).contains("unknown feature 'position'"));
 }
+
+// Property tests: whatever text arrives, the parser answers (a rule set or a positioned error),
+// never panics and never overflows its stack. Texts are built from the language's own tokens, so
+// most of them get deep into the grammar instead of failing at the first character.
+mod properties {
+    use proptest::prelude::*;
+
+    const TOKENS: &[&str] = &[
+        "if ", "else ", "let ", "and ", "or ", "not ", "abstain ", "left ", "right ", "0 ", "1 ", "2.5e-3 ", "theta ", "x ", "b ", "= ", "== ", "< ",
+        ">= ", "+ ", "- ", "* ", "/ ", "( ", ") ", "{ ", "} ", "[ ", "] ", ", ", "abs(", "clip(", "\n", "# c\n", "$", "é", "1e",
+    ];
+
+    fn text() -> impl Strategy<Value = String> {
+        proptest::collection::vec(proptest::sample::select(TOKENS), 0..400).prop_map(|tokens| tokens.concat())
+    }
+
+    /// Nesting far past the limit, of every kind the grammar has.
+    fn deep() -> impl Strategy<Value = String> {
+        (proptest::sample::select(&["(", "not ", "-", "if x > 0 { ", "abs(", "[", "if x > 0 { left } else "][..]), 300..3_000usize)
+            .prop_map(|(opener, depth)| format!("if {}theta > 0 {{ left }}", opener.repeat(depth)))
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 400, ..ProptestConfig::default() })]
+
+        #[test]
+        fn any_token_soup_parses_or_fails_with_a_position(text in text()) {
+            let registry = exid::envs::Registry::load_default().unwrap();
+            let spec = registry.get("CartPole-v1").unwrap();
+            match exid::knowledge::RuleSet::parse(&text, std::path::Path::new("soup.rules"), spec) {
+                Ok(rules) => prop_assert!(rules.program.leaves >= 1),
+                Err(error) => prop_assert!(error.to_string().starts_with("soup.rules:"), "{error}"),
+            }
+            let predicate = exid::knowledge::parse_predicate(&text, &spec.features, std::path::Path::new("spec.toml"), &text, exid::knowledge::Pos { line: 1, col: 1 });
+            if let Err(error) = predicate {
+                prop_assert!(error.to_string().starts_with("spec.toml:"), "{error}");
+            }
+        }
+
+        #[test]
+        fn nesting_past_the_limit_is_refused_not_overflowed(text in deep()) {
+            let registry = exid::envs::Registry::load_default().unwrap();
+            let spec = registry.get("CartPole-v1").unwrap();
+            // On a spawned thread's default 2 MiB stack, not only the main thread's 8 MiB.
+            let result = std::thread::scope(|scope| {
+                std::thread::Builder::new()
+                    .stack_size(2 << 20)
+                    .spawn_scoped(scope, || exid::knowledge::RuleSet::parse(&text, std::path::Path::new("deep.rules"), spec).err().map(|e| e.to_string()))
+                    .unwrap()
+                    .join()
+                    .expect("the parser did not overflow")
+            });
+            prop_assert!(result.is_some());
+        }
+    }
+}
