@@ -2,6 +2,7 @@
 
 pub mod bridge;
 pub mod learners;
+pub mod numerics;
 pub mod reduce;
 pub mod rules;
 pub mod suite;

@@ -95,6 +95,23 @@ pub enum BenchCommand {
         #[arg(long, default_value = "results")]
         out: PathBuf,
     },
+    /// What the portable numerical path (the same bits on every x86-64 CPU with AVX2) costs
+    /// beside the libraries' own kernels (EXID_NUMERICS=native): a collection and a CQL training
+    /// run under each, alternated; writes numerics.md and numerics.json.
+    Numerics {
+        /// Transitions collected (online DQN on CartPole).
+        #[arg(long, default_value_t = 5_000)]
+        collect_steps: u64,
+        /// CQL gradient steps on them.
+        #[arg(long, default_value_t = 5_000)]
+        train_steps: u64,
+        /// Runs per path (medians are reported).
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+        /// Folder for the report.
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+    },
     /// Cost of the pyo3 bridge per environment step: the same random-policy loop from Rust and in
     /// plain Python, alternated; writes bridge.md and bridge.json.
     Bridge {
@@ -194,6 +211,18 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
             write_atomic(&out.join("bench.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
             printer.result(report.trim_end());
             printer.note(format!("wrote {} and {}", out.join("bench.md").display(), out.join("bench.json").display()));
+            Ok(())
+        }
+        BenchCommand::Numerics { collect_steps, train_steps, repeats, out } => {
+            let settings = crate::bench::numerics::Settings { collect_steps, train_steps, repeats };
+            let scratch = tempfile::tempdir()?;
+            let workloads = crate::bench::numerics::run(&settings, scratch.path(), printer)?;
+            let provenance = Provenance::collect();
+            let report = crate::bench::numerics::markdown(&workloads, &settings, &provenance);
+            let json = serde_json::json!({ "workloads": workloads, "settings": settings, "provenance": provenance });
+            write_atomic(&out.join("numerics.md"), report.as_bytes())?;
+            write_atomic(&out.join("numerics.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
+            printer.result(report.trim_end());
             Ok(())
         }
         BenchCommand::Bridge { envs, steps, repeats, seed, out } => {
