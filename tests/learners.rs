@@ -175,24 +175,27 @@ fn exid_per_row_knowledge_equals_evaluating_the_batch() {
 }
 
 #[test]
-fn the_regularizer_gradient_matches_a_hand_computation() {
-    use exid::algos::exid::regularizer;
+fn each_regularizer_form_matches_a_hand_computation() {
+    use exid::algos::exid::{Form, regularizer};
     // Two covered states, one uncovered; critic prefers action 1 in rows 0 and 2, action 0 in row 1.
     let q = Tensor::from_slice2(&[[1.0f32, 3.0], [2.0, 0.5], [0.0, 4.0]]).set_requires_grad(true);
+    // The target network's values: Q_target(0, a_t = 0) = 1.5.
+    let q_target = Tensor::from_slice2(&[[1.5f32, 2.0], [2.0, 1.0], [0.0, 0.0]]);
     let covered = Tensor::from_slice(&[true, true, false]);
     let teacher = Tensor::from_slice(&[0i64, 0, 0]);
-    // M = {row 0} (row 1 agrees, row 2 uncovered): L_r = c·(3 − 1)² / 1.
-    for (detach, factor) in [(true, 1.0), (false, 2.0)] {
+    // M = {row 0} (row 1 agrees, row 2 uncovered). With Q(0,a_s) = 3:
+    // paper  c = 1, target Q(0,a_t) = 1 detached:  L = (3 − 1)² = 4,     dL/dQ(0,a_s) = 4,  dL/dQ(0,a_t) = 0;
+    // code   c = 2, target Q(0,a_t) = 1 with grad: L = 2·(3 − 1)² = 8,   dL/dQ(0,a_s) = 8,  dL/dQ(0,a_t) = −8;
+    // target c = 1, Q_target(0,a_t) = 1.5:         L = (3 − 1.5)² = 2.25, dL/dQ(0,a_s) = 3,  dL/dQ(0,a_t) = 0.
+    for (form, value, grad_critic, grad_teacher) in [(Form::Paper, 4.0, 4.0, 0.0), (Form::Code, 8.0, 8.0, -8.0), (Form::Target, 2.25, 3.0, 0.0)] {
         let q = q.detach().set_requires_grad(true);
-        let reg = regularizer(&q, &covered, &teacher, detach, factor);
-        assert!((reg.value.double_value(&[]) - factor * 4.0).abs() < 1e-6);
+        let reg = regularizer(&q, &q_target, &covered, &teacher, form);
+        assert!((reg.value.double_value(&[]) - value).abs() < 1e-6, "{form:?}: {}", reg.value.double_value(&[]));
         reg.value.backward();
         let grad = Vec::<f32>::try_from(q.grad().view([-1])).unwrap();
-        // d/dQ(0,a_s=1) = 2c(3 − 1) = 4c; d/dQ(0,a_t=0) = −4c without detach, 0 with it.
-        let teacher_grad = if detach { 0.0 } else { -4.0 * factor as f32 };
-        assert_eq!(grad, [teacher_grad, 4.0 * factor as f32, 0.0, 0.0, 0.0, 0.0], "detach {detach}");
+        assert_eq!(grad, [grad_teacher, grad_critic, 0.0, 0.0, 0.0, 0.0], "{form:?}");
     }
-    let empty = regularizer(&q, &Tensor::from_slice(&[false, false, false]), &teacher, true, 1.0);
+    let empty = regularizer(&q, &q_target, &Tensor::from_slice(&[false, false, false]), &teacher, Form::Paper);
     assert_eq!(empty.value.double_value(&[]), 0.0, "an empty mismatch set gives 0");
 }
 
@@ -245,6 +248,7 @@ fn perturb(name: &str, value: &serde_json::Value) -> serde_json::Value {
         ("target_every", _) => json!(1),
         ("dropout", _) => json!(0.1),
         ("threshold", _) => json!(0.9),
+        ("form", v) => json!(if v == "paper" { "target" } else { "paper" }),
         // Discounts and probabilities stay in [0, 1], where settings must keep them.
         ("gamma", _) => json!(0.9),
         ("epsilon" | "tau" | "polyak" | "real_ratio", v) if v.is_f64() => json!(v.as_f64().unwrap() / 2.0),
@@ -268,7 +272,8 @@ fn every_config_field_changes_behaviour() {
         (Algo::QrDqn, "hidden = [16, 16]\nquantiles = 8\ntarget_every = 10\n"),
         (Algo::Rem, "hidden = [16, 16]\nheads = 4\ntarget_every = 10\n"),
         // A nearly fixed teacher keeps the mismatch set non-empty, so the gates stay in play.
-        (Algo::Exid, "hidden = [16, 16]\ntarget_every = 10\nwarm_start = 1\nupdate_every = 3\nchecks_per_unit = 4\nmc_passes = 4\nteacher_lr = 1e-6\n"),
+        // The paper's form: its gaps stay wide enough here that the MC-dropout check goes both ways.
+        (Algo::Exid, "hidden = [16, 16]\ntarget_every = 10\nwarm_start = 1\nupdate_every = 3\nchecks_per_unit = 4\nmc_passes = 4\nteacher_lr = 1e-6\nform = \"paper\"\n"),
     ];
     for (algo, base) in bases {
         let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(5));

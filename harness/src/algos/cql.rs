@@ -77,6 +77,8 @@ impl Cql {
             ("td_loss", terms.td.detach()),
             ("cql_penalty", terms.penalty.detach()),
             ("q_mean", nets::q_taken(&terms.q, &batch.actions).mean(Kind::Float).detach()),
+            // The batch's largest |Q(s,·)|: what the run's divergence check reads beside q_mean.
+            ("q_abs_max", terms.q.detach().abs().max()),
         ]
     }
 }

@@ -6,8 +6,8 @@
 //!
 //! 1. a_s = argmax_a Q_θ(s,a) (critic), a_t = argmax_a π_t(a|s) (teacher);
 //!    mismatch set M = {s ⊨ D : a_s ≠ a_t}.
-//! 2. L_r = c · mean_M [Q_θ(s,a_s) − Q_θ(s,a_t)]², with Q_θ(s,a_t) a stop-gradient target
-//!    (`detach_teacher_q`, the rebuttal's `.detach()`); 0 when M is empty.
+//! 2. L_r = c · mean_M [Q_θ(s,a_s) − Q̂(s,a_t)]², 0 when M is empty, in one of three forms
+//!    (`form`, see [`Form`]): what Q̂ is and c.
 //! 3. L = L_TD + α·L_CQL + λ·L_r.
 //! 4. Warm start: for the first `warm_start` units L_r always applies. After it, with
 //!    μ_t = mean_M Q(s,a_t) and μ_s = mean_M Q(s,a_s):
@@ -19,28 +19,53 @@
 //!      toward softmax(Q_θ(s,·)) (detached), lr `teacher_lr`, gradient norm clipped to
 //!      `teacher_clip`, and skip L_r this step; otherwise apply L_r. At other steps skip L_r.
 //!
+//! The mean-Q test of step 4 cannot pass: a_s is the argmax of the very Q it averages, so on M
+//! μ_t < μ_s always. After the warm start L_r is therefore applied only at the MC-dropout check
+//! steps (at most `checks_per_unit` of every `update_every`-th unit), in the authors' code as
+//! here; every run logs the share of steps that applied L_r (`regularizer_applied`) and the count
+//! of checks (`mc_checks`) so that this is visible. The gate is kept as the authors wrote it.
+//!
 //! A unit is an evaluation episode in the authors' interleaved protocol and `unit_steps` gradient
 //! steps in the fair one (the training loop says which).
 //!
 //! Deviations and their switches (the authors' choice is the faithful setting):
-//! 1. `detach_teacher_q = true` (authors' code: false, gradient into both terms);
-//! 2. `regularizer_factor = 1` (authors' code: 2, i.e. 2·mean_M);
-//! 3. `regularize_when_critic_prefers_own = false` (authors' code: true for MountainCar only);
-//! 4. network initialisation changes with the run seed (the authors reseed inside constructors).
+//! 1. `form = "target"` by default, exid's own (see [`Form`] for the evidence); the paper's
+//!    rebuttal form is `"paper"`, the authors' released code `"code"`;
+//! 2. `regularize_when_critic_prefers_own = false` (authors' code: true for MountainCar only);
+//! 3. network initialisation changes with the run seed (the authors reseed inside constructors).
 //! With λ = 0 the critic's updates are those of CQL bit for bit (same streams, same losses + 0).
 
 use std::collections::BTreeMap;
 
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
+use tch::nn::Module;
 use tch::{Kind, Tensor};
 
-use super::cql::{Cql, CqlConfig};
+use super::cql::{Cql, CqlConfig, CqlTerms};
 use super::teacher::Teacher;
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::knowledge::Program;
 use crate::nets::{self, adam::Adam};
+
+/// What the regulariser pulls Q_θ(s,a_s) toward, and its factor c.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Form {
+    /// The paper's rebuttal ("treating it as stable target and only Q(s,a_s) is adjusted"):
+    /// Q̂ = Q_θ(s,a_t) with a stop-gradient, c = 1. Diverges at λ 0.5 on CartPole and LunarLander:
+    /// only Q(s,a_s) is pushed down, the shared network drags Q(s,a_t) down almost as fast, and
+    /// the bootstrap carries the lower values on (q_mean reaches −10⁸).
+    Paper,
+    /// The authors' released code: Q̂ = Q_θ(s,a_t) with its gradient, c = 2 (the gap closes from
+    /// both ends, so it cannot run away one-sidedly).
+    Code,
+    /// exid's own: Q̂ = Q_target(s,a_t), the target network's value, a fixed point between hard
+    /// copies as TD's own target is; c = 1. The stop-gradient the paper asks for, without the
+    /// moving target that makes the paper's form diverge.
+    Target,
+}
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -57,10 +82,8 @@ pub struct ExidConfig {
     pub hidden: Vec<i64>,
     /// Regulariser weight λ. Default 0.5 (authors, classic control; MiniGrid 0.1).
     pub lambda: f64,
-    /// Treat Q(s, a_t) as a stop-gradient target. Default true (paper, rebuttal); authors' code false.
-    pub detach_teacher_q: bool,
-    /// c in L_r = c·mean_M[…]². Default 1 (paper); authors' code 2.
-    pub regularizer_factor: f64,
+    /// The regulariser's form (see [`Form`]). Default `target` (exid's; stable where `paper` diverges).
+    pub form: Form,
     /// Units of unconditional regularisation. Default 30 (authors; CartPole replay 40).
     pub warm_start: u64,
     /// Every this many units, check uncertainty. Default 15 (authors; CartPole replay 30).
@@ -88,8 +111,7 @@ impl Default for ExidConfig {
             alpha: 0.1,
             hidden: vec![256, 256, 256],
             lambda: 0.5,
-            detach_teacher_q: true,
-            regularizer_factor: 1.0,
+            form: Form::Target,
             warm_start: 30,
             update_every: 15,
             checks_per_unit: 2,
@@ -125,15 +147,29 @@ pub struct Regularizer {
     pub teacher_actions: Tensor,
 }
 
-/// L_r from the critic's Q(s,·) (with gradient), the coverage mask and the teacher's actions.
-pub fn regularizer(q: &Tensor, covered: &Tensor, teacher_actions: &Tensor, detach_teacher_q: bool, factor: f64) -> Regularizer {
+impl Form {
+    /// c in L_r = c·mean_M[…]².
+    pub fn factor(self) -> f64 {
+        match self {
+            Form::Code => 2.0,
+            Form::Paper | Form::Target => 1.0,
+        }
+    }
+}
+
+/// L_r from the critic's Q_θ(s,·) (with gradient), the target network's Q_target(s,·) (used by
+/// the `target` form), the coverage mask and the teacher's actions.
+pub fn regularizer(q: &Tensor, q_target: &Tensor, covered: &Tensor, teacher_actions: &Tensor, form: Form) -> Regularizer {
     let critic_actions = nets::greedy(&q.detach());
     let mismatch = covered.logical_and(&critic_actions.ne_tensor(teacher_actions)).to_kind(Kind::Float);
     let count = mismatch.sum(Kind::Float);
     let q_critic = nets::q_taken(q, &critic_actions);
-    let q_teacher = nets::q_taken(q, teacher_actions);
-    let q_teacher = if detach_teacher_q { q_teacher.detach() } else { q_teacher };
-    let value = ((q_critic - q_teacher).square() * &mismatch).sum(Kind::Float) / count.clamp_min(1.0) * factor;
+    let q_teacher = match form {
+        Form::Paper => nets::q_taken(q, teacher_actions).detach(),
+        Form::Code => nets::q_taken(q, teacher_actions),
+        Form::Target => nets::q_taken(&q_target.detach(), teacher_actions),
+    };
+    let value = ((q_critic - q_teacher).square() * &mismatch).sum(Kind::Float) / count.clamp_min(1.0) * form.factor();
     Regularizer { value, mismatch, mismatch_count: count, critic_actions, teacher_actions: teacher_actions.shallow_clone() }
 }
 
@@ -160,6 +196,9 @@ pub struct Exid {
     dropout_masks: rand_pcg::Pcg64,
     config: ExidConfig,
     teacher_updates: u64,
+    /// Steps that applied L_r, and MC-dropout checks run (see the module header on the gate).
+    regularized_steps: u64,
+    mc_checks: u64,
     events: Vec<serde_json::Value>,
 }
 
@@ -180,6 +219,8 @@ impl Exid {
             dropout_masks: crate::seed::rng(spec.seed, "exid-mc-dropout"),
             config: config.clone(),
             teacher_updates: 0,
+            regularized_steps: 0,
+            mc_checks: 0,
             events: Vec::new(),
         })
     }
@@ -217,6 +258,7 @@ impl Exid {
         if !check_due {
             return c.regularize_when_critic_prefers_own;
         }
+        self.mc_checks += 1;
         let passes = tch::no_grad(|| self.cql.critic.net.mc_dropout(&batch.observations, c.dropout, c.mc_passes, &mut self.dropout_masks));
         let variance = |actions: &Tensor| {
             let chosen = passes.gather(2, &actions.view([1, -1, 1]).expand([c.mc_passes, -1, 1], false), false).squeeze_dim(2);
@@ -249,10 +291,15 @@ impl Exid {
 
 impl Learner for Exid {
     fn update(&mut self, batch: &Batch, progress: Progress) -> Stats {
-        let terms = self.cql.terms(batch);
+        let terms: CqlTerms = self.cql.terms(batch);
         let (covered, teacher_actions) = self.knowledge_of(batch);
-        let reg = regularizer(&terms.q, &covered, &teacher_actions, self.config.detach_teacher_q, self.config.regularizer_factor);
+        let q_target = match self.config.form {
+            Form::Target => tch::no_grad(|| self.cql.critic.target.forward(&batch.observations)),
+            Form::Paper | Form::Code => Tensor::empty([0], (Kind::Float, tch::Device::Cpu)),
+        };
+        let reg = regularizer(&terms.q, &q_target, &covered, &teacher_actions, self.config.form);
         let apply = self.gate(batch, &terms.q, &reg, progress);
+        self.regularized_steps += apply as u64;
         let mut loss = self.cql.loss(&terms);
         if apply {
             loss = loss + &reg.value * self.config.lambda;
@@ -264,7 +311,12 @@ impl Learner for Exid {
         stats.push(("covered_share", covered.to_kind(Kind::Float).mean(Kind::Float)));
         stats.push(("mismatch_share", reg.mismatch.mean(Kind::Float)));
         stats.push(("teacher_updates", Tensor::from(self.teacher_updates as f32)));
+        stats.push(("mc_checks", Tensor::from(self.mc_checks as f32)));
         stats
+    }
+
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        vec![("teacher_updates", self.teacher_updates), ("regularized_steps", self.regularized_steps), ("mc_checks", self.mc_checks)]
     }
 
     fn action_scores(&self, states: &Tensor) -> Tensor {
@@ -276,6 +328,8 @@ impl Learner for Exid {
         state.extend(super::store_state("teacher", &self.teacher.store));
         state.extend(super::optimizer_state("teacher.adam", &self.teacher_optimizer));
         state.push(("exid.teacher_updates".into(), Tensor::from(self.teacher_updates as i64)));
+        state.push(("exid.regularized_steps".into(), Tensor::from(self.regularized_steps as i64)));
+        state.push(("exid.mc_checks".into(), Tensor::from(self.mc_checks as i64)));
         state
     }
 
@@ -286,6 +340,12 @@ impl Learner for Exid {
         super::load_optimizer("teacher.adam", &mut self.teacher_optimizer, state)?;
         let count = state.get("exid.teacher_updates").ok_or_else(|| anyhow::anyhow!("the checkpoint lacks exid.teacher_updates"))?;
         self.teacher_updates = i64::try_from(count)? as u64;
+        let counter = |name: &str| -> Result<u64> {
+            let saved = state.get(name).ok_or_else(|| anyhow::anyhow!("the checkpoint lacks {name}"))?;
+            Ok(i64::try_from(saved)? as u64)
+        };
+        self.regularized_steps = counter("exid.regularized_steps")?;
+        self.mc_checks = counter("exid.mc_checks")?;
         Ok(())
     }
 

@@ -68,6 +68,11 @@ pub trait Learner {
     fn take_events(&mut self) -> Vec<serde_json::Value> {
         Vec::new()
     }
+    /// Counts a run reports in final.json (ExID: teacher updates, steps that applied its
+    /// regulariser, MC-dropout checks); part of the learner's checkpointed state.
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        Vec::new()
+    }
 }
 
 /// A network's variables under `prefix.` (for a checkpoint).

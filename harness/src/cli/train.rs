@@ -14,7 +14,7 @@ use crate::envs::{Env, EnvSpec, Registry};
 use crate::input_error;
 use crate::knowledge::RuleSet;
 use crate::printer::Printer;
-use crate::run::settings::{Protocol, SettingsFile, TrainSettings};
+use crate::run::settings::{Pause, Protocol, SettingsFile, TrainSettings};
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
@@ -187,11 +187,16 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
     let continuous = if continuous_env { Some(continuous_space(&data.transitions, spec, env.action_space())?) } else { None };
     let mut settings = job.settings.clone();
     let uses_teacher = matches!(job.algo, Algo::Exid | Algo::ExidSac);
-    if !uses_teacher {
-        settings.pause_above = None; // the threshold pause is ExID's alone (authors' protocol)
-        if job.teacher.is_some() {
-            return Err(input_error!("--teacher is for --algo exid and exid-sac only (for rules at evaluation, use --with-rules FILE)"));
-        }
+    if !uses_teacher && job.teacher.is_some() {
+        return Err(input_error!("--teacher is for --algo exid and exid-sac only (for rules at evaluation, use --with-rules FILE)"));
+    }
+    let pauses = match settings.pause {
+        Pause::TeacherLearners => uses_teacher,
+        Pause::All => true,
+        Pause::None => false,
+    };
+    if !pauses {
+        settings.pause_above = None; // recorded as it acts: this learner does not pause
     }
     settings.validate()?;
     let (knowledge, knowledge_identity) = match (uses_teacher, &job.teacher) {
@@ -251,7 +256,13 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
         crate::fsio::write_atomic(&run_file, serde_json::to_string_pretty(&record)?.as_bytes())?;
     }
     let tensors = TensorDataset::new(&data.transitions);
-    crate::run::train(&job.out, learner.as_mut() as &mut dyn Learner, &tensors, &mut env, &settings, job.seed, dk_rules.as_ref().map(|r| &r.program), printer)
+    let max_abs_reward = data.transitions.rewards.iter().fold(0f64, |m, r| m.max(r.abs() as f64));
+    let watch = crate::run::Watch {
+        rules: dk_rules.as_ref().map(|r| &r.program),
+        value_bound: config["gamma"].as_f64().and_then(|gamma| crate::run::ValueBound::of(max_abs_reward, gamma)),
+        pauses,
+    };
+    crate::run::train(&job.out, learner.as_mut() as &mut dyn Learner, &tensors, &mut env, &settings, job.seed, &watch, printer)
 }
 
 /// `--out` of a run is a new or empty folder, or a run folder (its run.json) to resume: never a

@@ -44,6 +44,13 @@ struct Run {
     reference: Option<(f64, f64)>,
     dataset_dir: PathBuf,
     map: Option<[String; 2]>,
+    /// The run's value estimates left the data's bound (final.json's `diverged`).
+    diverged: bool,
+    /// ExID: the share of gradient steps that applied its regulariser, and its MC-dropout checks.
+    regularized_share: Option<f64>,
+    mc_checks: Option<u64>,
+    /// Interleaved protocol: the final policy's frozen evaluation on the fair protocol's episodes.
+    frozen_final: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -62,6 +69,18 @@ pub struct Group {
     pub best_mean: Option<f64>,
     pub best_std: Option<f64>,
     pub teacher_updates: Option<Vec<u64>>,
+    /// Seeds whose run diverged (value estimates beyond 10·max|r|/(1−γ)); their returns are in
+    /// the figures above, counted here and marked wherever the group appears.
+    pub diverged: usize,
+    /// ExID, per seed: the share of gradient steps that applied L_r, and the MC-dropout checks.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub regularized_share: Option<Vec<f64>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mc_checks: Option<Vec<u64>>,
+    /// Interleaved protocol: mean and std over seeds of the frozen evaluation of the final
+    /// policy on the fair protocol's episodes.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frozen_final: Option<(f64, f64)>,
     /// Mean and standard deviation over seeds of the final in-range share, in % (environments
     /// that define the measure: simglucose's time in range).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -74,6 +93,8 @@ pub struct Aggregate {
     pub algo: String,
     pub tasks: usize,
     pub runs: usize,
+    /// Of `runs`, those that diverged.
+    pub diverged_runs: usize,
     pub normalised_iqm: f64,
     pub normalised_iqm_ci: (f64, f64),
     pub normalised_mean: f64,
@@ -87,6 +108,9 @@ pub struct Improvement {
     /// Per task (env, dataset): 100 · (ExID − baseline) / |baseline| of the mean final returns.
     pub per_task: Vec<(String, String, f64)>,
     pub average_percent: f64,
+    /// Diverged runs among the ExID groups and the baseline groups compared.
+    pub exid_diverged: usize,
+    pub baseline_diverged: usize,
 }
 
 #[derive(Debug, Serialize)]
@@ -174,6 +198,10 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> R
             reference,
             dataset_dir: PathBuf::from(text(&record["dataset_dir"])),
             map: serde_json::from_value(cell["map"].clone()).ok(),
+            diverged: summary.get("diverged").is_some_and(|d| !d.is_null()),
+            regularized_share: exid.then(|| summary["counters"]["regularized_steps"].as_f64().zip(summary["steps"].as_f64()).map(|(n, steps)| n / steps.max(1.0))).flatten(),
+            mc_checks: exid.then(|| summary["counters"]["mc_checks"].as_u64()).flatten(),
+            frozen_final: summary["frozen_final"][0].as_f64(),
         };
         if let Some(with_rules) = summary.get("with_rules").filter(|v| !v.is_null()) {
             runs.push(Run {
@@ -184,6 +212,8 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> R
                 teacher_updates: None,
                 in_range: None,
                 curve: csv_column(&run.join("evaluations-with-rules.csv"), "mean_return")?,
+                regularized_share: None,
+                mc_checks: None,
                 ..base.clone()
             });
         }
@@ -200,6 +230,10 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> R
                 in_range: record["behaviour_evaluation"]["mean_in_range"].as_f64(),
                 curve: base.curve.iter().map(|&(x, _)| (x, return_)).collect(),
                 map: None,
+                diverged: false,
+                regularized_share: None,
+                mc_checks: None,
+                frozen_final: None,
                 ..base.clone()
             });
         }
@@ -260,6 +294,10 @@ fn summarise(key: &GroupKey, runs: &[&Run]) -> Group {
         best_mean,
         best_std,
         teacher_updates: runs[0].exid.then(|| runs.iter().filter_map(|r| r.teacher_updates).collect()),
+        diverged: runs.iter().filter(|r| r.diverged).count(),
+        regularized_share: runs.iter().map(|r| r.regularized_share).collect::<Option<Vec<f64>>>(),
+        mc_checks: runs.iter().map(|r| r.mc_checks).collect::<Option<Vec<u64>>>(),
+        frozen_final: runs.iter().map(|r| r.frozen_final).collect::<Option<Vec<f64>>>().map(|v| crate::eval::mean_std(&v)),
         in_range: {
             let shares: Vec<f64> = runs.iter().filter_map(|r| r.in_range.map(|v| 100.0 * v)).collect();
             (!shares.is_empty() && shares.len() == runs.len()).then(|| crate::eval::mean_std(&shares))
@@ -300,7 +338,16 @@ fn normalised_tasks(runs: &[Run]) -> NormalisedTasks {
     by
 }
 
-fn aggregate(tasks: &NormalisedTasks) -> Vec<Aggregate> {
+/// Per protocol and algorithm: the diverged runs among those the aggregates normalise.
+fn diverged_normalised(runs: &[Run]) -> BTreeMap<(String, String), usize> {
+    let mut counts = BTreeMap::new();
+    for run in runs.iter().filter(|r| r.diverged && normalised(r).is_some()) {
+        *counts.entry((run.protocol.clone(), run.algo.clone())).or_insert(0) += 1;
+    }
+    counts
+}
+
+fn aggregate(tasks: &NormalisedTasks, diverged: &BTreeMap<(String, String), usize>) -> Vec<Aggregate> {
     tasks
         .iter()
         .map(|((protocol, algo), tasks)| {
@@ -312,6 +359,7 @@ fn aggregate(tasks: &NormalisedTasks) -> Vec<Aggregate> {
                 normalised_mean: mean(&pooled),
                 tasks: tasks.len(),
                 runs: pooled.len(),
+                diverged_runs: diverged.get(&(protocol.clone(), algo.clone())).copied().unwrap_or(0),
                 protocol: protocol.clone(),
                 algo: algo.clone(),
             }
@@ -329,14 +377,17 @@ fn improvements(groups: &[Group]) -> Vec<Improvement> {
         for exid in &exid_algos {
             for baseline in &baselines {
                 let mut per_task = Vec::new();
+                let (mut exid_diverged, mut baseline_diverged) = (0, 0);
                 for group in of_protocol.iter().filter(|g| g.algo == *exid) {
                     if let Some(other) = of_protocol.iter().find(|g| g.algo == *baseline && g.env == group.env && g.dataset == group.dataset) {
                         per_task.push((group.env.clone(), group.dataset.clone(), 100.0 * (group.final_mean - other.final_mean) / other.final_mean.abs()));
+                        exid_diverged += group.diverged;
+                        baseline_diverged += other.diverged;
                     }
                 }
                 if !per_task.is_empty() {
                     let average_percent = mean(&per_task.iter().map(|t| t.2).collect::<Vec<_>>());
-                    out.push(Improvement { protocol: protocol.clone(), exid: exid.to_string(), baseline: baseline.to_string(), per_task, average_percent });
+                    out.push(Improvement { protocol: protocol.clone(), exid: exid.to_string(), baseline: baseline.to_string(), per_task, average_percent, exid_diverged, baseline_diverged });
                 }
             }
         }
@@ -646,7 +697,7 @@ pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<St
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let tasks = normalised_tasks(&runs);
     let figures = figures(&runs, &groups, &tasks, out)?;
-    let report = Report { cells_found: found, cells_finished: finished, aggregate: aggregate(&tasks), improvement: improvements(&groups), unnormalised: unnormalised_tasks(&runs), groups, figures };
+    let report = Report { cells_found: found, cells_finished: finished, aggregate: aggregate(&tasks, &diverged_normalised(&runs)), improvement: improvements(&groups), unnormalised: unnormalised_tasks(&runs), groups, figures };
     let provenance = crate::provenance::Provenance::collect();
     let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, dir), provenance.markdown());
     crate::fsio::write_atomic(&out.join("report.md"), md.as_bytes())?;

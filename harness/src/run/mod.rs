@@ -6,9 +6,11 @@
 //! RUN/evaluations.csv  frozen-policy evaluations (fair) or the interleaved episodes' returns
 //! RUN/evaluations-with-rules.csv  the same evaluations of the "+DK" ensemble, when asked for
 //! RUN/in-range.csv  the environment's in-range measure at each evaluation (simglucose: time in range)
+//! RUN/evaluations-frozen.csv  interleaved protocol: the final policy on the fair protocol's episodes
 //! RUN/events.jsonl  ExID's teacher updates, one JSON object per line
 //! RUN/checkpoint/   networks, targets, optimizer moments, every random stream, the position
-//! RUN/final.json    the summary, once the run is complete
+//! RUN/final.json    the summary, once the run is complete (with `diverged` when the value
+//!                   estimates left the data's bound, see [`ValueBound`])
 //!
 //! Running the same command on an existing RUN resumes from its checkpoint; the rows logged after
 //! the checkpoint are dropped and recomputed, so a resumed run ends bit-identical to one that was
@@ -54,6 +56,61 @@ struct Position {
     rules_best: Option<(u64, f64)>,
     #[serde(default)]
     rules_last: Option<(f64, f64)>,
+    /// The first logged step whose value estimates left the data's bound.
+    #[serde(default)]
+    diverged: Option<Divergence>,
+}
+
+/// The largest value a critic can honestly hold, from the data: no discounted return exceeds
+/// max|r| / (1 − γ), and a critic beyond `factor` times that has diverged (its values grow
+/// without the data's support; returns it still earns are results, but not of a working learner).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ValueBound {
+    pub max_abs_reward: f64,
+    pub gamma: f64,
+    pub factor: f64,
+}
+
+impl ValueBound {
+    /// Ten times the largest discounted return: a generous bound that a working critic, even an
+    /// overestimating one, stays well inside (CQL on CartPole: |Q| ≈ 30 of a bound of 1,000).
+    pub const FACTOR: f64 = 10.0;
+
+    /// The bound for a learner with discount `gamma` on data whose largest |reward| is given;
+    /// none for γ ≥ 1 (no finite bound) or data without rewards.
+    pub fn of(max_abs_reward: f64, gamma: f64) -> Option<ValueBound> {
+        (gamma < 1.0 && max_abs_reward > 0.0 && max_abs_reward.is_finite()).then_some(ValueBound { max_abs_reward, gamma, factor: ValueBound::FACTOR })
+    }
+
+    pub fn limit(&self) -> f64 {
+        self.factor * self.max_abs_reward / (1.0 - self.gamma)
+    }
+}
+
+/// Where a run's value estimates first left their bound (`final.json`'s `diverged`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Divergence {
+    /// The logged step (fair) or gradient step at the episode's end (interleaved).
+    pub step: u64,
+    /// The logged statistic that left the bound (`q_mean` or `q_abs_max`), and its value.
+    pub statistic: String,
+    pub value: f64,
+    pub limit: f64,
+}
+
+/// The statistics checked against the bound: the mean Q of the data's actions, and the batch's
+/// largest |Q| (their interval means).
+const VALUE_STATISTICS: [&str; 2] = ["q_mean", "q_abs_max"];
+
+fn check_bound(means: &[(&'static str, f64)], bound: Option<ValueBound>, step: u64, diverged: &mut Option<Divergence>) {
+    let Some(bound) = bound else { return };
+    if diverged.is_some() {
+        return;
+    }
+    let limit = bound.limit();
+    if let Some((name, value)) = means.iter().find(|(name, value)| VALUE_STATISTICS.contains(name) && value.abs() > limit) {
+        *diverged = Some(Divergence { step, statistic: name.to_string(), value: *value, limit });
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -65,6 +122,17 @@ pub struct Summary {
     /// (step or episode, mean return) of the best evaluation.
     pub best: Option<(u64, f64)>,
     pub teacher_updates: u64,
+    /// The learner's own counts (ExID: teacher updates, steps that applied its regulariser,
+    /// MC-dropout checks).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub counters: BTreeMap<String, u64>,
+    /// Set when the value estimates left the data's bound ([`ValueBound`]): the run diverged.
+    #[serde(default)]
+    pub diverged: Option<Divergence>,
+    /// Interleaved protocol: the final policy evaluated frozen on the fair protocol's episode
+    /// seeds (`eval_seed`, `eval_episodes`), so both protocols are compared on one measure.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frozen_final: Option<(f64, f64)>,
     /// The environment's in-range measure (simglucose: time in range) at the last evaluation.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub final_in_range: Option<f64>,
@@ -203,10 +271,21 @@ fn interrupted(dir: &Path, position: &Position) -> anyhow::Error {
     anyhow::Error::new(Interrupted(format!("checkpoint of {} written at step {} (episode {}); run the same command again to resume", dir.display(), position.step, position.episode)))
 }
 
+/// What a run watches besides its settings: the "+DK" rules every fair evaluation also
+/// evaluates, the value bound that marks divergence, and whether the learner pauses in the
+/// interleaved protocol.
+#[derive(Default)]
+pub struct Watch<'a> {
+    pub rules: Option<&'a Program>,
+    pub value_bound: Option<ValueBound>,
+    pub pauses: bool,
+}
+
 /// Train `learner` on `data` under `settings`, in run folder `dir` (resuming if it holds a
-/// checkpoint). With `rules`, every fair evaluation also evaluates the "+DK" ensemble.
+/// checkpoint).
 #[allow(clippy::too_many_arguments)]
-pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &mut Env, settings: &TrainSettings, seed: u64, rules: Option<&Program>, printer: &Printer) -> Result<Summary> {
+pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &mut Env, settings: &TrainSettings, seed: u64, watch: &Watch, printer: &Printer) -> Result<Summary> {
+    let rules = watch.rules;
     settings.validate()?;
     if rules.is_some() && settings.protocol == Protocol::Interleaved {
         return Err(crate::input_error!("the \"+DK\" evaluation (rules at evaluation) is made under the fair protocol; the interleaved one evaluates while it trains"));
@@ -228,6 +307,7 @@ pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &
             last: None,
             rules_best: None,
             rules_last: None,
+            diverged: None,
         },
     };
     let mark = match settings.protocol {
@@ -242,8 +322,25 @@ pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &
     let mut sampler: rand_pcg::Pcg64 = crate::algos::stream_from(&serde_json::json!({ "s": position.sampler }), "s")?;
     let eval = EvalSettings { episodes: settings.eval_episodes, seed: settings.eval_seed };
     match settings.protocol {
-        Protocol::Fair => train_fair(dir, learner, data, env, settings, &eval, rules, &mut sampler, &mut position, printer)?,
-        Protocol::Interleaved => train_interleaved(dir, learner, data, env, settings, &eval, &mut sampler, &mut position, printer)?,
+        Protocol::Fair => train_fair(dir, learner, data, env, settings, &eval, watch, &mut sampler, &mut position, printer)?,
+        Protocol::Interleaved => train_interleaved(dir, learner, data, env, settings, &eval, watch, &mut sampler, &mut position, printer)?,
+    }
+    // The interleaved run's final policy on the fair protocol's fixed episodes: greedy and
+    // frozen, so recomputing it on a resumed run gives the same figures.
+    let frozen_final = match settings.protocol {
+        Protocol::Fair => None,
+        Protocol::Interleaved => {
+            let report = evaluate(env, &mut Greedy { learner: &*learner }, &eval)?;
+            let row = format!("episode,mean_return,std_return,returns\n{},{},{},{}\n", position.episode, report.mean_return, report.std_return, episode_returns(&report));
+            crate::fsio::write_atomic(&dir.join("evaluations-frozen.csv"), row.as_bytes())?;
+            Some((report.mean_return, report.std_return))
+        }
+    };
+    if let Some(divergence) = &position.diverged {
+        printer.note(format!(
+            "{}: diverged: {} = {:.3e} at step {} left the data's bound ±{:.3e} (10·max|r|/(1−γ)); the run went on, and is marked diverged",
+            dir.display(), divergence.statistic, divergence.value, divergence.step, divergence.limit
+        ));
     }
     // The fair loop always evaluates at its last step; that evaluation is the final one.
     let (final_return, final_std) = match settings.protocol {
@@ -260,6 +357,9 @@ pub fn train(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &
         final_std,
         best: position.best,
         teacher_updates: teacher_updates(&dir.join("events.jsonl")),
+        counters: learner.counters().into_iter().map(|(name, count)| (name.to_string(), count)).collect(),
+        diverged: position.diverged.clone(),
+        frozen_final,
         final_in_range: last_in_range(&dir.join("in-range.csv")),
         with_rules: match (rules, position.rules_last) {
             (Some(_), Some((final_return, final_std))) => Some(RulesSummary { final_return, final_std, best: position.rules_best }),
@@ -293,7 +393,8 @@ fn keep_best_and_last(best: &mut Option<(u64, f64)>, last: &mut Option<(f64, f64
 }
 
 #[allow(clippy::too_many_arguments)]
-fn train_fair(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &mut Env, settings: &TrainSettings, eval: &EvalSettings, rules: Option<&Program>, sampler: &mut rand_pcg::Pcg64, position: &mut Position, printer: &Printer) -> Result<()> {
+fn train_fair(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &mut Env, settings: &TrainSettings, eval: &EvalSettings, watch: &Watch, sampler: &mut rand_pcg::Pcg64, position: &mut Position, printer: &Printer) -> Result<()> {
+    let rules = watch.rules;
     let bar = printer.progress(settings.steps, "training");
     bar.set_position(position.step);
     let mut accumulator = Accumulator::default();
@@ -308,6 +409,7 @@ fn train_fair(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: 
         let step = position.step;
         if step % settings.log_every == 0 || step == settings.steps {
             let means = accumulator.take().map_err(|(name, value)| non_finite(name, value, step, last_checkpoint))?;
+            check_bound(&means, watch.value_bound, step, &mut position.diverged);
             let header = std::iter::once("step").chain(means.iter().map(|(n, _)| *n)).collect::<Vec<_>>().join(",");
             let row = std::iter::once(step.to_string()).chain(means.iter().map(|(_, v)| format!("{v}"))).collect::<Vec<_>>().join(",");
             append(&dir.join("metrics.csv"), &header, &row)?;
@@ -348,22 +450,28 @@ fn train_fair(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: 
 }
 
 /// The authors' protocol: before every environment step of a greedy evaluation episode, one
-/// gradient step (none while ExID's pause holds: last-10 average above `pause_above`).
+/// gradient step (none while the pause holds, for a learner that pauses: last-10 average above
+/// `pause_above`).
 #[allow(clippy::too_many_arguments)]
-fn train_interleaved(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &mut Env, settings: &TrainSettings, eval: &EvalSettings, sampler: &mut rand_pcg::Pcg64, position: &mut Position, printer: &Printer) -> Result<()> {
+fn train_interleaved(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset, env: &mut Env, settings: &TrainSettings, eval: &EvalSettings, watch: &Watch, sampler: &mut rand_pcg::Pcg64, position: &mut Position, printer: &Printer) -> Result<()> {
     let bar = printer.progress(settings.episodes, "episodes");
     bar.set_position(position.episode);
     while position.episode < settings.episodes {
         let episode = position.episode;
         let mut accumulator = Accumulator::default();
         let average10 = |returns: &[f64]| crate::eval::mean_std(&returns[returns.len().saturating_sub(10)..]).0;
-        let paused = settings.pause_above.is_some_and(|tau| position.returns.len() >= 10 && average10(&position.returns) > tau);
+        let paused = watch.pauses && settings.pause_above.is_some_and(|tau| position.returns.len() >= 10 && average10(&position.returns) > tau);
         let mut observation = env.reset(Some(crate::eval::episode_seed(eval, episode as usize)))?;
         let (mut total, mut step_in_episode, mut trained) = (0.0, 0u64, 0u64);
         loop {
             if !paused {
                 let batch = data.sample(sampler, settings.batch);
-                accumulator.add(learner.update(&batch, Progress { step: position.step, unit: episode, step_in_unit: step_in_episode }));
+                let progress = if settings.units_in_steps {
+                    Progress { step: position.step, unit: position.step / settings.unit_steps, step_in_unit: position.step % settings.unit_steps }
+                } else {
+                    Progress { step: position.step, unit: episode, step_in_unit: step_in_episode }
+                };
+                accumulator.add(learner.update(&batch, progress));
                 log_events(dir, learner)?;
                 position.step += 1;
                 trained += 1;
@@ -387,6 +495,7 @@ fn train_interleaved(dir: &Path, learner: &mut dyn Learner, data: &TensorDataset
         append(&dir.join("evaluations.csv"), "episode,return,average10,gradient_steps,trained_steps", &format!("{done},{total},{avg},{},{trained}", position.step))?;
         if trained > 0 {
             let means = accumulator.take().map_err(|(name, value)| non_finite(name, value, position.step, None))?;
+            check_bound(&means, watch.value_bound, position.step, &mut position.diverged);
             let header = std::iter::once("episode").chain(means.iter().map(|(n, _)| *n)).collect::<Vec<_>>().join(",");
             let row = std::iter::once(done.to_string()).chain(means.iter().map(|(_, v)| format!("{v}"))).collect::<Vec<_>>().join(",");
             append(&dir.join("metrics.csv"), &header, &row)?;

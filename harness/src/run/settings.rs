@@ -40,8 +40,26 @@ pub struct TrainSettings {
     pub unit_steps: u64,
     /// Interleaved protocol: evaluation episodes. Default 200 (authors, CartPole).
     pub episodes: u64,
-    /// Interleaved protocol, ExID only: pause training while the last-10 average return exceeds this.
+    /// Interleaved protocol: pause training while the last-10 average return exceeds this.
     pub pause_above: Option<f64>,
+    /// Interleaved protocol: which learners pause above `pause_above`. Default `teacher-learners`
+    /// (the authors': ExID alone); `all` and `none` make the pause a switch of the protocol.
+    pub pause: Pause,
+    /// Interleaved protocol: count ExID's schedule units (warm start, checks) in `unit_steps`
+    /// gradient steps, as the fair protocol does, instead of in episodes (the authors'). With it
+    /// the warm start is the same number of gradient steps under both protocols.
+    pub units_in_steps: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Pause {
+    /// ExID and continuous ExID pause; the baselines train on (the authors' code).
+    TeacherLearners,
+    /// Every learner pauses: the pause as part of the protocol, not of ExID.
+    All,
+    /// No learner pauses.
+    None,
 }
 
 impl Default for TrainSettings {
@@ -58,6 +76,8 @@ impl Default for TrainSettings {
             unit_steps: 100,
             episodes: 200,
             pause_above: None,
+            pause: Pause::TeacherLearners,
+            units_in_steps: false,
         }
     }
 }
