@@ -28,6 +28,7 @@ struct Group {
     finals: Vec<f64>,
     bests: Vec<f64>,
     teacher_updates: Vec<u64>,
+    diverged: usize,
     steps: Vec<u64>,
     /// The environment's in-range measure at the final evaluation (simglucose: time in range).
     in_range: Vec<f64>,
@@ -88,6 +89,7 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
                 group.bests.push(best);
             }
             group.teacher_updates.push(updates);
+            group.diverged += (!algo_is_dk && summary.get("diverged").is_some_and(|d| !d.is_null())) as usize;
             group.steps.push(summary["steps"].as_u64().unwrap_or(0));
             if let Some(share) = summary["final_in_range"].as_f64().filter(|_| !algo_is_dk) {
                 group.in_range.push(100.0 * share);
@@ -117,19 +119,22 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
          envs/classic/settings/cartpole-full-fair.toml), *full-authors-settings* (run 3 with the reduced-data \
          settings: lr 1e-3, batch 32, 30,000 steps), *fair*, *fair-authors-regularizer* (ExID \
          under the fair protocol with the authors' regulariser: no stop-gradient on Q(s, a_t), factor 2), \
-         *interleaved* (the authors' protocol and regulariser).\n\n",
+         *interleaved* (the authors' protocol and regulariser). *diverged*: runs whose value estimates left the \
+         data's bound, 10·max|r|/(1−γ) (final.json's `diverged`), marked †: their returns are not a working \
+         learner's.\n\n",
     );
     if with_in_range {
         text.push_str("*in range*: the environment's in-range measure at the final evaluation, in % of steps (simglucose: time in range, CGM 70–180 mg/dL).\n\n");
-        text.push_str("| suite | protocol | env | dataset | algorithm | seeds | final return | best | in range | gradient steps | teacher updates |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
+        text.push_str("| suite | protocol | env | dataset | algorithm | seeds | diverged | final return | best | in range | gradient steps | teacher updates |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     } else {
-        text.push_str("| suite | protocol | env | dataset | algorithm | seeds | final return | best | gradient steps | teacher updates |\n|---|---|---|---|---|---|---|---|---|---|\n");
+        text.push_str("| suite | protocol | env | dataset | algorithm | seeds | diverged | final return | best | gradient steps | teacher updates |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
     }
     for ((suite, protocol, env, dataset, algo), g) in &groups {
         let updates = if algo == "exid" || algo == "exid-sac" { g.teacher_updates.iter().map(|u| u.to_string()).collect::<Vec<_>>().join(", ") } else { "–".into() };
         let steps = if algo.ends_with("+DK") { "–".into() } else { format!("{:.0}", g.steps.iter().sum::<u64>() as f64 / g.steps.len().max(1) as f64) };
         let in_range = if with_in_range { format!(" {} |", ms(&g.in_range)) } else { String::new() };
-        text.push_str(&format!("| {suite} | {protocol} | {env} | `{dataset}` | {algo} | {} | {} | {} |{in_range} {steps} | {updates} |\n", g.seeds.len(), ms(&g.finals), ms(&g.bests)));
+        let (mark, diverged) = if g.diverged > 0 { (" †", format!("**{} of {}**", g.diverged, g.seeds.len())) } else { ("", "0".to_string()) };
+        text.push_str(&format!("| {suite} | {protocol} | {env} | `{dataset}` | {algo}{mark} | {} | {diverged} | {} | {} |{in_range} {steps} | {updates} |\n", g.seeds.len(), ms(&g.finals), ms(&g.bests)));
     }
     if !unfinished.is_empty() {
         text.push_str(&format!("\nUnfinished runs left out: {}.\n", unfinished.join(", ")));

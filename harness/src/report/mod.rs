@@ -465,7 +465,12 @@ fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, out: &Path) 
                     (x as f64, mean(ys), lo, hi)
                 })
                 .collect();
-            let label = if algo == BEHAVIOUR { format!("{algo} (the same episodes)") } else { format!("{algo} ({} seeds)", runs.len()) };
+            let diverged = runs.iter().filter(|r| r.diverged).count();
+            let label = match (algo == BEHAVIOUR, diverged) {
+                (true, _) => format!("{algo} (the same episodes)"),
+                (false, 0) => format!("{algo} ({} seeds)", runs.len()),
+                (false, d) => format!("{algo} † ({} seeds, {d} diverged)", runs.len()),
+            };
             curves.push(Curve { label, color: color_of(algo), points });
         }
         let stem = dir.join(slug(&["curves", env, dataset, protocol]));
@@ -488,9 +493,15 @@ fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, out: &Path) 
     for ((protocol, env), groups_here) in &bar_sets {
         let datasets: Vec<String> = groups_here.iter().map(|g| g.dataset.clone()).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
         let algos: Vec<String> = groups_here.iter().map(|g| g.algo.clone()).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
-        let bars = interval_bars(&algos, &datasets, &color_of, &format!("bars/{protocol}/{env}"), |algo, d| {
+        let mut bars = interval_bars(&algos, &datasets, &color_of, &format!("bars/{protocol}/{env}"), |algo, d| {
             groups_here.iter().find(|g| g.algo == algo && g.dataset == d).map(|g| (g.final_mean, g.final_returns.clone()))
         });
+        for bar in &mut bars {
+            let diverged: usize = groups_here.iter().filter(|g| g.algo == bar.label).map(|g| g.diverged).sum();
+            if diverged > 0 {
+                bar.label = format!("{} † ({diverged} diverged)", bar.label);
+            }
+        }
         let stem = dir.join(slug(&["final", env, protocol]));
         let mode = groups_here[0].mode;
         plot::intervals(&stem, &format!("{env}: final return — protocol {protocol} ({})", protocol_short(mode)), "final return (mean over seeds, bootstrap 95% CI)", &datasets, &bars)?;
@@ -582,46 +593,69 @@ fn markdown(report: &Report, dir: &Path) -> String {
     };
     for (protocol, mode) in protocols {
         md.push_str(&format!("## Protocol `{protocol}` — {}\n\n", protocol_caption(mode)));
-        let with_in_range = report.groups.iter().any(|g| &g.protocol == protocol && g.in_range.is_some());
+        let of_protocol: Vec<&Group> = report.groups.iter().filter(|g| &g.protocol == protocol).collect();
+        let with_in_range = of_protocol.iter().any(|g| g.in_range.is_some());
+        let with_frozen = of_protocol.iter().any(|g| g.frozen_final.is_some());
+        let with_gate = of_protocol.iter().any(|g| g.regularized_share.is_some());
         if with_in_range {
             md.push_str("*in range*: the share of evaluation steps inside the environment's in-range measure (simglucose: time in range, CGM 70–180 mg/dL), final evaluation, % (mean ± std over seeds).\n\n");
-            md.push_str("| env | dataset | algorithm | seeds | final return | final IQM [95% CI] | best | in range | teacher updates |\n|---|---|---|---|---|---|---|---|---|\n");
-        } else {
-            md.push_str("| env | dataset | algorithm | seeds | final return | final IQM [95% CI] | best | teacher updates |\n|---|---|---|---|---|---|---|---|\n");
         }
-        for g in report.groups.iter().filter(|g| &g.protocol == protocol) {
-            let in_range = match (with_in_range, g.in_range) {
-                (false, _) => String::new(),
-                (true, Some((m, s))) => format!(" {m:.1} ± {s:.1} |"),
-                (true, None) => " – |".to_string(),
-            };
-            md.push_str(&format!(
-                "| {} | {} | {} | {} | {} ± {} | {} [{}, {}] | {} |{in_range} {} |\n",
-                g.env,
-                g.dataset,
-                g.algo,
-                g.seeds.len(),
-                fmt(g.final_mean),
-                fmt(g.final_std),
-                fmt(g.final_iqm),
-                fmt(g.final_iqm_ci.0),
-                fmt(g.final_iqm_ci.1),
-                match (g.best_mean, g.best_std) {
-                    (Some(m), Some(s)) => format!("{} ± {}", fmt(m), fmt(s)),
-                    _ => "–".to_string(),
-                },
-                g.teacher_updates.as_ref().map_or("–".to_string(), |u| u.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")),
-            ));
+        if with_frozen {
+            md.push_str("*frozen final*: the final policy of each interleaved run evaluated frozen on the fair protocol's episode seeds (mean ± std over seeds): the measure both protocols share.\n\n");
+        }
+        if with_gate {
+            md.push_str("*L_r applied*: the share of gradient steps on which ExID's regulariser was applied, per seed; *checks*: its MC-dropout checks per seed (after the warm start the authors' mean-Q test cannot pass, so L_r applies only at check steps).\n\n");
+        }
+        if of_protocol.iter().any(|g| g.diverged > 0) {
+            md.push_str("*diverged*: seeds whose value estimates left the data's bound, 10·max|r|/(1−γ) (final.json's `diverged`); their returns are included in every figure of the group, which is marked †. A diverged run's return is not the skill of a working learner.\n\n");
+        }
+        let mut header = vec!["env", "dataset", "algorithm", "seeds", "diverged", "final return", "final IQM [95% CI]", "best"];
+        if with_frozen {
+            header.push("frozen final");
+        }
+        if with_in_range {
+            header.push("in range");
+        }
+        header.push("teacher updates");
+        if with_gate {
+            header.extend(["L_r applied", "checks"]);
+        }
+        md.push_str(&format!("| {} |\n|{}\n", header.join(" | "), "---|".repeat(header.len())));
+        for g in &of_protocol {
+            let pm = |v: Option<(f64, f64)>| v.map_or("–".to_string(), |(m, s)| format!("{} ± {}", fmt(m), fmt(s)));
+            let per_seed = |values: Option<String>| values.unwrap_or_else(|| "–".to_string());
+            let mut row = vec![
+                g.env.clone(),
+                g.dataset.clone(),
+                if g.diverged > 0 { format!("{} †", g.algo) } else { g.algo.clone() },
+                g.seeds.len().to_string(),
+                if g.diverged > 0 { format!("**{} of {}**", g.diverged, g.seeds.len()) } else { "0".to_string() },
+                format!("{} ± {}", fmt(g.final_mean), fmt(g.final_std)),
+                format!("{} [{}, {}]", fmt(g.final_iqm), fmt(g.final_iqm_ci.0), fmt(g.final_iqm_ci.1)),
+                pm(g.best_mean.zip(g.best_std)),
+            ];
+            if with_frozen {
+                row.push(pm(g.frozen_final));
+            }
+            if with_in_range {
+                row.push(g.in_range.map_or("–".to_string(), |(m, s)| format!("{m:.1} ± {s:.1}")));
+            }
+            row.push(per_seed(g.teacher_updates.as_ref().map(|u| u.iter().map(u64::to_string).collect::<Vec<_>>().join(", "))));
+            if with_gate {
+                row.push(per_seed(g.regularized_share.as_ref().map(|v| v.iter().map(|x| format!("{:.1}%", 100.0 * x)).collect::<Vec<_>>().join(", "))));
+                row.push(per_seed(g.mc_checks.as_ref().map(|v| v.iter().map(u64::to_string).collect::<Vec<_>>().join(", "))));
+            }
+            md.push_str(&format!("| {} |\n", row.join(" | ")));
         }
         let aggregate: Vec<&Aggregate> = report.aggregate.iter().filter(|a| &a.protocol == protocol).collect();
         if !aggregate.is_empty() {
             md.push_str(&format!(
                 "\n### Across tasks, protocol `{protocol}`\n\nNormalised final return (R − R_random) / (R_expert − R_random), with the random and expert returns of each \
                  environment's behaviour run; IQM over all runs with a stratified-bootstrap 95% CI (runs resampled within each task).\n\n\
-                 | algorithm | tasks | runs | IQM [95% CI] | mean |\n|---|---|---|---|---|\n"
+                 | algorithm | tasks | runs | of which diverged | IQM [95% CI] | mean |\n|---|---|---|---|---|---|\n"
             ));
             for a in aggregate {
-                md.push_str(&format!("| {} | {} | {} | {:.3} [{:.3}, {:.3}] | {:.3} |\n", a.algo, a.tasks, a.runs, a.normalised_iqm, a.normalised_iqm_ci.0, a.normalised_iqm_ci.1, a.normalised_mean));
+                md.push_str(&format!("| {} | {} | {} | {} | {:.3} [{:.3}, {:.3}] | {:.3} |\n", a.algo, a.tasks, a.runs, a.diverged_runs, a.normalised_iqm, a.normalised_iqm_ci.0, a.normalised_iqm_ci.1, a.normalised_mean));
             }
         }
         let left_out: Vec<String> = report
@@ -641,11 +675,11 @@ fn markdown(report: &Report, dir: &Path) -> String {
             md.push_str(&format!(
                 "\n### ExID's average improvement, protocol `{protocol}`\n\nThe paper's measure: per task 100 · (ExID − baseline) / |baseline| of the mean final returns, \
                  averaged over tasks. It is unstable where a baseline's return is near zero and changes meaning with the sign of the returns \
-                 (MountainCar's are negative); read it beside the tables above.\n\n| ExID | baseline | tasks | average improvement | per task |\n|---|---|---|---|---|\n"
+                 (MountainCar's are negative); read it beside the tables above. *diverged*: the diverged runs it includes (ExID, baseline).\n\n| ExID | baseline | tasks | average improvement | diverged | per task |\n|---|---|---|---|---|---|\n"
             ));
             for i in improvement {
                 let tasks: Vec<String> = i.per_task.iter().map(|(env, dataset, v)| format!("{env} {dataset}: {v:+.1}%")).collect();
-                md.push_str(&format!("| {} | {} | {} | {:+.1}% | {} |\n", i.exid, i.baseline, i.per_task.len(), i.average_percent, tasks.join("; ")));
+                md.push_str(&format!("| {} | {} | {} | {:+.1}% | {}, {} | {} |\n", i.exid, i.baseline, i.per_task.len(), i.average_percent, i.exid_diverged, i.baseline_diverged, tasks.join("; ")));
             }
         }
         md.push('\n');
@@ -661,17 +695,18 @@ fn markdown(report: &Report, dir: &Path) -> String {
 }
 
 fn csv(report: &Report) -> String {
-    let mut out = String::from("protocol,mode,env,dataset,algo,seeds,final_mean,final_std,final_iqm,final_iqm_low,final_iqm_high,best_mean,best_std,teacher_updates\n");
+    let mut out = String::from("protocol,mode,env,dataset,algo,seeds,diverged,final_mean,final_std,final_iqm,final_iqm_low,final_iqm_high,best_mean,best_std,frozen_final_mean,frozen_final_std,teacher_updates,regularized_share,mc_checks\n");
     for g in &report.groups {
         let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
         out.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             g.protocol,
             serde_json::to_value(g.mode).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default(),
             g.env,
             g.dataset,
             g.algo,
             g.seeds.len(),
+            g.diverged,
             g.final_mean,
             g.final_std,
             g.final_iqm,
@@ -679,7 +714,11 @@ fn csv(report: &Report) -> String {
             g.final_iqm_ci.1,
             opt(g.best_mean),
             opt(g.best_std),
+            opt(g.frozen_final.map(|f| f.0)),
+            opt(g.frozen_final.map(|f| f.1)),
             g.teacher_updates.as_ref().map_or(String::new(), |u| u.iter().map(u64::to_string).collect::<Vec<_>>().join(";")),
+            g.regularized_share.as_ref().map_or(String::new(), |u| u.iter().map(f64::to_string).collect::<Vec<_>>().join(";")),
+            g.mc_checks.as_ref().map_or(String::new(), |u| u.iter().map(u64::to_string).collect::<Vec<_>>().join(";")),
         ));
     }
     out

@@ -1,0 +1,143 @@
+//! The science switches: a diverged run is flagged and reported as such, the interleaved pause is
+//! a switch of the protocol for every learner, and an interleaved run ends with a frozen
+//! evaluation on the fair protocol's episodes.
+
+use std::path::Path;
+use std::process::Command;
+
+fn exid(args: &[&str], cwd: &Path) -> String {
+    let output = Command::new(env!("CARGO_BIN_EXE_exid")).args(args).current_dir(cwd).output().unwrap();
+    assert!(output.status.success(), "exid {}: {}", args.join(" "), String::from_utf8_lossy(&output.stderr));
+    String::from_utf8_lossy(&output.stdout).into_owned()
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+}
+
+fn collect(base: &Path) {
+    exid(&["collect", "--env", "CartPole-v1", "--steps", "1000", "--kinds", "replay", "--seed", "3", "--out", "collected"], base);
+}
+
+/// A copy of `source` with every reward scaled by `factor` (checksum and metrics of the copy
+/// made by numpy, not by exid), so that the data's value bound shrinks with it.
+fn scaled_rewards(source: &Path, out: &Path, factor: f64) {
+    let python = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().join(".venv/bin/python");
+    let script = format!(
+        "import hashlib, json, shutil, numpy as np\n\
+         shutil.copytree('{src}', '{out}')\n\
+         a = dict(np.load('{out}/transitions.npz'))\n\
+         a['rewards'] = (a['rewards'] * {factor}).astype(np.float32)\n\
+         np.savez('{out}/transitions.npz', **a)\n\
+         m = json.load(open('{out}/manifest.json'))\n\
+         m['files']['transitions.npz'] = hashlib.sha256(open('{out}/transitions.npz', 'rb').read()).hexdigest()\n\
+         json.dump(m, open('{out}/manifest.json', 'w'))\n",
+        src = source.display(),
+        out = out.display()
+    );
+    let status = Command::new(python).args(["-c", &script]).status().unwrap();
+    assert!(status.success());
+}
+
+#[test]
+fn a_run_whose_values_leave_the_data_bound_is_flagged_and_marked_in_the_runs_table() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = tmp.path();
+    collect(base);
+    // Rewards of 1e-6: no discounted return exceeds 1e-4, so the bound is 1e-3 and a freshly
+    // initialised critic's values already lie beyond it: a divergence by construction.
+    scaled_rewards(&base.join("collected/replay"), &base.join("tiny-rewards"), 1e-6);
+    std::fs::write(base.join("s.toml"), "[train]\nsteps = 300\nlog_every = 100\neval_every = 300\neval_episodes = 2\ncheckpoint_every = 300\n").unwrap();
+    exid(&["train", "--algo", "cql", "--dataset", "tiny-rewards", "--config", "s.toml", "--seed", "1", "--out", "runs/diverged"], base);
+    exid(&["train", "--algo", "cql", "--dataset", "collected/replay", "--config", "s.toml", "--seed", "1", "--out", "runs/sound"], base);
+    let diverged = json(&base.join("runs/diverged/final.json"));
+    assert_eq!(diverged["diverged"]["step"], 100, "flagged at the first logged step: {diverged}");
+    let limit = diverged["diverged"]["limit"].as_f64().unwrap();
+    assert!((limit - 10.0 * 1e-6 / (1.0 - 0.99)).abs() < 1e-9, "{limit}");
+    assert!(diverged["diverged"]["value"].as_f64().unwrap().abs() > limit);
+    assert!(diverged["final_return"].as_f64().is_some(), "it kept running and was evaluated");
+    assert!(json(&base.join("runs/sound/final.json"))["diverged"].is_null(), "CQL on CartPole's own rewards stays inside its bound");
+    let table = exid(&["runs", "table", "runs", "--out", "table.md"], base);
+    let row = |name: &str| table.lines().find(|l| l.contains(&format!("`{name}`"))).unwrap_or_else(|| panic!("{table}")).to_string();
+    assert!(row("tiny-rewards").contains("cql † |") && row("tiny-rewards").contains("**1 of 1**"), "{table}");
+    assert!(!row("collected/replay").contains('†'), "{table}");
+}
+
+/// A sweep folder of two ExID seeds, one diverged, as `exid sweep` leaves it (the files the
+/// report reads): the report counts and marks the diverged seed.
+#[test]
+fn the_report_counts_diverged_seeds_in_groups_and_aggregates() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("sweep");
+    for (seed, diverged) in [(1u64, true), (2, false)] {
+        let cell = dir.join(format!("cells/cell{seed}"));
+        std::fs::create_dir_all(cell.join("run")).unwrap();
+        let record = serde_json::json!({
+            "cell": { "env": "CartPole-v1", "dataset": { "label": "reduced-replay" }, "protocol": "fair", "algo": "exid", "learner": "exid", "seed": seed, "settings": { "protocol": "fair" }, "map": null },
+            "reference": { "random": 20.0, "expert": 200.0 },
+            "dataset_dir": "",
+        });
+        std::fs::write(cell.join("cell.json"), record.to_string()).unwrap();
+        let summary = serde_json::json!({
+            "protocol": "fair", "steps": 1000, "final_return": if diverged { 9.0 } else { 180.0 }, "final_std": 0.0, "best": [1000, 180.0],
+            "teacher_updates": 2, "counters": { "teacher_updates": 2, "regularized_steps": 350, "mc_checks": 4 },
+            "diverged": if diverged { serde_json::json!({ "step": 500, "statistic": "q_mean", "value": -5e8, "limit": 1000.0 }) } else { serde_json::Value::Null },
+            "seconds": null,
+        });
+        std::fs::write(cell.join("run/final.json"), summary.to_string()).unwrap();
+        std::fs::write(cell.join("run/evaluations.csv"), format!("step,mean_return,std_return,returns\n1000,{},0,x\n", summary["final_return"])).unwrap();
+    }
+    let out = tmp.path().join("report");
+    exid(&["report", dir.to_str().unwrap(), "--out", out.to_str().unwrap()], tmp.path());
+    let report = json(&out.join("report.json"))["report"].clone();
+    assert_eq!(report["groups"][0]["diverged"], 1);
+    assert_eq!(report["groups"][0]["regularized_share"], serde_json::json!([0.35, 0.35]));
+    assert_eq!(report["aggregate"][0]["diverged_runs"], 1);
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("| exid † | 2 | **1 of 2** |"), "{md}");
+    assert!(md.contains("35.0%, 35.0%") && md.contains("| 4, 4 |"), "the gate's share and checks per seed: {md}");
+    assert!(md.contains("| exid | 1 | 2 | 1 |"), "the aggregate says it includes one diverged run: {md}");
+}
+
+fn interleaved(base: &Path, name: &str, pause: &str) -> Vec<u64> {
+    // A threshold every return exceeds: a learner that pauses stops after its first 10 episodes.
+    std::fs::write(
+        base.join(format!("{name}.toml")),
+        format!("[train]\nprotocol = \"interleaved\"\nepisodes = 14\nbatch = 32\neval_episodes = 3\neval_seed = 11\ncheckpoint_every = 7\npause_above = -1.0\npause = \"{pause}\"\n"),
+    )
+    .unwrap();
+    exid(&["train", "--algo", "cql", "--dataset", "collected/replay", "--config", &format!("{name}.toml"), "--seed", "1", "--out", name], base);
+    let rows = std::fs::read_to_string(base.join(name).join("evaluations.csv")).unwrap();
+    rows.lines().skip(1).map(|l| l.split(',').nth(4).unwrap().parse().unwrap()).collect()
+}
+
+#[test]
+fn the_pause_is_a_protocol_switch_and_interleaved_runs_end_with_a_frozen_evaluation() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = tmp.path();
+    collect(base);
+    let paused = interleaved(base, "all", "all");
+    assert!(paused[..10].iter().all(|&t| t > 0) && paused[10..].iter().all(|&t| t == 0), "CQL pauses when the protocol pauses every learner: {paused:?}");
+    let authors = interleaved(base, "authors", "teacher-learners");
+    assert!(authors.iter().all(|&t| t > 0), "in the authors' protocol only ExID pauses: {authors:?}");
+    let never = interleaved(base, "never", "none");
+    assert_eq!(never, authors);
+    let run = json(&base.join("all/run.json"));
+    assert_eq!(run["identity"]["settings"]["pause"], "all");
+
+    // The frozen evaluation is the final policy on the fair protocol's episodes: the same as
+    // `exid eval --run` on the settings' evaluation seed and episode count.
+    let summary = json(&base.join("all/final.json"));
+    let (frozen_mean, frozen_std) = (summary["frozen_final"][0].as_f64().unwrap(), summary["frozen_final"][1].as_f64().unwrap());
+    exid(&["eval", "--run", "all", "--episodes", "3", "--seed", "11", "--out", "eval.json"], base);
+    let evaluation = json(&base.join("eval.json"));
+    assert_eq!(evaluation["report"]["mean_return"].as_f64().unwrap(), frozen_mean);
+    assert_eq!(evaluation["report"]["std_return"].as_f64().unwrap(), frozen_std);
+    let fair = "[train]\nsteps = 100\nlog_every = 50\neval_every = 100\neval_episodes = 3\neval_seed = 11\ncheckpoint_every = 100\n";
+    std::fs::write(base.join("fair.toml"), fair).unwrap();
+    exid(&["train", "--algo", "cql", "--dataset", "collected/replay", "--config", "fair.toml", "--seed", "1", "--out", "fair"], base);
+    exid(&["eval", "--run", "fair", "--episodes", "3", "--seed", "11", "--out", "eval-fair.json"], base);
+    let fair_summary = json(&base.join("fair/final.json"));
+    assert_eq!(json(&base.join("eval-fair.json"))["report"]["mean_return"].as_f64().unwrap(), fair_summary["final_return"].as_f64().unwrap(), "the fair protocol's evaluations are those episodes");
+    assert!(fair_summary.get("frozen_final").is_none(), "only interleaved runs add a frozen evaluation");
+}
