@@ -117,6 +117,12 @@ fn cell_keys_change_with_every_setting_and_with_nothing_else() {
     assert_eq!(changed(&base, &scratch.keys(&SPEC.replace("warm_start = 5", "warm_start = 6"))), exid_only);
     assert_eq!(changed(&base, &scratch.keys(&SPEC.replace("epochs = 3", "epochs = 4"))), exid_only);
     assert_eq!(changed(&base, &scratch.keys(&SPEC.replace("with_rules = true", "with_rules = false"))), vec!["cql 1".to_string(), "cql 2".to_string()]);
+    // The libraries' own kernels (EXID_NUMERICS=native) give other bits: other cells, every one.
+    assert_eq!(scratch.keys(SPEC), base);
+    let native = Command::new(env!("CARGO_BIN_EXE_exid")).args(["sweep", scratch.dir.path().join("sweep.toml").to_str().unwrap(), "--out", "/nonexistent/sweep", "--list"]).env("EXID_NUMERICS", "native").output().unwrap();
+    let listed = String::from_utf8_lossy(&native.stdout);
+    assert!(native.status.success() && listed.lines().count() == base.len(), "{listed}");
+    assert!(base.values().all(|key| !listed.contains(key.as_str())), "{listed}");
     let seeds = scratch.keys(&SPEC.replace("seeds = [1, 2]", "seeds = [1, 3]"));
     assert_eq!(seeds.get("bc 1"), base.get("bc 1"));
     assert!(seeds.get("bc 3").is_some() && !base.values().any(|k| Some(k) == seeds.get("bc 3")));

@@ -421,6 +421,10 @@ impl Sweep {
                             if let Some(plan) = &dynamics {
                                 key_material["dynamics"] = plan.identity.clone(); // only MOPO cells: other keys stay as they were
                             }
+                            if crate::numerics::requested_mode().is_ok_and(|mode| mode == crate::numerics::Mode::Native) {
+                                // Bits of the libraries' own kernels are another result: never reused as portable ones.
+                                key_material["numerics"] = serde_json::json!("native");
+                            }
                             let key = hex::encode(&Sha256::digest(key_material.to_string().as_bytes())[..8]);
                             cells.push(Cell {
                                 key,
