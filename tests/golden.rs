@@ -54,5 +54,12 @@ fn a_seed_gives_the_committed_bits() {
     for (name, value) in &found {
         println!("const {name}: &str = \"{value}\";");
     }
-    assert_eq!([&found[0].1, &found[1].1, &found[2].1], [COLLECTED, CQL_STATE, EXID_STATE], "this machine computes other bits than the committed ones");
+    let cpu = std::fs::read_to_string("/proc/cpuinfo").ok().and_then(|t| t.lines().find(|l| l.starts_with("model name")).map(str::to_string)).unwrap_or_default();
+    assert_eq!(
+        [&found[0].1, &found[1].1, &found[2].1],
+        [COLLECTED, CQL_STATE, EXID_STATE],
+        "this machine ({cpu}) computes other bits than the committed ones under the portable path: either the code changed what it \
+         computes (then update the constants, saying why) or this CPU's arithmetic differs from the machine's that committed them \
+         (then results made here will not reproduce there; see harness/src/numerics.rs)"
+    );
 }
