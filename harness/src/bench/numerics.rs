@@ -1,6 +1,7 @@
 //! `exid bench numerics`: what the portable numerical path (see `numerics`) costs beside the
 //! libraries' own kernel choice, on the two workloads every suite is made of: a collection
-//! (online DQN beside the simulator) and a training run (CQL's updates and its evaluations).
+//! (online DQN beside the simulator), a training run (CQL's updates and its evaluations) and a
+//! teacher's distillation (larger batches, where the matrix products weigh more).
 //!
 //! Each repeat runs both workloads as child processes of this binary, once with
 //! `EXID_NUMERICS=native` and once portable, alternating which goes first, so that drift on a
@@ -72,7 +73,9 @@ pub fn run(settings: &Settings, scratch: &Path, printer: &crate::printer::Printe
     let every = settings.train_steps;
     std::fs::write(&config, format!("[train]\nsteps = {every}\nlog_every = {every}\neval_every = {every}\neval_episodes = 5\ncheckpoint_every = {every}\n"))?;
     let collect_steps = settings.collect_steps.to_string();
-    let mut workloads: Vec<Workload> = ["collect (online DQN + CartPole)", "train (CQL on its replay data)"]
+    let rules = crate::paths::envs_dir().join("classic/rules/cartpole-teacher.rules");
+    let rules = rules.to_str().context("the rules path is not UTF-8")?;
+    let mut workloads: Vec<Workload> = ["collect (online DQN + CartPole)", "train (CQL on its replay data, batch 32)", "teacher (20 epochs, batch 128)"]
         .iter()
         .map(|name| Workload {
             name: name.to_string(),
@@ -92,8 +95,13 @@ pub fn run(settings: &Settings, scratch: &Path, printer: &crate::printer::Printe
             std::fs::create_dir_all(&dir)?;
             let collect = timed(mode, &["collect", "--env", "CartPole-v1", "--steps", &collect_steps, "--kinds", "replay", "--seed", "7", "--out", "data"], &dir)?;
             let train = timed(mode, &["train", "--algo", "cql", "--dataset", "data/replay", "--config", config.to_str().unwrap(), "--seed", "1", "--out", "run"], &dir)?;
-            let hashes = [crate::data::sha256_file(&dir.join("data/replay/transitions.npz"))?, crate::data::sha256_file(&dir.join("run/checkpoint/state.safetensors"))?];
-            for ((workload, seconds), hash) in workloads.iter_mut().zip([collect, train]).zip(hashes) {
+            let teacher = timed(mode, &["teacher", "--rules", rules, "--dataset", "data/replay", "--epochs", "20", "--episodes", "0", "--out", "teacher"], &dir)?;
+            let hashes = [
+                crate::data::sha256_file(&dir.join("data/replay/transitions.npz"))?,
+                crate::data::sha256_file(&dir.join("run/checkpoint/state.safetensors"))?,
+                crate::data::sha256_file(&dir.join("teacher/teacher.safetensors"))?,
+            ];
+            for ((workload, seconds), hash) in workloads.iter_mut().zip([collect, train, teacher]).zip(hashes) {
                 let (times, known) = match mode {
                     Mode::Native => (&mut workload.native_seconds, &mut workload.native_sha256),
                     Mode::Portable => (&mut workload.portable_seconds, &mut workload.portable_sha256),
@@ -106,7 +114,7 @@ pub fn run(settings: &Settings, scratch: &Path, printer: &crate::printer::Printe
                 }
             }
             std::fs::remove_dir_all(&dir)?; // the benchmark's own scratch copy
-            printer.note(format!("repeat {}/{} {mode:?}: collect {collect:.2} s, train {train:.2} s", repeat + 1, settings.repeats));
+            printer.note(format!("repeat {}/{} {mode:?}: collect {collect:.2} s, train {train:.2} s, teacher {teacher:.2} s", repeat + 1, settings.repeats));
         }
     }
     for workload in &mut workloads {
@@ -125,8 +133,8 @@ pub fn markdown(workloads: &[Workload], settings: &Settings, provenance: &crate:
          (`EXID_NUMERICS=native`) and under the portable path that is exid's default (ATen's AVX2 kernels, \
          `MKL_CBWR=COMPATIBLE`, oneDNN up to AVX2, numpy without AVX-512): `exid collect --env CartPole-v1 \
          --steps {}` (a DQN trained online beside the simulator, one gradient step per environment step) \
-         and `exid train --algo cql` for {} steps on that data (3×256 networks, batch 32, one evaluation \
-         of 5 episodes). Medians over {} repeats with [min, max]; the ratio is paired per repeat, the order \
+         , `exid train --algo cql` for {} steps on that data (3×256 networks, batch 32, one evaluation \
+         of 5 episodes) and `exid teacher` on the same states (20 epochs of batch 128, a 3×256 network). Medians over {} repeats with [min, max]; the ratio is paired per repeat, the order \
          alternating. Each path gave the same output bits in every repeat.\n\n\
          | workload | native (s) | portable (s) | portable / native | native output | portable output |\n|---|---|---|---|---|---|\n",
         settings.collect_steps, settings.train_steps, settings.repeats
