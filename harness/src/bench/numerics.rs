@@ -132,8 +132,8 @@ pub fn markdown(workloads: &[Workload], settings: &Settings, provenance: &crate:
          Wall seconds of two workloads as separate processes of exid, under the libraries' own kernel choice \
          (`EXID_NUMERICS=native`) and under the portable path that is exid's default (ATen's AVX2 kernels, \
          `MKL_CBWR=COMPATIBLE`, oneDNN up to AVX2, numpy without AVX-512): `exid collect --env CartPole-v1 \
-         --steps {}` (a DQN trained online beside the simulator, one gradient step per environment step) \
-         , `exid train --algo cql` for {} steps on that data (3×256 networks, batch 32, one evaluation \
+         --steps {}` (a DQN trained online beside the simulator, one gradient step per environment step), \
+         `exid train --algo cql` for {} steps on that data (3×256 networks, batch 32, one evaluation \
          of 5 episodes) and `exid teacher` on the same states (20 epochs of batch 128, a 3×256 network). Medians over {} repeats with [min, max]; the ratio is paired per repeat, the order \
          alternating. Each path gave the same output bits in every repeat.\n\n\
          | workload | native (s) | portable (s) | portable / native | native output | portable output |\n|---|---|---|---|---|---|\n",
