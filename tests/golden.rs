@@ -14,7 +14,7 @@ use sha2::{Digest, Sha256};
 
 const COLLECTED: &str = "f3a94268d14b5def29b4285b2b8a9b6da10eba7cf6907f96816101ccabd3f6ed";
 const CQL_STATE: &str = "7c861fb77c802087eb4a8365142a5cde625a377cd6816edda7492b405c6134d5";
-const EXID_STATE: &str = "1bfc8894f9cdf9d760b6d633a8153ab7d7b37a826a0d08560d2eba755219ce51";
+const EXID_STATE: &str = "4e8833d24a71447b9846c9fb7b5015ced91f9fd9960c4223780c4de1e84cbae8";
 
 fn exid(args: &[&str], cwd: &Path) -> String {
     let output = Command::new(env!("CARGO_BIN_EXE_exid")).args(args).current_dir(cwd).env_remove("EXID_NUMERICS").output().unwrap();

@@ -29,8 +29,9 @@
 //! steps in the fair one (the training loop says which).
 //!
 //! Deviations and their switches (the authors' choice is the faithful setting):
-//! 1. `form = "target"` by default, exid's own (see [`Form`] for the evidence); the paper's
-//!    rebuttal form is `"paper"`, the authors' released code `"code"`;
+//! 1. `form = "code"` by default, the authors' released code rather than the paper's rebuttal
+//!    (`"paper"`), which diverges (see [`Form`] for the evidence); exid's target-network form is
+//!    `"target"`;
 //! 2. `regularize_when_critic_prefers_own = false` (authors' code: true for MountainCar only);
 //! 3. network initialisation changes with the run seed (the authors reseed inside constructors).
 //! With λ = 0 the critic's updates are those of CQL bit for bit (same streams, same losses + 0).
@@ -49,21 +50,25 @@ use crate::data::batch::Batch;
 use crate::knowledge::Program;
 use crate::nets::{self, adam::Adam};
 
-/// What the regulariser pulls Q_θ(s,a_s) toward, and its factor c.
+/// What the regulariser pulls Q_θ(s,a_s) toward, and its factor c. Measured on the quick suite's
+/// reduced CartPole replay data (`exid reproduce --suite quick`, λ 0.5, 10,000 steps; CQL on the
+/// same data: q_mean 52–54 at step 8,500, final returns 15, 111, 43):
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Form {
     /// The paper's rebuttal ("treating it as stable target and only Q(s,a_s) is adjusted"):
-    /// Q̂ = Q_θ(s,a_t) with a stop-gradient, c = 1. Diverges at λ 0.5 on CartPole and LunarLander:
-    /// only Q(s,a_s) is pushed down, the shared network drags Q(s,a_t) down almost as fast, and
-    /// the bootstrap carries the lower values on (q_mean reaches −10⁸).
+    /// Q̂ = Q_θ(s,a_t) with a stop-gradient, c = 1. Diverged on 3 of 3 seeds by step 500 (q_mean
+    /// −2·10⁵ to −8·10⁵, then −10⁸): only Q(s,a_s) is pushed down, the shared network drags
+    /// Q(s,a_t) down almost as fast, and the bootstrap carries the lower values on.
     Paper,
     /// The authors' released code: Q̂ = Q_θ(s,a_t) with its gradient, c = 2 (the gap closes from
-    /// both ends, so it cannot run away one-sidedly).
+    /// both ends, so it cannot run away one-sidedly). The default: q_mean 50–52 at step 8,500 on
+    /// 5 of 5 seeds, like CQL's, never near the data's largest discounted return (100).
     Code,
-    /// exid's own: Q̂ = Q_target(s,a_t), the target network's value, a fixed point between hard
-    /// copies as TD's own target is; c = 1. The stop-gradient the paper asks for, without the
-    /// moving target that makes the paper's form diverge.
+    /// exid's: Q̂ = Q_target(s,a_t), the target network's value, a fixed point between hard copies
+    /// as TD's own target is; c = 1. Not diverged by the 10× bound, but its values overshoot the
+    /// largest discounted return the data allows (q_mean 393 and 130 at step 8,500 on 2 of 3
+    /// seeds), and its returns spread widely (380, 53, 9).
     Target,
 }
 
@@ -82,7 +87,7 @@ pub struct ExidConfig {
     pub hidden: Vec<i64>,
     /// Regulariser weight λ. Default 0.5 (authors, classic control; MiniGrid 0.1).
     pub lambda: f64,
-    /// The regulariser's form (see [`Form`]). Default `target` (exid's; stable where `paper` diverges).
+    /// The regulariser's form (see [`Form`]). Default `code` (the authors' code; stable where `paper` diverges).
     pub form: Form,
     /// Units of unconditional regularisation. Default 30 (authors; CartPole replay 40).
     pub warm_start: u64,
@@ -111,7 +116,7 @@ impl Default for ExidConfig {
             alpha: 0.1,
             hidden: vec![256, 256, 256],
             lambda: 0.5,
-            form: Form::Target,
+            form: Form::Code,
             warm_start: 30,
             update_every: 15,
             checks_per_unit: 2,
