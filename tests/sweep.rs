@@ -117,6 +117,10 @@ fn cell_keys_change_with_every_setting_and_with_nothing_else() {
     assert_eq!(changed(&base, &scratch.keys(&SPEC.replace("warm_start = 5", "warm_start = 6"))), exid_only);
     assert_eq!(changed(&base, &scratch.keys(&SPEC.replace("epochs = 3", "epochs = 4"))), exid_only);
     assert_eq!(changed(&base, &scratch.keys(&SPEC.replace("with_rules = true", "with_rules = false"))), vec!["cql 1".to_string(), "cql 2".to_string()]);
+    // Keys follow the resolved config, defaults filled in: stating a default changes nothing,
+    // and so a changed default would change the cells it reaches.
+    assert_eq!(scratch.keys(&SPEC.replace("with_rules = true", "with_rules = true\nconfig = { alpha = 0.1 }")), base);
+    assert_eq!(changed(&base, &scratch.keys(&SPEC.replace("with_rules = true", "with_rules = true\nconfig = { alpha = 0.2 }"))), vec!["cql 1".to_string(), "cql 2".to_string()]);
     // The libraries' own kernels (EXID_NUMERICS=native) give other bits: other cells, every one.
     assert_eq!(scratch.keys(SPEC), base);
     let native = Command::new(env!("CARGO_BIN_EXE_exid")).args(["sweep", scratch.dir.path().join("sweep.toml").to_str().unwrap(), "--out", "/nonexistent/sweep", "--list"]).env("EXID_NUMERICS", "native").output().unwrap();

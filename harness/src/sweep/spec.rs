@@ -399,7 +399,8 @@ impl Sweep {
                         settings.validate().map_err(|e| input_error!("{} with [protocol.{protocol_name}] train: {e}", settings_file.display()))?;
                         let mut algo_table = loaded.algo(learner.name(), &settings_file)?;
                         merge(&mut algo_table, &algo.config);
-                        crate::algos::check_config(learner, &algo_table)
+                        // The whole config, defaults filled in: a changed default is a changed cell.
+                        let resolved_config = crate::algos::check_config(learner, &algo_table)
                             .map_err(|e| input_error!("{}: algorithm '{name}' (its config over {}): {e}", at(algo.name.span().start), settings_file.display()))?;
                         // "+DK" rows come from frozen-policy evaluations, which the interleaved protocol does not make.
                         let with_rules = if settings.protocol == crate::run::settings::Protocol::Interleaved { None } else { with_rules.clone() };
@@ -412,7 +413,7 @@ impl Sweep {
                         });
                         for &seed in raw.seeds.get_ref() {
                             let mut key_material = serde_json::json!({
-                                "env": spec.id, "dataset": dataset.identity, "learner": learner, "config": algo_table,
+                                "env": spec.id, "dataset": dataset.identity, "learner": learner, "config": resolved_config,
                                 "settings": settings, "seed": seed,
                                 "teacher": teacher.as_ref().map(|t| &t.identity),
                                 "coverage_sha256": coverage_for_cell.as_deref().map(sha256_file).transpose()?,
