@@ -1,5 +1,8 @@
 //! One numerical path on every x86-64 CPU with AVX2 and FMA (x86-64-v3: every server CPU since
-//! about 2015), so that a seed fixes the bits and not only the distribution. libtorch, MKL, oneDNN
+//! about 2015), so that a seed fixes the bits and not only the distribution. Verified so far: an
+//! emulated Intel Haswell and an emulated AMD EPYC-Rome give the same bits; the real AVX-512
+//! machine this was written on gives other bits than both, on this path and on the scalar one,
+//! for a reason not yet found (see the README's Numerics section; `tests/golden.rs` watches it). libtorch, MKL, oneDNN
 //! and numpy each pick kernels by the instruction sets the CPU has, and kernels of different
 //! vector widths sum in different orders: the same seed gave three different datasets on one
 //! AVX-512 Xeon under three kernel choices. Before any of them starts, exid-core pins each:
@@ -95,7 +98,7 @@ impl Numerics {
     /// One line for the head of a results file.
     pub fn describe(&self) -> String {
         match self.mode {
-            Mode::Portable => "portable (the same bits on every x86-64 CPU with AVX2 and FMA: ATen avx2 kernels, MKL_CBWR=COMPATIBLE, oneDNN AVX2, numpy without AVX-512)".into(),
+            Mode::Portable => "portable (kernels pinned for the same bits on other x86-64 CPUs with AVX2 and FMA: ATen avx2, MKL_CBWR=COMPATIBLE, oneDNN AVX2, numpy without AVX-512)".into(),
             Mode::Native => "native (kernels chosen by this CPU: reproducible on the same CPU only)".into(),
         }
     }

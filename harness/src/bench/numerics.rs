@@ -128,8 +128,8 @@ pub fn run(settings: &Settings, scratch: &Path, printer: &crate::printer::Printe
 
 pub fn markdown(workloads: &[Workload], settings: &Settings, provenance: &crate::provenance::Provenance) -> String {
     let mut text = format!(
-        "# Numerics: the cost of the same bits on every CPU\n\n\
-         Wall seconds of two workloads as separate processes of exid, under the libraries' own kernel choice \
+        "# Numerics: what the portable kernels cost\n\n\
+         Wall seconds of three workloads as separate processes of exid, under the libraries' own kernel choice \
          (`EXID_NUMERICS=native`) and under the portable path that is exid's default (ATen's AVX2 kernels, \
          `MKL_CBWR=COMPATIBLE`, oneDNN up to AVX2, numpy without AVX-512): `exid collect --env CartPole-v1 \
          --steps {}` (a DQN trained online beside the simulator, one gradient step per environment step), \

@@ -73,7 +73,7 @@ pub fn run(args: ReproduceArgs, printer: &Printer) -> Result<()> {
     let jobs = sweep::pool::jobs_or_cores(args.jobs.map(|j| j as usize));
     let scope = if args.only.is_empty() { format!("all {} cells", cells.len()) } else { format!("{} cells selected by --only {}", cells.len(), args.only.join(" --only ")) };
     let extra = format!(
-        "## This reproduction\n\n- suite `{}` (`{}`): {}\n- scope: {scope}; {} run by this invocation, {} reused from earlier ones{}\n- wall time of this invocation: {:.0} s ({:.1} min) with {jobs} parallel cells, including data collection, teachers, training, evaluation\n\n",
+        "## This reproduction\n\n- suite `{}` (`{}`): {}\n- scope: {scope}; {} run by this invocation, {} reused from earlier ones{}\n- wall time of this invocation: {:.0} s ({:.1} min) with {jobs} parallel cells: the training and evaluation of the cells it ran, and the datasets and teachers it built (those already on disk are reused)\n\n",
         args.suite.name(),
         crate::paths::shown(&spec_path),
         suite.description,
