@@ -95,7 +95,7 @@ pub enum BenchCommand {
         #[arg(long, default_value = "results")]
         out: PathBuf,
     },
-    /// What the portable numerical path (the same bits on every x86-64 CPU with AVX2) costs
+    /// What the portable numerical path (kernels pinned for the same bits on other CPUs) costs
     /// beside the libraries' own kernels (EXID_NUMERICS=native): a collection and a CQL training
     /// run under each, alternated; writes numerics.md and numerics.json.
     Numerics {

@@ -23,8 +23,8 @@ use crate::printer::Printer;
 /// 2 invalid input (usage, an unknown name, a malformed file, a value out of range); 70 an
 /// internal error (a bug in exid); 75 stopped by a signal after checkpointing (the same command
 /// resumes). EXID_NUMERICS=native lets libtorch, MKL and numpy pick this CPU's fastest kernels
-/// (results then reproduce on this CPU only; the default gives the same bits on every x86-64
-/// CPU with AVX2).
+/// (results then reproduce on this CPU only; the default pins them for the same bits on other
+/// x86-64 CPUs with AVX2).
 #[derive(Debug, Parser)]
 #[command(name = "exid", bin_name = "exid", version, propagate_version = true, max_term_width = 100)]
 pub struct Cli {
