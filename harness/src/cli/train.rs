@@ -243,7 +243,7 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
         identity["dynamics"] = dynamics_identity;
     }
     std::fs::create_dir_all(&job.out).with_context(|| format!("creating {}", job.out.display()))?;
-    // Two trainings in one folder would write every metrics row twice; the second one waits for nothing.
+    // Two trainings in one folder would write every metrics row twice: a second one is refused at once.
     let _lock = crate::fsio::lock_folder(&job.out.join(RUN_LOCK), "run folder")?;
     let run_file = job.out.join("run.json");
     if let Ok(text) = std::fs::read_to_string(&run_file) {
