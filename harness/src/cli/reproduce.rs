@@ -14,8 +14,8 @@ use crate::sweep::{self, Layout, Sweep};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum Suite {
-    /// CartPole, MountainCar, LunarLander; one reduced dataset each; ExID, CQL, BCQ, BC, CQL+DK;
-    /// 3 seeds; reduced budgets (about 15 minutes on 2 cores).
+    /// CartPole, MountainCar, LunarLander; one reduced dataset each; ExID (default and paper
+    /// form), CQL, BCQ, BC, CQL+DK; 3 seeds; reduced budgets (about 25 minutes on 2 cores).
     Quick,
     /// Every discrete environment × expert/replay/noisy (reduced) × every discrete algorithm ×
     /// 5 seeds under the fair protocol, plus the authors' protocol for ExID and CQL (many hours
@@ -24,6 +24,9 @@ pub enum Suite {
     /// simglucose (SAC, CQL-SAC, TD3+BC, continuous ExID, MOPO) and discrete MOPO on CartPole,
     /// MOPO's tuning grid, 2 seeds (about 80 minutes on 2 cores).
     Continuous,
+    /// ExID's loss forms × protocols × pause with CQL on every discrete environment, and λ ×
+    /// warm start on CartPole and LunarLander; 5 seeds, 530 cells (days on 2 cores: use --only).
+    Ablation,
 }
 
 impl Suite {
@@ -32,6 +35,7 @@ impl Suite {
             Suite::Quick => "quick",
             Suite::Paper => "paper",
             Suite::Continuous => "continuous",
+            Suite::Ablation => "ablation",
         }
     }
 }
