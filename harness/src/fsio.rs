@@ -134,10 +134,15 @@ pub fn read_text(path: &Path, what: &str) -> Result<String> {
     String::from_utf8(bytes).map_err(|error| {
         let valid = &error.as_bytes()[..error.utf8_error().valid_up_to()];
         let valid = std::str::from_utf8(valid).expect("the prefix is valid");
-        let line = valid.matches('\n').count() + 1;
-        let col = valid.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+        let (line, col) = line_col(valid, valid.len());
         crate::input_error!("{}:{line}:{col}: the {what} is not UTF-8 text (byte 0x{:02x})", path.display(), error.as_bytes()[valid.len()])
     })
+}
+
+/// The 1-based line and column (in chars) of byte `offset` of `text`.
+pub fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset];
+    (before.matches('\n').count() + 1, before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1)
 }
 
 /// An I/O error in words, without Rust's "(os error N)" suffix.

@@ -272,12 +272,15 @@ fn check_run_folder(out: &Path) -> Result<()> {
         Err(_) => Ok(()),
         Ok(meta) if !meta.is_dir() => Err(input_error!("--out {} is a file, not a run folder", out.display())),
         Ok(_) if out.join("run.json").is_file() => Ok(()),
-        Ok(_) => match std::fs::read_dir(out).map(|mut entries| entries.next()) {
-            Ok(None) => Ok(()),
-            Ok(Some(_)) if out.join(RUN_LOCK).is_file() && std::fs::read_dir(out).map(|e| e.count()).unwrap_or(0) == 1 => Ok(()),
-            Ok(Some(_)) => Err(input_error!("--out {} holds files but no run.json: it is not a run folder of exid's (choose another --out)", out.display())),
-            Err(error) => Err(input_error!("--out {}: {}", out.display(), crate::fsio::io_reason(&error))),
-        },
+        Ok(_) => {
+            let entries = std::fs::read_dir(out).map_err(|error| input_error!("--out {}: {}", out.display(), crate::fsio::io_reason(&error)))?;
+            // Empty, or holding only the lock of a run that stopped before writing its run.json.
+            if entries.filter_map(|e| e.ok()).all(|e| e.file_name() == RUN_LOCK) {
+                Ok(())
+            } else {
+                Err(input_error!("--out {} holds files but no run.json: it is not a run folder of exid's (choose another --out)", out.display()))
+            }
+        }
     }
 }
 

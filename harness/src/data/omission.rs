@@ -87,8 +87,7 @@ impl OmissionSpec {
             Some(spanned) => {
                 // Errors point into the file: the predicate starts one past the opening quote.
                 let start = spanned.span().start + 1;
-                let line = text[..start].matches('\n').count() + 1;
-                let col = text[..start].rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+                let (line, col) = crate::fsio::line_col(&text, start);
                 let predicate = parse_predicate(spanned.get_ref(), &features, path, &text, Pos { line, col })?;
                 Some((spanned.get_ref().clone(), predicate))
             }
