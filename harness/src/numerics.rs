@@ -98,7 +98,7 @@ impl Numerics {
     /// One line for the head of a results file.
     pub fn describe(&self) -> String {
         match self.mode {
-            Mode::Portable => "portable (kernels pinned for the same bits on other x86-64 CPUs with AVX2 and FMA: ATen avx2, MKL_CBWR=COMPATIBLE, oneDNN AVX2, numpy without AVX-512)".into(),
+            Mode::Portable => "portable (kernels pinned: ATen avx2, MKL_CBWR=COMPATIBLE with AVX2 instructions, oneDNN AVX2, numpy without AVX-512; the same bits on the AVX2 CPUs checked so far, other bits on the AVX-512 Xeon checked: see the README's Numerics)".into(),
             Mode::Native => "native (kernels chosen by this CPU: reproducible on the same CPU only)".into(),
         }
     }

@@ -43,21 +43,19 @@ pub struct Workload {
 fn timed(mode: Mode, args: &[&str], cwd: &Path) -> Result<f64> {
     let exe = std::env::current_exe().context("locating exid-core")?;
     let started = Instant::now();
-    let output = Command::new(exe)
-        .args(args)
-        .arg("--quiet")
-        .env(crate::numerics::MODE_VARIABLE, match mode {
+    let mut command = Command::new(exe);
+    command.args(args).arg("--quiet").current_dir(cwd).env(
+        crate::numerics::MODE_VARIABLE,
+        match mode {
             Mode::Native => "native",
             Mode::Portable => "portable",
-        })
-        // The child pins its own controls; inherited ones would override its choice.
-        .env_remove("ATEN_CPU_CAPABILITY")
-        .env_remove("MKL_CBWR")
-        .env_remove("ONEDNN_MAX_CPU_ISA")
-        .env_remove("NPY_DISABLE_CPU_FEATURES")
-        .current_dir(cwd)
-        .output()
-        .context("starting a benchmark child")?;
+        },
+    );
+    // The child pins its own controls; inherited ones would override its choice.
+    for (name, _) in crate::numerics::PORTABLE {
+        command.env_remove(name);
+    }
+    let output = command.output().context("starting a benchmark child")?;
     let seconds = started.elapsed().as_secs_f64();
     if !output.status.success() {
         bail!("exid {} ({mode:?}) failed: {}", args.join(" "), String::from_utf8_lossy(&output.stderr));
