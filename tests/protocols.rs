@@ -141,3 +141,60 @@ fn the_pause_is_a_protocol_switch_and_interleaved_runs_end_with_a_frozen_evaluat
     assert_eq!(json(&base.join("eval-fair.json"))["report"]["mean_return"].as_f64().unwrap(), fair_summary["final_return"].as_f64().unwrap(), "the fair protocol's evaluations are those episodes");
     assert!(fair_summary.get("frozen_final").is_none(), "only interleaved runs add a frozen evaluation");
 }
+
+/// A fake finished cell, with the files the report reads.
+fn fake_cell(dir: &Path, algo: &str, protocol: &str, seed: u64, final_return: f64, frozen: Option<f64>) {
+    let cell = dir.join(format!("cells/{algo}-{protocol}-{seed}"));
+    std::fs::create_dir_all(cell.join("run")).unwrap();
+    let mode = if protocol == "fair" { "fair" } else { "interleaved" };
+    let learner = if algo.starts_with("exid") { "exid" } else { algo };
+    let record = serde_json::json!({
+        "cell": { "env": "CartPole-v1", "dataset": { "label": "reduced-replay" }, "protocol": protocol, "algo": algo, "learner": learner, "seed": seed, "settings": { "protocol": mode }, "map": null },
+        "reference": { "random": 20.0, "expert": 200.0 },
+        "dataset_dir": "",
+    });
+    std::fs::write(cell.join("cell.json"), record.to_string()).unwrap();
+    let mut summary = serde_json::json!({
+        "protocol": mode, "steps": 1000, "final_return": final_return, "final_std": 0.0, "best": [1000, final_return],
+        "teacher_updates": 1, "counters": { "teacher_updates": 1, "regularized_steps": 300, "mc_checks": 4 }, "diverged": null, "seconds": null,
+    });
+    if let Some(frozen) = frozen {
+        summary["frozen_final"] = serde_json::json!([frozen, 0.0]);
+    }
+    std::fs::write(cell.join("run/final.json"), summary.to_string()).unwrap();
+    let column = if mode == "fair" { "mean_return" } else { "average10" };
+    std::fs::write(cell.join("run/evaluations.csv"), format!("step,{column}\n1000,{final_return}\n")).unwrap();
+}
+
+/// ExID against CQL: a lead on the interleaved protocol's own measure that the frozen evaluation
+/// does not confirm is reported as such, with a CI per task, and the fair tie as unresolved.
+#[test]
+fn the_report_contrasts_exid_with_cql_on_each_protocol_and_on_the_frozen_measure() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("sweep");
+    for (index, seed) in [1u64, 2, 3, 4, 5].into_iter().enumerate() {
+        let jitter = index as f64;
+        // Fair: equal means, spread seeds.
+        fake_cell(&dir, "exid", "fair", seed, 100.0 + [0.0, 4.0, -2.0, 2.0, -4.0][index], None);
+        fake_cell(&dir, "cql", "fair", seed, 100.0 + [1.0, -3.0, 3.0, -1.0, 0.0][index], None);
+        // Interleaved: ExID's training-episode average leads by ~100, its frozen policy does not.
+        fake_cell(&dir, "exid", "interleaved", seed, 300.0 + jitter, Some(50.0 + jitter));
+        fake_cell(&dir, "cql", "interleaved", seed, 200.0 + jitter, Some(150.0 + jitter));
+    }
+    let out = tmp.path().join("report");
+    exid(&["report", dir.to_str().unwrap(), "--out", out.to_str().unwrap()], tmp.path());
+    let report = json(&out.join("report.json"))["report"].clone();
+    let contrasts = report["contrasts"].as_array().unwrap();
+    assert_eq!(contrasts.len(), 3, "fair, interleaved and interleaved frozen: {contrasts:?}");
+    let find = |protocol: &str, measure: &str| contrasts.iter().find(|c| c["protocol"] == protocol && c["measure"] == measure).unwrap().clone();
+    assert_eq!(find("interleaved", "final")["difference"], 100.0);
+    assert_eq!(find("interleaved", "frozen")["difference"], -100.0);
+    let fair = find("fair", "final");
+    assert!(fair["ci"][0].as_f64().unwrap() < 0.0 && fair["ci"][1].as_f64().unwrap() > 0.0, "{fair}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("## ExID against CQL"), "{md}");
+    assert!(md.contains("- `interleaved`: **exid** beats CQL on 1 of 1 tasks (CartPole-v1 (+100.0))"), "{md}");
+    assert!(md.contains("- `interleaved`, frozen evaluation: **exid** beats CQL on 0 of 1 tasks; falls below it on 1 (CartPole-v1 (-100.0))"), "{md}");
+    assert!(md.contains("- `fair`: **exid** beats CQL on 0 of 1 tasks; falls below it on 0;"), "{md}");
+    assert!(md.contains("| exid | fair | 1 | 5 | 0 |"), "the divergence table: {md}");
+}

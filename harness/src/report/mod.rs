@@ -8,6 +8,7 @@
 //! as the paper computes it; performance profiles. Nothing here depends on wall time or on the
 //! order cells finished in, so two sweeps with the same results give identical reports.
 
+pub mod contrast;
 pub mod stats;
 
 use std::collections::BTreeMap;
@@ -120,6 +121,8 @@ pub struct Report {
     pub groups: Vec<Group>,
     pub aggregate: Vec<Aggregate>,
     pub improvement: Vec<Improvement>,
+    /// ExID's variants minus CQL, per protocol, task and measure (`contrast`).
+    pub contrasts: Vec<contrast::Contrast>,
     /// Tasks (protocol, env, dataset, R_random, R_expert) whose expert return is not above the
     /// random one: left out of the normalised aggregates and profiles.
     pub unnormalised: Vec<(String, String, String, f64, f64)>,
@@ -566,7 +569,7 @@ fn fmt(value: f64) -> String {
     if value.is_finite() { format!("{value:.1}") } else { "–".to_string() }
 }
 
-fn markdown(report: &Report, dir: &Path) -> String {
+fn markdown(report: &Report, dir: &Path, contrast_section: &str) -> String {
     let mut md = String::new();
     md.push_str(&format!("# Sweep report: `{}`\n\n", crate::paths::shown(dir)));
     md.push_str(&format!("{} of {} cells finished and reported.\n\n", report.cells_finished, report.cells_found));
@@ -684,6 +687,7 @@ fn markdown(report: &Report, dir: &Path) -> String {
         }
         md.push('\n');
     }
+    md.push_str(contrast_section);
     if !report.figures.is_empty() {
         md.push_str("## Figures\n\nEach figure is also written as SVG beside the PNG (coverage maps: PNG only).\n\n");
         for figure in &report.figures {
@@ -736,9 +740,11 @@ pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<St
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let tasks = normalised_tasks(&runs);
     let figures = figures(&runs, &groups, &tasks, out)?;
-    let report = Report { cells_found: found, cells_finished: finished, aggregate: aggregate(&tasks, &diverged_normalised(&runs)), improvement: improvements(&groups), unnormalised: unnormalised_tasks(&runs), groups, figures };
+    let contrasts = contrast::contrasts(&grouped);
+    let contrast_section = contrast::markdown(&contrasts, &grouped);
+    let report = Report { cells_found: found, cells_finished: finished, aggregate: aggregate(&tasks, &diverged_normalised(&runs)), improvement: improvements(&groups), contrasts, unnormalised: unnormalised_tasks(&runs), groups, figures };
     let provenance = crate::provenance::Provenance::collect();
-    let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, dir), provenance.markdown());
+    let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, dir, &contrast_section), provenance.markdown());
     crate::fsio::write_atomic(&out.join("report.md"), md.as_bytes())?;
     crate::fsio::write_atomic(&out.join("report.csv"), csv(&report).as_bytes())?;
     let json = serde_json::json!({ "report": report, "provenance": provenance });

@@ -1,0 +1,222 @@
+//! ExID's variants against the baseline they extend (CQL), task by task and protocol by protocol:
+//! the difference of mean final returns with a bootstrap 95% CI (each group's seeds redrawn on
+//! their own, as two independent samples), on the protocol's own measure and, for interleaved
+//! runs, on the frozen evaluation of the final policy on the fair protocol's episodes, the one
+//! measure on which protocols compare. The section ends in plain answers that count the tasks
+//! whose interval lies above or below zero, and the diverged runs of each variant.
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use serde::Serialize;
+
+use super::stats::{REPLICATES, mean, quantile};
+use super::{GroupKey, Run, seed_of};
+use crate::run::settings::Protocol;
+
+/// The baseline ExID adds its regulariser to.
+pub const BASELINE: &str = "cql";
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Measure {
+    /// The protocol's own final figure (fair: the last frozen evaluation; interleaved: the
+    /// average of the last 10 training episodes).
+    Final,
+    /// Interleaved runs: the final policy evaluated frozen on the fair protocol's episodes.
+    Frozen,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Contrast {
+    pub protocol: String,
+    pub env: String,
+    pub dataset: String,
+    pub exid: String,
+    pub measure: Measure,
+    /// mean(ExID) − mean(CQL) over seeds, and its bootstrap 95% CI.
+    pub difference: f64,
+    pub ci: (f64, f64),
+    pub exid_seeds: usize,
+    pub baseline_seeds: usize,
+    pub exid_diverged: usize,
+    pub baseline_diverged: usize,
+}
+
+impl Contrast {
+    fn verdict(&self) -> Verdict {
+        if self.ci.0 > 0.0 {
+            Verdict::Above
+        } else if self.ci.1 < 0.0 {
+            Verdict::Below
+        } else {
+            Verdict::Unresolved
+        }
+    }
+}
+
+#[derive(PartialEq)]
+enum Verdict {
+    Above,
+    Below,
+    Unresolved,
+}
+
+/// Percentile 95% interval of mean(a*) − mean(b*), a* and b* drawn with replacement from `a` and
+/// `b` (keeping their sizes).
+pub fn difference_ci(a: &[f64], b: &[f64], replicates: usize, seed: u64) -> (f64, f64) {
+    use rand::RngExt;
+    if a.is_empty() || b.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let mut rng = crate::seed::rng(seed, "report-difference");
+    let mut draw = |values: &[f64]| (0..values.len()).map(|_| values[rng.random_range(0..values.len())]).sum::<f64>() / values.len() as f64;
+    let mut estimates: Vec<f64> = (0..replicates).map(|_| draw(a) - draw(b)).collect();
+    estimates.sort_by(f64::total_cmp);
+    (quantile(&estimates, 0.025), quantile(&estimates, 0.975))
+}
+
+/// Every ExID group against the CQL group of the same protocol and task.
+pub(super) fn contrasts(grouped: &BTreeMap<GroupKey, Vec<&Run>>) -> Vec<Contrast> {
+    let mut out = Vec::new();
+    for ((protocol, env, dataset, algo), runs) in grouped {
+        if !runs[0].exid {
+            continue;
+        }
+        let Some(baseline) = grouped.get(&(protocol.clone(), env.clone(), dataset.clone(), BASELINE.to_string())) else { continue };
+        let mut measures = vec![(Measure::Final, runs.iter().map(|r| Some(r.final_return)).collect::<Option<Vec<f64>>>(), baseline.iter().map(|r| Some(r.final_return)).collect::<Option<Vec<f64>>>())];
+        if runs[0].mode == Protocol::Interleaved {
+            measures.push((Measure::Frozen, runs.iter().map(|r| r.frozen_final).collect(), baseline.iter().map(|r| r.frozen_final).collect()));
+        }
+        for (measure, exid, base) in measures {
+            let (Some(exid), Some(base)) = (exid, base) else { continue };
+            let label = format!("{protocol}/{env}/{dataset}/{algo}/{measure:?}");
+            out.push(Contrast {
+                protocol: protocol.clone(),
+                env: env.clone(),
+                dataset: dataset.clone(),
+                exid: algo.clone(),
+                measure,
+                difference: mean(&exid) - mean(&base),
+                ci: difference_ci(&exid, &base, REPLICATES, seed_of(&label)),
+                exid_seeds: exid.len(),
+                baseline_seeds: base.len(),
+                exid_diverged: runs.iter().filter(|r| r.diverged).count(),
+                baseline_diverged: baseline.iter().filter(|r| r.diverged).count(),
+            });
+        }
+    }
+    out
+}
+
+/// Runs and diverged runs per (algorithm, protocol), for every algorithm in the report.
+fn divergence(grouped: &BTreeMap<GroupKey, Vec<&Run>>) -> BTreeMap<(String, String), (usize, usize, usize)> {
+    let mut out: BTreeMap<(String, String), (usize, usize, usize)> = BTreeMap::new();
+    for ((protocol, _, _, algo), runs) in grouped {
+        if algo.ends_with("+DK") || algo == super::BEHAVIOUR {
+            continue;
+        }
+        let entry = out.entry((algo.clone(), protocol.clone())).or_default();
+        entry.0 += 1;
+        entry.1 += runs.len();
+        entry.2 += runs.iter().filter(|r| r.diverged).count();
+    }
+    out
+}
+
+fn tasks_listed(contrasts: &[&Contrast]) -> String {
+    contrasts.iter().map(|c| format!("{} ({:+.1})", c.env, c.difference)).collect::<Vec<_>>().join(", ")
+}
+
+/// The section's Markdown: one table per protocol and measure, the divergence table, and the
+/// plain answers. Empty when the report holds no ExID group with a CQL group beside it.
+pub(super) fn markdown(contrasts: &[Contrast], grouped: &BTreeMap<GroupKey, Vec<&Run>>) -> String {
+    if contrasts.is_empty() {
+        return String::new();
+    }
+    let mut md = String::from("## ExID against CQL\n\n");
+    md.push_str(
+        "Per task: mean final return of each ExID variant minus CQL's under the same protocol, with a bootstrap 95% CI \
+         (5,000 resamples, each group's seeds redrawn on their own). *frozen*: interleaved runs measured by their final \
+         policy's frozen evaluation on the fair protocol's episodes, the measure the protocols share. A variant *beats* CQL \
+         on a task when the whole interval lies above 0; † marks a group with diverged seeds (ExID, CQL).\n\n",
+    );
+    let mut keys: Vec<(String, Measure)> = Vec::new();
+    for c in contrasts {
+        if !keys.contains(&(c.protocol.clone(), c.measure)) {
+            keys.push((c.protocol.clone(), c.measure));
+        }
+    }
+    for (protocol, measure) in &keys {
+        let rows: Vec<&Contrast> = contrasts.iter().filter(|c| &c.protocol == protocol && c.measure == *measure).collect();
+        md.push_str(&format!("### `{protocol}`, {}\n\n", if *measure == Measure::Final { "its own measure" } else { "frozen evaluation" }));
+        md.push_str("| env | dataset | ExID variant | seeds (ExID, CQL) | diverged (ExID, CQL) | ExID − CQL [95% CI] |\n|---|---|---|---|---|---|\n");
+        for c in rows {
+            let mark = if c.exid_diverged + c.baseline_diverged > 0 { " †" } else { "" };
+            md.push_str(&format!(
+                "| {} | {} | {}{mark} | {}, {} | {}, {} | {:+.1} [{:+.1}, {:+.1}] |\n",
+                c.env, c.dataset, c.exid, c.exid_seeds, c.baseline_seeds, c.exid_diverged, c.baseline_diverged, c.difference, c.ci.0, c.ci.1
+            ));
+        }
+        md.push('\n');
+    }
+    let diverged = divergence(grouped);
+    md.push_str("### Diverged runs\n\n| algorithm | protocol | tasks | runs | diverged |\n|---|---|---|---|---|\n");
+    for ((algo, protocol), (tasks, runs, count)) in &diverged {
+        md.push_str(&format!("| {algo} | {protocol} | {tasks} | {runs} | {count} |\n"));
+    }
+    md.push_str("\n### Answers\n\n");
+    for (protocol, measure) in &keys {
+        let variants: BTreeSet<&String> = contrasts.iter().filter(|c| &c.protocol == protocol && c.measure == *measure).map(|c| &c.exid).collect();
+        for variant in variants {
+            let rows: Vec<&Contrast> = contrasts.iter().filter(|c| &c.protocol == protocol && c.measure == *measure && &c.exid == variant).collect();
+            let above: Vec<&Contrast> = rows.iter().copied().filter(|c| c.verdict() == Verdict::Above).collect();
+            let below: Vec<&Contrast> = rows.iter().copied().filter(|c| c.verdict() == Verdict::Below).collect();
+            let measure_words = if *measure == Measure::Final { "" } else { ", frozen evaluation" };
+            let mut sentence = format!("- `{protocol}`{measure_words}: **{variant}** beats CQL on {} of {} tasks", above.len(), rows.len());
+            if !above.is_empty() {
+                sentence.push_str(&format!(" ({})", tasks_listed(&above)));
+            }
+            sentence.push_str(&format!("; falls below it on {}", below.len()));
+            if !below.is_empty() {
+                sentence.push_str(&format!(" ({})", tasks_listed(&below)));
+            }
+            sentence.push_str("; the rest are not resolved at these seeds.");
+            let (_, runs, count) = diverged.get(&(variant.clone(), protocol.clone())).copied().unwrap_or_default();
+            if *measure == Measure::Final && count > 0 {
+                sentence.push_str(&format!(" {count} of its {runs} runs diverged."));
+            }
+            md.push_str(&sentence);
+            md.push('\n');
+        }
+    }
+    md.push('\n');
+    md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two samples whose every resample keeps them apart: the interval is that of the exact
+    /// bootstrap, and it excludes 0.
+    #[test]
+    fn the_difference_interval_brackets_the_difference() {
+        let a = [10.0, 12.0, 11.0, 13.0, 9.0];
+        let b = [1.0, 2.0, 0.0, 3.0, 1.5];
+        let (low, high) = difference_ci(&a, &b, 20_000, 4);
+        let difference = mean(&a) - mean(&b);
+        assert!(low < difference && difference < high, "{low} < {difference} < {high}");
+        // Extremes: every a* ≥ 9 and every b* ≤ 3, so the difference is at least 6.
+        assert!(low >= 6.0 && high <= 13.0 - 0.0);
+        assert_eq!(difference_ci(&a, &b, 1000, 4), difference_ci(&a, &b, 1000, 4), "a seed fixes the interval");
+        assert!(difference_ci(&a, &[], 1000, 4).0.is_nan());
+    }
+
+    /// Identical samples: the interval straddles 0 symmetrically enough to leave it unresolved.
+    #[test]
+    fn equal_samples_are_not_resolved() {
+        let a = [3.0, 5.0, 4.0, 6.0, 2.0];
+        let (low, high) = difference_ci(&a, &a, 5000, 1);
+        assert!(low < 0.0 && high > 0.0);
+    }
+}
