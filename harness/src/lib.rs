@@ -1,28 +1,45 @@
 //! exid: an experiment harness for offline reinforcement learning with domain knowledge.
 //!
-//! Modules in dependency order: `envs` (the pyo3 bridge to the simulators) and, beside it, the
-//! small shared pieces (`error`, `fsio`, `paths`, `provenance`, `python`, `seed`, `printer`);
-//! `bench` (side-by-side benchmarks) and `cli` on top.
+//! Modules in dependency order, each layer using only those above it:
+//! 1. small shared pieces: `error`, `interrupt`, `fsio`, `paths`, `seed`, `printer`,
+//!    `numerics`, `python`, `provenance`, `plot`;
+//! 2. `envs`: the pyo3 bridge to the simulators;
+//! 3. `knowledge` (the rule language) and `nets` (tensors, networks, Adam);
+//! 4. `eval` (evaluation episodes) and `data` (datasets, omission, metrics);
+//! 5. `algos`: the learners;
+//! 6. `collect` (behaviour runs) and `run` (one learner's training loop under a protocol);
+//! 7. `jobs`: the work behind the commands (train a run folder, a teacher, a dynamics model; plots);
+//! 8. `sweep`, `report` and `bench`, which call jobs;
+//! 9. `cli` on top: it parses, resolves, calls and prints.
 
-pub mod algos;
-pub mod bench;
-pub mod cli;
-pub mod collect;
-pub mod envs;
-pub mod data;
 pub mod error;
-pub mod eval;
 pub mod fsio;
 pub mod interrupt;
-pub mod knowledge;
-pub mod nets;
 pub mod numerics;
 pub mod paths;
 pub mod plot;
 pub mod printer;
-pub mod report;
-pub mod run;
 pub mod provenance;
 pub mod python;
 pub mod seed;
+
+pub mod envs;
+
+pub mod knowledge;
+pub mod nets;
+
+pub mod data;
+pub mod eval;
+
+pub mod algos;
+
+pub mod collect;
+pub mod run;
+
+pub mod jobs;
+
+pub mod bench;
+pub mod report;
 pub mod sweep;
+
+pub mod cli;

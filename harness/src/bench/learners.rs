@@ -176,7 +176,7 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
     let actions = spec.actions.len() as i64;
     let make = |algo: Algo, seed: u64| -> Result<Box<dyn Learner>> {
         let knowledge = if algo == Algo::Exid {
-            Some(crate::cli::train::load_knowledge(&inputs.teacher, inputs.rules.as_deref(), spec)?.0)
+            Some(crate::jobs::train::load_knowledge(&inputs.teacher, inputs.rules.as_deref(), spec)?.0)
         } else {
             None
         };

@@ -224,7 +224,7 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
             Ok(())
         }
         DataCommand::Plot { dataset, axes } => {
-            plot_states(&dataset, &axes.x, &axes.y, &axes.out)?;
+            crate::jobs::plots::plot_states(&dataset, &axes.x, &axes.y, &axes.out)?;
             printer.result(format!("wrote {}", axes.out.display()));
             Ok(())
         }
@@ -240,53 +240,6 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
             Ok(())
         }
     }
-}
-
-/// A dataset's states on two features; for a reduced dataset, beside the parent's omitted states.
-pub fn plot_states(dataset: &std::path::Path, x: &str, y: &str, out: &std::path::Path) -> Result<()> {
-    use crate::plot::{GREY, PALETTE, Series, scatter_png};
-    let data = Dataset::load(dataset)?;
-    let features = &data.manifest.env.features;
-    let (cx, cy) = (crate::envs::feature_index(features, x)?, crate::envs::feature_index(features, y)?);
-    let point = |t: &crate::data::Transitions, row: usize| (t.observation(row)[cx], t.observation(row)[cy]);
-    let env = &data.manifest.env.id;
-    let reduction = data.manifest.origin.get("reduction").cloned();
-    let (title, series) = match (reduction, &data.manifest.parent) {
-        (Some(reduction), Some(parent)) => {
-            let parent_data = Dataset::load(&parent.path).map_err(|e| e.context(format!("loading the parent dataset of {}", dataset.display())))?;
-            let t = &parent_data.transitions;
-            let selected: std::collections::HashSet<usize> = data.transitions.parent_index.iter().flatten().map(|&i| i as usize).collect();
-            let keep = reduction["keep"].as_str().map(str::to_string);
-            let kept_mask: Vec<bool> = match &keep {
-                Some(text) => {
-                    let expr = crate::knowledge::parse_predicate(text, features, &parent.path, text, crate::knowledge::Pos { line: 1, col: 1 })?;
-                    Vec::<bool>::try_from(&expr.evaluate(&crate::nets::states_tensor(&t.observations, t.observation_dim)))?
-                }
-                None => vec![true; t.len()],
-            };
-            let mut groups = [Vec::new(), Vec::new(), Vec::new()];
-            for row in 0..t.len() {
-                let group = if !kept_mask[row] { 0 } else if selected.contains(&row) { 2 } else { 1 };
-                groups[group].push(point(t, row));
-            }
-            let [omitted, unsampled, kept] = groups;
-            let title = format!("{env}: {} (fraction {})", keep.as_deref().map_or("no omission".to_string(), |k| format!("keep {k}")), reduction["fraction"]);
-            let series = vec![
-                Series { label: "kept by the predicate, not drawn by the fraction".into(), color: GREY, points: unsampled },
-                Series { label: "omitted (predicate false)".into(), color: PALETTE[1], points: omitted },
-                Series { label: "in this dataset".into(), color: PALETTE[0], points: kept },
-            ];
-            (title, series)
-        }
-        _ => {
-            let t = &data.transitions;
-            let title = format!("{env}: {} data", data.manifest.origin["kind"].as_str().unwrap_or("dataset"));
-            (title, vec![Series { label: "states".into(), color: PALETTE[0], points: (0..t.len()).map(|r| point(t, r)).collect() }])
-        }
-    };
-    let mut series = series;
-    let title = if crate::plot::jitter_discrete(&mut series) { format!("{title} (discrete values jittered)") } else { title };
-    scatter_png(out, &title, x, y, &series)
 }
 
 fn num(value: &serde_json::Value) -> f64 {

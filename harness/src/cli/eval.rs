@@ -127,7 +127,7 @@ fn parse_fallback(text: &str, spec: &EnvSpec, space: &Space, seed_value: u64) ->
 /// A trained agent, greedy and frozen, alone or with rules where they fire ("+DK").
 fn run_agent(run: &std::path::Path, args: &EvalArgs, printer: &Printer) -> Result<()> {
     use crate::run::policy::{Greedy, WithKnowledge};
-    let (learner, spec) = crate::cli::train::restore(run)?;
+    let (learner, spec) = crate::jobs::train::restore(run)?;
     let mut env = Env::make(&spec)?;
     let settings = EvalSettings { episodes: args.episodes, seed: args.seed };
     if args.episodes == 0 {

@@ -60,7 +60,7 @@ pub fn run(command: RulesCommand, printer: &Printer) -> Result<()> {
             let data = crate::data::Dataset::load(&dataset)?;
             let spec = registry.get(&data.manifest.env.id)?;
             let rules = RuleSet::load(&file, spec)?;
-            let coverage = coverage(&rules, &data.transitions)?;
+            let coverage = crate::jobs::plots::coverage(&rules, &data.transitions)?;
             printer.result(format!(
                 "{} on {}: covers {:.1}% of {} states; agrees with the dataset's actions on {} of the covered states",
                 file.display(),
@@ -76,7 +76,7 @@ pub fn run(command: RulesCommand, printer: &Printer) -> Result<()> {
             let data = crate::data::Dataset::load(&dataset)?;
             let spec = registry.get(&data.manifest.env.id)?;
             let rules = RuleSet::load(&file, spec)?;
-            plot(&rules, spec, &data.transitions, &axes.x, &axes.y, &axes.out)?;
+            crate::jobs::plots::rules_map(&rules, spec, &data.transitions, &axes.x, &axes.y, &axes.out)?;
             printer.result(format!("wrote {}", axes.out.display()));
             Ok(())
         }
@@ -166,62 +166,6 @@ fn report(registry: &Registry, episodes: usize, seed: u64, out: &std::path::Path
     crate::fsio::write_atomic(out, text.as_bytes())?;
     printer.result(text.trim_end());
     Ok(())
-}
-
-/// How much of a dataset a rule set covers.
-pub struct Coverage {
-    pub states: usize,
-    pub covered: usize,
-    /// Discrete: share of covered states where the dataset's action is the rule's.
-    /// Continuous: share within 5% of the observed action range.
-    pub agreement: Option<f64>,
-}
-
-pub fn coverage(rules: &RuleSet, t: &crate::data::Transitions) -> Result<Coverage> {
-    use crate::data::Actions;
-    let states = crate::nets::states_tensor(&t.observations, t.observation_dim);
-    let prescription = rules.program.evaluate(&states);
-    let covered = Vec::<bool>::try_from(&prescription.covered)?;
-    let count = covered.iter().filter(|c| **c).count();
-    let agreeing = match &t.actions {
-        Actions::Discrete(actions) => {
-            let prescribed = Vec::<i64>::try_from(&prescription.actions)?;
-            (0..t.len()).filter(|&i| covered[i] && prescribed[i] == actions[i]).count()
-        }
-        Actions::Continuous { values, dims } => {
-            let prescribed = Vec::<f32>::try_from(prescription.actions.view([-1]))?;
-            let (low, high) = values.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), v| (l.min(*v), h.max(*v)));
-            let tolerance = 0.05 * (high - low).max(1e-6);
-            (0..t.len()).filter(|&i| covered[i] && (0..*dims).all(|k| (prescribed[i * dims + k] - values[i * dims + k]).abs() <= tolerance)).count()
-        }
-    };
-    Ok(Coverage { states: t.len(), covered: count, agreement: (count > 0).then(|| agreeing as f64 / count as f64) })
-}
-
-fn plot(rules: &RuleSet, spec: &EnvSpec, t: &crate::data::Transitions, x: &str, y: &str, out: &std::path::Path) -> Result<()> {
-    use crate::plot::{GREY, PALETTE, Series, scatter_png};
-    let (cx, cy) = (crate::envs::feature_index(&spec.features, x)?, crate::envs::feature_index(&spec.features, y)?);
-    let states = crate::nets::states_tensor(&t.observations, t.observation_dim);
-    let prescription = rules.program.evaluate(&states);
-    let covered = Vec::<bool>::try_from(&prescription.covered)?;
-    let mut uncovered = Series { label: "no rule fires".into(), color: GREY, points: Vec::new() };
-    let mut by_action: Vec<Series> = match spec.action_type {
-        crate::envs::ActionType::Discrete => spec.actions.iter().enumerate().map(|(i, a)| Series { label: format!("rule: {a}"), color: PALETTE[i % PALETTE.len()], points: Vec::new() }).collect(),
-        crate::envs::ActionType::Continuous => vec![Series { label: "a rule prescribes a dose".into(), color: PALETTE[0], points: Vec::new() }],
-    };
-    let prescribed = match spec.action_type {
-        crate::envs::ActionType::Discrete => Vec::<i64>::try_from(&prescription.actions)?,
-        crate::envs::ActionType::Continuous => vec![0; t.len()],
-    };
-    for row in 0..t.len() {
-        let point = (t.observation(row)[cx], t.observation(row)[cy]);
-        if covered[row] { by_action[prescribed[row] as usize].points.push(point) } else { uncovered.points.push(point) }
-    }
-    let mut series = vec![uncovered];
-    series.extend(by_action.into_iter().filter(|s| !s.points.is_empty()));
-    let name = rules.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let jittered = if crate::plot::jitter_discrete(&mut series) { " (discrete values jittered)" } else { "" };
-    scatter_png(out, &format!("{}: coverage of {name}{jittered}", spec.id), x, y, &series)
 }
 
 fn show(rules: &RuleSet, spec: &EnvSpec, printer: &Printer) {

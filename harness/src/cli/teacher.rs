@@ -1,16 +1,12 @@
 //! `exid teacher`: distil a rule file into a teacher network on a dataset's states.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::Args;
-use sha2::{Digest, Sha256};
 
-use crate::algos::teacher::{Labels, Teacher, TeacherConfig};
-use crate::data::Dataset;
-use crate::envs::{Env, Registry, Space};
-use crate::eval::{EvalSettings, evaluate};
-use crate::knowledge::RuleSet;
+use crate::algos::teacher::{Labels, TeacherConfig};
+use crate::jobs::teacher::train;
 use crate::printer::Printer;
 
 /// Train the ExID teacher: behaviour cloning of a rule file on the states of a dataset.
@@ -61,55 +57,3 @@ pub fn run(args: TeacherArgs, printer: &Printer) -> Result<()> {
     Ok(())
 }
 
-pub struct Made {
-    pub env: String,
-    pub agreement: crate::algos::teacher::Agreement,
-    pub evaluation: Option<crate::eval::EvalReport>,
-}
-
-/// Distil `rules` on the states of `dataset` into a teacher folder `out` (written whole or not at all).
-pub fn train(rules: &Path, dataset: &Path, config: &TeacherConfig, seed: u64, episodes: usize, out: &Path, printer: &Printer) -> Result<Made> {
-    crate::fsio::ensure_distinct(out, &[dataset, rules])?;
-    crate::fsio::ensure_replaceable(out, crate::fsio::TEACHER)?;
-    let registry = Registry::load_default()?;
-    let data = Dataset::load(dataset)?;
-    let spec = registry.get(&data.manifest.env.id)?;
-    let rules = RuleSet::load(rules, spec)?;
-    if config.batch < 1 || config.epochs == 0 || !(config.lr > 0.0) {
-        return Err(crate::input_error!("--epochs, --batch and --lr must be positive"));
-    }
-    let mut env = Env::make(spec)?;
-    let bounds = match env.action_space() {
-        Space::Box { low, high } => Some((low.clone(), high.clone())),
-        Space::Discrete { .. } => None,
-    };
-    let states = crate::nets::states_tensor(&data.transitions.observations, data.transitions.observation_dim);
-    let mut init = crate::seed::rng(seed, "teacher-init");
-    let mut teacher = Teacher::new(spec.features.len(), &rules.program.action, bounds, config, &mut init);
-    printer.note(format!("training the teacher on {} states of {} ({} epochs)…", data.transitions.len(), dataset.display(), config.epochs));
-    teacher.train(&rules.program, &states, config, seed)?;
-    if let Some(name) = teacher.non_finite_parameter() {
-        anyhow::bail!("the teacher's training diverged: {name} holds non-finite values after {} epochs (lower --lr?); nothing was written", config.epochs);
-    }
-    let agreement = teacher.agreement(&rules.program, &states)?;
-    let evaluation = match episodes {
-        0 => None,
-        episodes => Some(evaluate(&mut env, &mut teacher, &EvalSettings { episodes, seed })?),
-    };
-    let record = serde_json::json!({
-        "env": spec.id,
-        "rules": { "file": rules.path, "sha256": hex::encode(Sha256::digest(std::fs::read(&rules.path)?)) },
-        "dataset": { "dir": dataset, "key": data.manifest.key },
-        "config": config,
-        "seed": seed,
-        "agreement": agreement,
-        "evaluation": evaluation,
-        "provenance": crate::provenance::Provenance::collect(),
-    });
-    crate::fsio::publish_dir(out, crate::fsio::TEACHER, |staging| {
-        teacher.save(&staging.join("teacher.safetensors"))?;
-        std::fs::write(staging.join("teacher.json"), serde_json::to_string_pretty(&record)?)?;
-        Ok(())
-    })?;
-    Ok(Made { env: spec.id.clone(), agreement, evaluation })
-}

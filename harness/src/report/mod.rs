@@ -559,7 +559,7 @@ fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, out: &Path) 
     }
     for ((env, dataset), (data_dir, [x, y])) in mapped {
         let file = dir.join(format!("{}.png", slug(&["coverage", &env, &dataset])));
-        crate::cli::data::plot_states(data_dir, x, y, &file)?;
+        crate::jobs::plots::plot_states(data_dir, x, y, &file)?;
         made.push(format!("figures/{}", file.file_name().unwrap_or_default().to_string_lossy()));
     }
     Ok(made)

@@ -27,7 +27,7 @@ use anyhow::{Context, Result};
 use sha2::{Digest, Sha256};
 
 use crate::algos::teacher::TeacherConfig;
-use crate::cli::train::{TrainJob, execute};
+use crate::jobs::train::{TrainJob, execute};
 use crate::collect;
 use crate::data::{self, Dataset};
 use crate::envs::Registry;
@@ -201,7 +201,7 @@ fn ensure_teacher(layout: &Layout, plan: &TeacherPlan, dir: &Path, printer: &Pri
             return Ok(());
         }
     }
-    let made = crate::cli::teacher::train(&plan.rules, &data_dir, &config, plan.config.seed, 10, dir, printer)?;
+    let made = crate::jobs::teacher::train(&plan.rules, &data_dir, &config, plan.config.seed, 10, dir, printer)?;
     printer.note(format!("teacher for {} in {}: agreement {:.3} on covered states", plan.env, dir.display(), made.agreement.on_covered));
     Ok(())
 }
@@ -216,7 +216,7 @@ fn ensure_dynamics(layout: &Layout, plan: &spec::DynamicsPlan, dir: &Path, print
             return Ok(());
         }
     }
-    let fit = crate::cli::dynamics::train(&data_dir, &plan.config, plan.seed, dir, printer)?;
+    let fit = crate::jobs::dynamics::train(&data_dir, &plan.config, plan.seed, dir, printer)?;
     printer.note(format!("dynamics for {} in {}: {} epochs, elites {:?}", plan.env, dir.display(), fit.epochs, fit.elites));
     Ok(())
 }

@@ -1,0 +1,277 @@
+//! Training one run folder: what `exid train` and a sweep cell both execute, resuming when the
+//! folder holds a checkpoint of the same run, and restoring a finished run's learner.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use sha2::{Digest, Sha256};
+
+use crate::algos::teacher::{Teacher, TeacherConfig};
+use crate::algos::{self, Algo, Learner, Spec};
+use crate::data::Dataset;
+use crate::data::batch::TensorDataset;
+use crate::envs::{Env, EnvSpec, Registry};
+use crate::input_error;
+use crate::knowledge::RuleSet;
+use crate::printer::Printer;
+use crate::run::settings::{Pause, Protocol, TrainSettings};
+
+/// One training run, resolved: what `exid train` and a sweep cell both execute.
+#[derive(Debug, Clone)]
+pub struct TrainJob {
+    pub algo: Algo,
+    pub dataset: PathBuf,
+    pub teacher: Option<PathBuf>,
+    /// MOPO's dynamics model folder.
+    pub dynamics: Option<PathBuf>,
+    /// Coverage rules for ExID (default: the teacher's own).
+    pub rules: Option<PathBuf>,
+    /// Rules for the "+DK" evaluation beside the agent's.
+    pub with_rules: Option<PathBuf>,
+    pub settings: TrainSettings,
+    /// `[algo.NAME]` of the settings, and where it came from (for error messages).
+    pub algo_table: toml::Table,
+    pub config_source: String,
+    pub seed: u64,
+    pub out: PathBuf,
+}
+
+/// ExID's knowledge from a teacher folder: its rules (or `rules`) and its weights.
+pub fn load_knowledge(teacher_dir: &Path, rules: Option<&Path>, spec: &EnvSpec) -> Result<(algos::exid::Knowledge, serde_json::Value)> {
+    let record_path = teacher_dir.join("teacher.json");
+    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&record_path).map_err(|e| input_error!("{}: cannot read the teacher record: {e}", record_path.display()))?)
+        .map_err(|e| input_error!("{}: not a teacher record: {e}", record_path.display()))?;
+    if record["env"].as_str() != Some(spec.id.as_str()) {
+        return Err(input_error!("{}: the teacher is for {}, the dataset for {}", record_path.display(), record["env"], spec.id));
+    }
+    let rules_file = match rules {
+        Some(file) => file.to_path_buf(),
+        None => PathBuf::from(record["rules"]["file"].as_str().context("the teacher record names no rules file")?),
+    };
+    let rule_set = RuleSet::load(&rules_file, spec)?;
+    let config: TeacherConfig = serde_json::from_value(record["config"].clone()).context("the teacher record's config")?;
+    let mut teacher = Teacher::new(spec.features.len(), &rule_set.program.action, None, &config, &mut crate::seed::rng(0, "unused"));
+    teacher.load(&teacher_dir.join("teacher.safetensors")).map_err(|e| input_error!("{}: not a usable teacher folder: {}", teacher_dir.display(), crate::error::render(&e)))?;
+    if let Some(name) = teacher.non_finite_parameter() {
+        return Err(input_error!("{}: the teacher's weights hold non-finite values ({name}); train it again with `exid teacher`", teacher_dir.display()));
+    }
+    let weights_sha = hex::encode(Sha256::digest(std::fs::read(teacher_dir.join("teacher.safetensors"))?));
+    let identity = serde_json::json!({ "teacher": teacher_dir, "teacher_sha256": weights_sha, "rules": rules_file, "rules_sha256": hex::encode(Sha256::digest(std::fs::read(&rules_file)?)) });
+    Ok((algos::exid::Knowledge { rules: rule_set.program, teacher }, identity))
+}
+
+/// Train (or resume) one run folder.
+pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary> {
+    check_run_folder(&job.out)?;
+    crate::fsio::ensure_distinct(&job.out, &[&job.dataset])?;
+    let registry = Registry::load_default()?;
+    let data = Dataset::load(&job.dataset)?;
+    if job.settings.batch as usize > data.transitions.len() {
+        return Err(input_error!(
+            "[train] batch = {} is more than the {} transitions of {}: a minibatch samples the dataset, so it can be at most that large",
+            job.settings.batch,
+            data.transitions.len(),
+            job.dataset.display()
+        ));
+    }
+    let spec = registry.get(&data.manifest.env.id)?;
+    let continuous_env = spec.action_type == crate::envs::ActionType::Continuous;
+    if !job.algo.fits(continuous_env) {
+        return Err(input_error!(
+            "{} has {} actions and --algo {} is for {} ones (continuous: sac, cql-sac, td3-bc, exid-sac)",
+            spec.id,
+            if continuous_env { "continuous" } else { "discrete" },
+            job.algo.name(),
+            if continuous_env { "discrete" } else { "continuous" }
+        ));
+    }
+    let mut env = Env::make(spec)?;
+    let continuous = if continuous_env { Some(continuous_space(&data.transitions, spec, env.action_space())?) } else { None };
+    let mut settings = job.settings.clone();
+    let uses_teacher = matches!(job.algo, Algo::Exid | Algo::ExidSac);
+    if !uses_teacher && job.teacher.is_some() {
+        return Err(input_error!("--teacher is for --algo exid and exid-sac only (for rules at evaluation, use --with-rules FILE)"));
+    }
+    let pauses = match settings.pause {
+        Pause::TeacherLearners => uses_teacher,
+        Pause::All => true,
+        Pause::None => false,
+    };
+    if !pauses {
+        settings.pause_above = None; // recorded as it acts: this learner does not pause
+    }
+    settings.validate()?;
+    let (knowledge, knowledge_identity) = match (uses_teacher, &job.teacher) {
+        (true, Some(dir)) => {
+            let (knowledge, identity) = load_knowledge(dir, job.rules.as_deref(), spec)?;
+            (Some(knowledge), identity)
+        }
+        (true, None) => return Err(input_error!("--algo {} needs --teacher DIR (made by `exid teacher`)", job.algo.name())),
+        _ => (None, serde_json::Value::Null),
+    };
+    let dk_rules = job.with_rules.as_deref().map(|file| RuleSet::load(file, spec)).transpose()?;
+    let dk_identity = match &job.with_rules {
+        Some(file) => serde_json::json!({ "file": file, "sha256": hex::encode(Sha256::digest(std::fs::read(file)?)) }),
+        None => serde_json::Value::Null,
+    };
+    let (dynamics, dynamics_identity) = match (job.algo, &job.dynamics) {
+        (Algo::Mopo, Some(dir)) => {
+            let (model, identity) = load_dynamics(dir, &data.manifest.key, spec)?;
+            (Some(model), identity)
+        }
+        (Algo::Mopo, None) => return Err(input_error!("--algo mopo needs --dynamics DIR (made by `exid dynamics --dataset {}`)", job.dataset.display())),
+        (_, Some(_)) => return Err(input_error!("--dynamics is for --algo mopo only")),
+        _ => (None, serde_json::Value::Null),
+    };
+    let continuous_identity = serde_json::to_value(&continuous)?;
+    let spec_for_learner = Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed: job.seed, config: job.algo_table.clone(), knowledge, continuous, dynamics };
+    let (mut learner, config) = algos::build(job.algo, spec_for_learner).with_context(|| job.config_source.clone())?;
+
+    let mut identity = serde_json::json!({
+        "algo": job.algo, "config": config, "settings": settings, "seed": job.seed,
+        "dataset": { "dir": job.dataset, "key": data.manifest.key }, "env": spec.id, "knowledge": knowledge_identity,
+        "protocol_note": match settings.protocol {
+            Protocol::Fair => "fair: fixed gradient budget, frozen-policy evaluations",
+            Protocol::Interleaved => "interleaved (authors' code): one gradient step per evaluation step; online information leaks into training",
+        },
+    });
+    if !dk_identity.is_null() {
+        identity["with_rules"] = dk_identity;
+    }
+    if !continuous_identity.is_null() {
+        identity["continuous"] = continuous_identity;
+    }
+    if !dynamics_identity.is_null() {
+        identity["dynamics"] = dynamics_identity;
+    }
+    std::fs::create_dir_all(&job.out).with_context(|| format!("creating {}", job.out.display()))?;
+    // Two trainings in one folder would write every metrics row twice: a second one is refused at once.
+    let _lock = crate::fsio::lock_folder(&job.out.join(RUN_LOCK), "run folder")?;
+    let run_file = job.out.join("run.json");
+    if let Ok(text) = std::fs::read_to_string(&run_file) {
+        let existing: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("reading {}", run_file.display()))?;
+        if existing["identity"] != identity {
+            return Err(input_error!("{} holds a different run (algorithm, settings, dataset, seed or knowledge differ); choose another --out", job.out.display()));
+        }
+    } else {
+        let record = serde_json::json!({ "identity": identity, "provenance": crate::provenance::Provenance::collect() });
+        crate::fsio::write_atomic(&run_file, serde_json::to_string_pretty(&record)?.as_bytes())?;
+    }
+    let tensors = TensorDataset::new(&data.transitions);
+    let max_abs_reward = data.transitions.rewards.iter().fold(0f64, |m, r| m.max(r.abs() as f64));
+    let watch = crate::run::Watch {
+        rules: dk_rules.as_ref().map(|r| &r.program),
+        value_bound: config["gamma"].as_f64().and_then(|gamma| crate::run::ValueBound::of(max_abs_reward, gamma)),
+        pauses,
+    };
+    crate::run::train(&job.out, learner.as_mut() as &mut dyn Learner, &tensors, &mut env, &settings, job.seed, &watch, printer)
+}
+
+/// `--out` of a run is a new or empty folder, or a run folder (its run.json) to resume: never a
+/// file, nor a folder of someone else's files.
+fn check_run_folder(out: &Path) -> Result<()> {
+    match std::fs::symlink_metadata(out) {
+        Err(_) => Ok(()),
+        Ok(meta) if !meta.is_dir() => Err(input_error!("--out {} is a file, not a run folder", out.display())),
+        Ok(_) if out.join("run.json").is_file() => Ok(()),
+        Ok(_) => {
+            let entries = std::fs::read_dir(out).map_err(|error| input_error!("--out {}: {}", out.display(), crate::fsio::io_reason(&error)))?;
+            // Empty, or holding only the lock of a run that stopped before writing its run.json.
+            if entries.filter_map(|e| e.ok()).all(|e| e.file_name() == RUN_LOCK) {
+                Ok(())
+            } else {
+                Err(input_error!("--out {} holds files but no run.json: it is not a run folder of exid's (choose another --out)", out.display()))
+            }
+        }
+    }
+}
+
+const RUN_LOCK: &str = "run.lock";
+
+/// The action box and observation statistics of a continuous learner: the range the dataset's
+/// actions span, widened by a tenth of it on each side and kept inside the environment's box
+/// (a policy learned offline has no evidence beyond its data, and an actor squashed onto a box
+/// far wider than the data, such as an insulin pump's 0–30 U/min for basal rates near 0.02,
+/// could hardly express them), and the per-feature mean and standard deviation of the states.
+pub fn continuous_space(data: &crate::data::Transitions, spec: &EnvSpec, action_space: &crate::envs::Space) -> Result<algos::ContinuousSpace> {
+    let crate::data::Actions::Continuous { values, dims } = &data.actions else {
+        return Err(input_error!("{}: the dataset holds discrete actions", spec.id));
+    };
+    let (low_env, high_env) = match action_space {
+        crate::envs::Space::Box { low, high } => (low.clone(), high.clone()),
+        crate::envs::Space::Discrete { .. } => return Err(input_error!("{} has a discrete action space", spec.id)),
+    };
+    let (mut low, mut high) = (Vec::new(), Vec::new());
+    for d in 0..*dims {
+        let column = values.iter().skip(d).step_by(*dims);
+        let (min, max) = column.fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        let margin = ((max - min) * 0.1).max(1e-6);
+        low.push((min - margin).max(low_env[d]));
+        high.push((max + margin).min(high_env[d]));
+    }
+    let features = data.observation_dim;
+    let rows = data.len().max(1) as f64;
+    let mut mean = vec![0f64; features];
+    let mut square = vec![0f64; features];
+    for row in data.observations.chunks(features) {
+        for (i, &v) in row.iter().enumerate() {
+            mean[i] += v as f64;
+            square[i] += (v as f64) * (v as f64);
+        }
+    }
+    let observation_mean: Vec<f32> = mean.iter().map(|m| (m / rows) as f32).collect();
+    let observation_std: Vec<f32> = mean.iter().zip(&square).map(|(m, s)| ((s / rows - (m / rows).powi(2)).max(0.0).sqrt()) as f32).collect();
+    Ok(algos::ContinuousSpace { low, high, observation_mean, observation_std })
+}
+
+/// A dynamics model folder (dynamics.json, dynamics.safetensors) made from the dataset whose key is `dataset_key`.
+pub fn load_dynamics(dir: &Path, dataset_key: &str, spec: &EnvSpec) -> Result<(algos::dynamics::Ensemble, serde_json::Value)> {
+    let record_path = dir.join("dynamics.json");
+    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&record_path).map_err(|e| input_error!("{}: cannot read the dynamics record: {e}", record_path.display()))?)
+        .map_err(|e| input_error!("{}: not a dynamics record: {e}", record_path.display()))?;
+    if record["dataset_key"].as_str() != Some(dataset_key) {
+        return Err(input_error!("{}: the model was trained on another dataset (key {}), not this one (key {dataset_key})", dir.display(), record["dataset_key"]));
+    }
+    let config: algos::dynamics::DynamicsConfig = serde_json::from_value(record["config"].clone()).context("the dynamics record's config")?;
+    let action: algos::dynamics::ActionInput = serde_json::from_value(record["action"].clone()).context("the dynamics record's action input")?;
+    let mut model = algos::dynamics::Ensemble::new(spec.features.len() as i64, action, &config, 0);
+    let weights = dir.join("dynamics.safetensors");
+    model.load(&weights)?;
+    let sha = hex::encode(Sha256::digest(std::fs::read(&weights)?));
+    Ok((model, serde_json::json!({ "dir": dir, "sha256": sha })))
+}
+
+/// Rebuild a run's learner from its run.json and checkpoint (for `exid eval --run`).
+pub fn restore(run: &Path) -> Result<(Box<dyn Learner>, EnvSpec)> {
+    let run_file = run.join("run.json");
+    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&run_file).map_err(|e| input_error!("{}: cannot read: {e}", run_file.display()))?)
+        .map_err(|e| input_error!("{}: not a run record: {e}", run_file.display()))?;
+    let identity = &record["identity"];
+    let registry = Registry::load_default()?;
+    let spec = registry.get(identity["env"].as_str().context("run.json names no env")?)?.clone();
+    let algo: Algo = serde_json::from_value(identity["algo"].clone())?;
+    let config: toml::Table = toml::Table::try_from(&identity["config"]).context("run.json's config")?;
+    let knowledge = match algo {
+        Algo::Exid | Algo::ExidSac => {
+            let dir = PathBuf::from(identity["knowledge"]["teacher"].as_str().context("run.json names no teacher")?);
+            let rules = identity["knowledge"]["rules"].as_str().map(PathBuf::from);
+            Some(load_knowledge(&dir, rules.as_deref(), &spec)?.0)
+        }
+        _ => None,
+    };
+    let seed = identity["seed"].as_u64().unwrap_or(0);
+    let continuous: Option<algos::ContinuousSpace> = serde_json::from_value(identity["continuous"].clone()).context("run.json's continuous action space")?;
+    let dynamics = match identity["dynamics"]["dir"].as_str() {
+        Some(dir) => {
+            let key = identity["dataset"]["key"].as_str().context("run.json names no dataset key")?;
+            Some(load_dynamics(Path::new(dir), key, &spec)?.0)
+        }
+        None => None,
+    };
+    let (mut learner, _) = algos::build(algo, Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed, config, knowledge, continuous, dynamics })?;
+    let checkpoint = run.join("checkpoint/state.safetensors");
+    let state: std::collections::BTreeMap<String, tch::Tensor> =
+        tch::Tensor::read_safetensors(&checkpoint).map_err(|e| input_error!("{}: no readable checkpoint ({e})", checkpoint.display()))?.into_iter().collect();
+    learner.load_state(&state)?;
+    Ok((learner, spec))
+}
