@@ -12,7 +12,7 @@ pub struct EvalSettings {
     pub seed: u64,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct Episode {
     pub seed: u64,
     pub return_: f64,
@@ -27,7 +27,7 @@ pub struct Episode {
     pub in_range: Option<f64>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct EvalReport {
     pub episodes: Vec<Episode>,
     pub mean_return: f64,

@@ -4,9 +4,10 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Subcommand;
 
+use crate::jobs::records;
 use crate::printer::Printer;
 
 #[derive(Debug, Subcommand)]
@@ -64,20 +65,17 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
     let mut groups: BTreeMap<(String, String, String, String, String), Group> = BTreeMap::new();
     let mut unfinished = Vec::new();
     for dir in &dirs {
-        let read = |name: &str| -> Result<serde_json::Value> {
-            let path = dir.join(name);
-            serde_json::from_str(&std::fs::read_to_string(&path)?).with_context(|| format!("reading {}", path.display()))
-        };
-        let Ok(summary) = read("final.json") else {
+        if !dir.join("final.json").is_file() {
             unfinished.push(crate::paths::shown(dir));
             continue;
-        };
-        let identity = read("run.json")?["identity"].clone();
-        let protocol = identity["settings"]["protocol"].as_str().unwrap_or("?").to_string();
-        let env = identity["env"].as_str().unwrap_or("?").to_string();
-        let dataset = identity["dataset"]["dir"].as_str().map(|d| crate::paths::shown(Path::new(d))).unwrap_or_default();
-        let algo = identity["algo"].as_str().unwrap_or("?").to_string();
-        let seed = identity["seed"].as_u64().unwrap_or(0);
+        }
+        let summary: crate::run::Summary = records::read(&dir.join("final.json"), "run summary")?;
+        let identity = records::read::<records::RunRecord>(&dir.join("run.json"), "run record")?.identity;
+        let protocol = identity.settings.protocol.name().to_string();
+        let env = identity.env.clone();
+        let dataset = crate::paths::shown(&identity.dataset.dir);
+        let algo = identity.algo.name().to_string();
+        let seed = identity.seed;
         // The suite: the first folder under the runs root (e.g. fair, fair-authors-regularizer).
         let suite = dir.strip_prefix(&runs).ok().and_then(|p| p.components().next()).map(|c| c.as_os_str().to_string_lossy().into_owned()).unwrap_or_default();
         let mut add = |algo: String, final_return: f64, best: Option<f64>, updates: u64| {
@@ -89,16 +87,17 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
                 group.bests.push(best);
             }
             group.teacher_updates.push(updates);
-            group.diverged += (!algo_is_dk && summary.get("diverged").is_some_and(|d| !d.is_null())) as usize;
-            group.steps.push(summary["steps"].as_u64().unwrap_or(0));
-            if let Some(share) = summary["final_in_range"].as_f64().filter(|_| !algo_is_dk) {
+            group.diverged += (!algo_is_dk && summary.diverged.is_some()) as usize;
+            group.steps.push(summary.steps);
+            if let Some(share) = summary.final_in_range.filter(|_| !algo_is_dk) {
                 group.in_range.push(100.0 * share);
             }
         };
-        let best = summary["best"].as_array().and_then(|b| b.get(1)).and_then(|v| v.as_f64());
-        add(algo.clone(), summary["final_return"].as_f64().unwrap_or(f64::NAN), best, summary["teacher_updates"].as_u64().unwrap_or(0));
-        if let Ok(with_rules) = read("with-rules.json") {
-            add(format!("{algo}+DK"), with_rules["report"]["mean_return"].as_f64().unwrap_or(f64::NAN), None, 0);
+        add(algo.clone(), summary.final_return, summary.best.map(|(_, best)| best), summary.teacher_updates);
+        let with_rules = dir.join("with-rules.json");
+        if with_rules.is_file() {
+            let evaluation: EvalFile = records::read(&with_rules, "evaluation file (exid eval --out)")?;
+            add(format!("{algo}+DK"), evaluation.report.mean_return, None, 0);
         }
     }
     let ms = |values: &[f64]| {
@@ -144,4 +143,10 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
     crate::fsio::write_atomic(&out, text.as_bytes())?;
     printer.result(text.trim_end());
     Ok(())
+}
+
+/// What `exid eval --out FILE` writes, as far as the table reads it.
+#[derive(serde::Deserialize)]
+struct EvalFile {
+    report: crate::eval::EvalReport,
 }

@@ -36,16 +36,16 @@ pub fn train(dataset: &Path, config: &DynamicsConfig, seed: u64, out: &Path, pri
     let mut model = Ensemble::new(spec.features.len() as i64, action, config, seed);
     printer.note(format!("training {} dynamics members on {} transitions of {}…", config.members, tensors.len, dataset.display()));
     let fit = model.fit(&tensors, &actions, seed)?;
-    let record = serde_json::json!({
-        "env": spec.id,
-        "dataset": dataset,
-        "dataset_key": data.manifest.key,
-        "config": config,
-        "action": action,
-        "seed": seed,
-        "fit": fit,
-        "provenance": crate::provenance::Provenance::collect(),
-    });
+    let record = super::records::DynamicsRecord {
+        env: spec.id.clone(),
+        dataset: dataset.to_path_buf(),
+        dataset_key: data.manifest.key.clone(),
+        config: config.clone(),
+        action,
+        seed,
+        fit: fit.clone(),
+        provenance: super::records::provenance(),
+    };
     crate::fsio::publish_dir(out, crate::fsio::DYNAMICS, |staging| {
         model.save(&staging.join("dynamics.safetensors"))?;
         std::fs::write(staging.join("dynamics.json"), serde_json::to_string_pretty(&record)?)?;

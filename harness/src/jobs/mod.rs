@@ -4,5 +4,6 @@
 
 pub mod dynamics;
 pub mod plots;
+pub mod records;
 pub mod teacher;
 pub mod train;

@@ -5,6 +5,7 @@ use std::path::Path;
 use anyhow::Result;
 use sha2::{Digest, Sha256};
 
+use super::records::{DatasetRef, FileRef, TeacherRecord};
 use crate::algos::teacher::{Teacher, TeacherConfig};
 use crate::data::Dataset;
 use crate::envs::{Env, Registry, Space};
@@ -48,16 +49,16 @@ pub fn train(rules: &Path, dataset: &Path, config: &TeacherConfig, seed: u64, ep
         0 => None,
         episodes => Some(evaluate(&mut env, &mut teacher, &EvalSettings { episodes, seed })?),
     };
-    let record = serde_json::json!({
-        "env": spec.id,
-        "rules": { "file": rules.path, "sha256": hex::encode(Sha256::digest(std::fs::read(&rules.path)?)) },
-        "dataset": { "dir": dataset, "key": data.manifest.key },
-        "config": config,
-        "seed": seed,
-        "agreement": agreement,
-        "evaluation": evaluation,
-        "provenance": crate::provenance::Provenance::collect(),
-    });
+    let record = TeacherRecord {
+        env: spec.id.clone(),
+        rules: FileRef { file: rules.path.clone(), sha256: hex::encode(Sha256::digest(std::fs::read(&rules.path)?)) },
+        dataset: DatasetRef { dir: dataset.to_path_buf(), key: data.manifest.key.clone() },
+        config: config.clone(),
+        seed,
+        agreement: agreement.clone(),
+        evaluation: evaluation.clone(),
+        provenance: super::records::provenance(),
+    };
     crate::fsio::publish_dir(out, crate::fsio::TEACHER, |staging| {
         teacher.save(&staging.join("teacher.safetensors"))?;
         std::fs::write(staging.join("teacher.json"), serde_json::to_string_pretty(&record)?)?;

@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use sha2::{Digest, Sha256};
 
-use crate::algos::teacher::{Teacher, TeacherConfig};
+use super::records::{self, DatasetRef, DynamicsRecord, DynamicsRef, FileRef, KnowledgeRef, RunIdentity, RunRecord, TeacherRecord};
+use crate::algos::teacher::Teacher;
 use crate::algos::{self, Algo, Learner, Spec};
 use crate::data::Dataset;
 use crate::data::batch::TensorDataset;
@@ -37,26 +38,22 @@ pub struct TrainJob {
 }
 
 /// ExID's knowledge from a teacher folder: its rules (or `rules`) and its weights.
-pub fn load_knowledge(teacher_dir: &Path, rules: Option<&Path>, spec: &EnvSpec) -> Result<(algos::exid::Knowledge, serde_json::Value)> {
+pub fn load_knowledge(teacher_dir: &Path, rules: Option<&Path>, spec: &EnvSpec) -> Result<(algos::exid::Knowledge, KnowledgeRef)> {
     let record_path = teacher_dir.join("teacher.json");
-    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&record_path).map_err(|e| input_error!("{}: cannot read the teacher record: {e}", record_path.display()))?)
-        .map_err(|e| input_error!("{}: not a teacher record: {e}", record_path.display()))?;
-    if record["env"].as_str() != Some(spec.id.as_str()) {
-        return Err(input_error!("{}: the teacher is for {}, the dataset for {}", record_path.display(), record["env"], spec.id));
+    let record: TeacherRecord = records::read(&record_path, "teacher record")?;
+    if record.env != spec.id {
+        return Err(input_error!("{}: the teacher is for {}, the dataset for {}", record_path.display(), record.env, spec.id));
     }
-    let rules_file = match rules {
-        Some(file) => file.to_path_buf(),
-        None => PathBuf::from(record["rules"]["file"].as_str().context("the teacher record names no rules file")?),
-    };
+    let rules_file = rules.map_or(record.rules.file, Path::to_path_buf);
     let rule_set = RuleSet::load(&rules_file, spec)?;
-    let config: TeacherConfig = serde_json::from_value(record["config"].clone()).context("the teacher record's config")?;
-    let mut teacher = Teacher::new(spec.features.len(), &rule_set.program.action, None, &config, &mut crate::seed::rng(0, "unused"));
+    let mut teacher = Teacher::new(spec.features.len(), &rule_set.program.action, None, &record.config, &mut crate::seed::rng(0, "unused"));
     teacher.load(&teacher_dir.join("teacher.safetensors")).map_err(|e| input_error!("{}: not a usable teacher folder: {}", teacher_dir.display(), crate::error::render(&e)))?;
     if let Some(name) = teacher.non_finite_parameter() {
         return Err(input_error!("{}: the teacher's weights hold non-finite values ({name}); train it again with `exid teacher`", teacher_dir.display()));
     }
     let weights_sha = hex::encode(Sha256::digest(std::fs::read(teacher_dir.join("teacher.safetensors"))?));
-    let identity = serde_json::json!({ "teacher": teacher_dir, "teacher_sha256": weights_sha, "rules": rules_file, "rules_sha256": hex::encode(Sha256::digest(std::fs::read(&rules_file)?)) });
+    let rules_sha256 = hex::encode(Sha256::digest(std::fs::read(&rules_file)?));
+    let identity = KnowledgeRef { teacher: teacher_dir.to_path_buf(), teacher_sha256: weights_sha, rules: rules_file, rules_sha256 };
     Ok((algos::exid::Knowledge { rules: rule_set.program, teacher }, identity))
 }
 
@@ -104,57 +101,57 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
     let (knowledge, knowledge_identity) = match (uses_teacher, &job.teacher) {
         (true, Some(dir)) => {
             let (knowledge, identity) = load_knowledge(dir, job.rules.as_deref(), spec)?;
-            (Some(knowledge), identity)
+            (Some(knowledge), Some(identity))
         }
         (true, None) => return Err(input_error!("--algo {} needs --teacher DIR (made by `exid teacher`)", job.algo.name())),
-        _ => (None, serde_json::Value::Null),
+        _ => (None, None),
     };
     let dk_rules = job.with_rules.as_deref().map(|file| RuleSet::load(file, spec)).transpose()?;
     let dk_identity = match &job.with_rules {
-        Some(file) => serde_json::json!({ "file": file, "sha256": hex::encode(Sha256::digest(std::fs::read(file)?)) }),
-        None => serde_json::Value::Null,
+        Some(file) => Some(FileRef { file: file.clone(), sha256: hex::encode(Sha256::digest(std::fs::read(file)?)) }),
+        None => None,
     };
     let (dynamics, dynamics_identity) = match (job.algo, &job.dynamics) {
         (Algo::Mopo, Some(dir)) => {
             let (model, identity) = load_dynamics(dir, &data.manifest.key, spec)?;
-            (Some(model), identity)
+            (Some(model), Some(identity))
         }
         (Algo::Mopo, None) => return Err(input_error!("--algo mopo needs --dynamics DIR (made by `exid dynamics --dataset {}`)", job.dataset.display())),
         (_, Some(_)) => return Err(input_error!("--dynamics is for --algo mopo only")),
-        _ => (None, serde_json::Value::Null),
+        _ => (None, None),
     };
-    let continuous_identity = serde_json::to_value(&continuous)?;
+    let continuous_identity = continuous.clone();
     let spec_for_learner = Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed: job.seed, config: job.algo_table.clone(), knowledge, continuous, dynamics };
     let (mut learner, config) = algos::build(job.algo, spec_for_learner).with_context(|| job.config_source.clone())?;
 
-    let mut identity = serde_json::json!({
-        "algo": job.algo, "config": config, "settings": settings, "seed": job.seed,
-        "dataset": { "dir": job.dataset, "key": data.manifest.key }, "env": spec.id, "knowledge": knowledge_identity,
-        "protocol_note": match settings.protocol {
+    let identity = RunIdentity {
+        algo: job.algo,
+        config: config.clone(),
+        settings: settings.clone(),
+        seed: job.seed,
+        dataset: DatasetRef { dir: job.dataset.clone(), key: data.manifest.key.clone() },
+        env: spec.id.clone(),
+        knowledge: knowledge_identity,
+        protocol_note: match settings.protocol {
             Protocol::Fair => "fair: fixed gradient budget, frozen-policy evaluations",
             Protocol::Interleaved => "interleaved (authors' code): one gradient step per evaluation step; online information leaks into training",
-        },
-    });
-    if !dk_identity.is_null() {
-        identity["with_rules"] = dk_identity;
-    }
-    if !continuous_identity.is_null() {
-        identity["continuous"] = continuous_identity;
-    }
-    if !dynamics_identity.is_null() {
-        identity["dynamics"] = dynamics_identity;
-    }
+        }
+        .to_string(),
+        with_rules: dk_identity,
+        continuous: continuous_identity,
+        dynamics: dynamics_identity,
+    };
     std::fs::create_dir_all(&job.out).with_context(|| format!("creating {}", job.out.display()))?;
     // Two trainings in one folder would write every metrics row twice: a second one is refused at once.
     let _lock = crate::fsio::lock_folder(&job.out.join(RUN_LOCK), "run folder")?;
     let run_file = job.out.join("run.json");
-    if let Ok(text) = std::fs::read_to_string(&run_file) {
-        let existing: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("reading {}", run_file.display()))?;
-        if existing["identity"] != identity {
+    if run_file.is_file() {
+        let existing: RunRecord = records::read(&run_file, "run record")?;
+        if existing.identity != identity {
             return Err(input_error!("{} holds a different run (algorithm, settings, dataset, seed or knowledge differ); choose another --out", job.out.display()));
         }
     } else {
-        let record = serde_json::json!({ "identity": identity, "provenance": crate::provenance::Provenance::collect() });
+        let record = RunRecord { identity, provenance: records::provenance() };
         crate::fsio::write_atomic(&run_file, serde_json::to_string_pretty(&record)?.as_bytes())?;
     }
     let tensors = TensorDataset::new(&data.transitions);
@@ -225,47 +222,34 @@ pub fn continuous_space(data: &crate::data::Transitions, spec: &EnvSpec, action_
 }
 
 /// A dynamics model folder (dynamics.json, dynamics.safetensors) made from the dataset whose key is `dataset_key`.
-pub fn load_dynamics(dir: &Path, dataset_key: &str, spec: &EnvSpec) -> Result<(algos::dynamics::Ensemble, serde_json::Value)> {
-    let record_path = dir.join("dynamics.json");
-    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&record_path).map_err(|e| input_error!("{}: cannot read the dynamics record: {e}", record_path.display()))?)
-        .map_err(|e| input_error!("{}: not a dynamics record: {e}", record_path.display()))?;
-    if record["dataset_key"].as_str() != Some(dataset_key) {
-        return Err(input_error!("{}: the model was trained on another dataset (key {}), not this one (key {dataset_key})", dir.display(), record["dataset_key"]));
+pub fn load_dynamics(dir: &Path, dataset_key: &str, spec: &EnvSpec) -> Result<(algos::dynamics::Ensemble, DynamicsRef)> {
+    let record: DynamicsRecord = records::read(&dir.join("dynamics.json"), "dynamics record")?;
+    if record.dataset_key != dataset_key {
+        return Err(input_error!("{}: the model was trained on another dataset (key {}), not this one (key {dataset_key})", dir.display(), record.dataset_key));
     }
-    let config: algos::dynamics::DynamicsConfig = serde_json::from_value(record["config"].clone()).context("the dynamics record's config")?;
-    let action: algos::dynamics::ActionInput = serde_json::from_value(record["action"].clone()).context("the dynamics record's action input")?;
-    let mut model = algos::dynamics::Ensemble::new(spec.features.len() as i64, action, &config, 0);
+    let mut model = algos::dynamics::Ensemble::new(spec.features.len() as i64, record.action, &record.config, 0);
     let weights = dir.join("dynamics.safetensors");
     model.load(&weights)?;
-    let sha = hex::encode(Sha256::digest(std::fs::read(&weights)?));
-    Ok((model, serde_json::json!({ "dir": dir, "sha256": sha })))
+    let sha256 = hex::encode(Sha256::digest(std::fs::read(&weights)?));
+    Ok((model, DynamicsRef { dir: dir.to_path_buf(), sha256 }))
 }
 
 /// Rebuild a run's learner from its run.json and checkpoint (for `exid eval --run`).
 pub fn restore(run: &Path) -> Result<(Box<dyn Learner>, EnvSpec)> {
-    let run_file = run.join("run.json");
-    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&run_file).map_err(|e| input_error!("{}: cannot read: {e}", run_file.display()))?)
-        .map_err(|e| input_error!("{}: not a run record: {e}", run_file.display()))?;
-    let identity = &record["identity"];
+    let record: RunRecord = records::read(&run.join("run.json"), "run record")?;
+    let identity = record.identity;
     let registry = Registry::load_default()?;
-    let spec = registry.get(identity["env"].as_str().context("run.json names no env")?)?.clone();
-    let algo: Algo = serde_json::from_value(identity["algo"].clone())?;
-    let config: toml::Table = toml::Table::try_from(&identity["config"]).context("run.json's config")?;
-    let knowledge = match algo {
-        Algo::Exid | Algo::ExidSac => {
-            let dir = PathBuf::from(identity["knowledge"]["teacher"].as_str().context("run.json names no teacher")?);
-            let rules = identity["knowledge"]["rules"].as_str().map(PathBuf::from);
-            Some(load_knowledge(&dir, rules.as_deref(), &spec)?.0)
-        }
-        _ => None,
+    let spec = registry.get(&identity.env)?.clone();
+    let algo = identity.algo;
+    let config: toml::Table = toml::Table::try_from(&identity.config).context("run.json's config")?;
+    let knowledge = match &identity.knowledge {
+        Some(knowledge) => Some(load_knowledge(&knowledge.teacher, Some(&knowledge.rules), &spec)?.0),
+        None => None,
     };
-    let seed = identity["seed"].as_u64().unwrap_or(0);
-    let continuous: Option<algos::ContinuousSpace> = serde_json::from_value(identity["continuous"].clone()).context("run.json's continuous action space")?;
-    let dynamics = match identity["dynamics"]["dir"].as_str() {
-        Some(dir) => {
-            let key = identity["dataset"]["key"].as_str().context("run.json names no dataset key")?;
-            Some(load_dynamics(Path::new(dir), key, &spec)?.0)
-        }
+    let seed = identity.seed;
+    let continuous = identity.continuous;
+    let dynamics = match &identity.dynamics {
+        Some(dynamics) => Some(load_dynamics(&dynamics.dir, &identity.dataset.key, &spec)?.0),
         None => None,
     };
     let (mut learner, _) = algos::build(algo, Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed, config, knowledge, continuous, dynamics })?;

@@ -129,9 +129,48 @@ pub struct Report {
     pub figures: Vec<String>,
 }
 
-fn read_json(path: &Path) -> Result<serde_json::Value> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))
+/// cell.json as the report reads it (`sweep` writes it; fields the report does not use are left out).
+#[derive(Debug, serde::Deserialize)]
+struct CellView {
+    cell: CellLabels,
+    reference: Option<ReferenceReturns>,
+    dataset_dir: PathBuf,
+    behaviour_evaluation: Option<BehaviourEvaluation>,
+}
+
+#[derive(Debug, serde::Deserialize)]
+struct CellLabels {
+    env: String,
+    dataset: DatasetLabel,
+    protocol: String,
+    algo: String,
+    learner: crate::algos::Algo,
+    seed: u64,
+    settings: CellProtocol,
+    map: Option<[String; 2]>,
+}
+
+#[derive(Debug, serde::Deserialize)]
+struct DatasetLabel {
+    label: String,
+}
+
+#[derive(Debug, serde::Deserialize)]
+struct CellProtocol {
+    protocol: Protocol,
+}
+
+/// The behaviour run's random and expert returns (the normalisation's scale), where known.
+#[derive(Debug, serde::Deserialize)]
+struct ReferenceReturns {
+    random: Option<f64>,
+    expert: Option<f64>,
+}
+
+#[derive(Debug, serde::Deserialize)]
+pub(crate) struct BehaviourEvaluation {
+    pub mean_return: f64,
+    pub mean_in_range: Option<f64>,
 }
 
 /// Rows of a CSV as (first column, column `name`).
@@ -170,48 +209,45 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> R
             continue;
         }
         finished += 1;
-        let record = read_json(&cell_dir.join("cell.json"))?;
-        let summary = read_json(&final_file)?;
-        let cell = &record["cell"];
-        let text = |value: &serde_json::Value| value.as_str().unwrap_or_default().to_string();
-        let mode: Protocol = serde_json::from_value(cell["settings"]["protocol"].clone()).context("cell.json's protocol")?;
-        let reference = match (record["reference"]["random"].as_f64(), record["reference"]["expert"].as_f64()) {
-            (Some(random), Some(expert)) if expert != random => Some((random, expert)),
-            _ => None,
-        };
-        let exid = matches!(cell["learner"].as_str(), Some("exid" | "exid-sac"));
+        let record: CellView = crate::jobs::records::read(&cell_dir.join("cell.json"), "sweep cell record")?;
+        let summary: crate::run::Summary = crate::jobs::records::read(&final_file, "run summary")?;
+        let cell = &record.cell;
+        let mode = cell.settings.protocol;
+        let reference = record.reference.and_then(|r| Some((r.random?, r.expert?))).filter(|(random, expert)| expert != random);
+        let exid = matches!(cell.learner, crate::algos::Algo::Exid | crate::algos::Algo::ExidSac);
         let run = cell_dir.join("run");
         let curve = match mode {
             Protocol::Fair => csv_column(&run.join("evaluations.csv"), "mean_return")?,
             Protocol::Interleaved => csv_column(&run.join("evaluations.csv"), "average10")?,
         };
+        let counter = |name: &str| summary.counters.get(name).copied();
         let base = Run {
-            env: text(&cell["env"]),
-            dataset: text(&cell["dataset"]["label"]),
-            protocol: text(&cell["protocol"]),
+            env: cell.env.clone(),
+            dataset: cell.dataset.label.clone(),
+            protocol: cell.protocol.clone(),
             mode,
-            algo: text(&cell["algo"]),
+            algo: cell.algo.clone(),
             exid,
-            seed: cell["seed"].as_u64().unwrap_or_default(),
-            final_return: summary["final_return"].as_f64().context("final.json: final_return")?,
-            best: summary["best"][1].as_f64(),
-            teacher_updates: exid.then(|| summary["teacher_updates"].as_u64().unwrap_or(0)),
-            in_range: summary["final_in_range"].as_f64(),
+            seed: cell.seed,
+            final_return: summary.final_return,
+            best: summary.best.map(|(_, best)| best),
+            teacher_updates: exid.then_some(summary.teacher_updates),
+            in_range: summary.final_in_range,
             curve,
             reference,
-            dataset_dir: PathBuf::from(text(&record["dataset_dir"])),
-            map: serde_json::from_value(cell["map"].clone()).ok(),
-            diverged: summary.get("diverged").is_some_and(|d| !d.is_null()),
-            regularized_share: exid.then(|| summary["counters"]["regularized_steps"].as_f64().zip(summary["steps"].as_f64()).map(|(n, steps)| n / steps.max(1.0))).flatten(),
-            mc_checks: exid.then(|| summary["counters"]["mc_checks"].as_u64()).flatten(),
-            frozen_final: summary["frozen_final"][0].as_f64(),
+            dataset_dir: record.dataset_dir.clone(),
+            map: cell.map.clone(),
+            diverged: summary.diverged.is_some(),
+            regularized_share: exid.then(|| counter("regularized_steps").map(|n| n as f64 / (summary.steps as f64).max(1.0))).flatten(),
+            mc_checks: exid.then(|| counter("mc_checks")).flatten(),
+            frozen_final: summary.frozen_final.map(|(mean, _)| mean),
         };
-        if let Some(with_rules) = summary.get("with_rules").filter(|v| !v.is_null()) {
+        if let Some(with_rules) = &summary.with_rules {
             runs.push(Run {
                 algo: format!("{}+DK", base.algo),
                 exid: false,
-                final_return: with_rules["final_return"].as_f64().context("final.json: with_rules.final_return")?,
-                best: with_rules["best"][1].as_f64(),
+                final_return: with_rules.final_return,
+                best: with_rules.best.map(|(_, best)| best),
                 teacher_updates: None,
                 in_range: None,
                 curve: csv_column(&run.join("evaluations-with-rules.csv"), "mean_return")?,
@@ -222,7 +258,8 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> R
         }
         // The behaviour controller on the same evaluation episodes (one entry per dataset, drawn
         // as a flat line at the cells' evaluation steps).
-        if let Some(return_) = record["behaviour_evaluation"]["mean_return"].as_f64() {
+        if let Some(behaviour_evaluation) = &record.behaviour_evaluation {
+            let return_ = behaviour_evaluation.mean_return;
             behaviour.entry((base.protocol.clone(), base.env.clone(), base.dataset.clone())).or_insert_with(|| Run {
                 algo: BEHAVIOUR.to_string(),
                 exid: false,
@@ -230,7 +267,7 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> R
                 final_return: return_,
                 best: None,
                 teacher_updates: None,
-                in_range: record["behaviour_evaluation"]["mean_in_range"].as_f64(),
+                in_range: behaviour_evaluation.mean_in_range,
                 curve: base.curve.iter().map(|&(x, _)| (x, return_)).collect(),
                 map: None,
                 diverged: false,

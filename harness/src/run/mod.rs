@@ -140,7 +140,13 @@ pub struct Summary {
     /// beside the agent at every evaluation, when the run was asked to.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub with_rules: Option<RulesSummary>,
+    /// Wall time, printed; final.json holds null (it varies from run to run), read back as NaN.
+    #[serde(deserialize_with = "nan_when_null")]
     pub seconds: f64,
+}
+
+fn nan_when_null<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(deserializer)?.unwrap_or(f64::NAN))
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -18,6 +18,16 @@ pub enum Protocol {
     Interleaved,
 }
 
+impl Protocol {
+    /// The name settings and records use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Protocol::Fair => "fair",
+            Protocol::Interleaved => "interleaved",
+        }
+    }
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainSettings {

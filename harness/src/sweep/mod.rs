@@ -191,12 +191,9 @@ fn ensure_teacher(layout: &Layout, plan: &TeacherPlan, dir: &Path, printer: &Pri
     let data_key = data::read_manifest(&data_dir)?.key;
     let rules_sha = hex::encode(Sha256::digest(std::fs::read(&plan.rules)?));
     let config = teacher_config(plan);
-    if let Ok(text) = std::fs::read_to_string(dir.join("teacher.json")) {
-        let record: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
-        let same = record["dataset"]["key"].as_str() == Some(data_key.as_str())
-            && record["rules"]["sha256"].as_str() == Some(rules_sha.as_str())
-            && record["config"] == serde_json::to_value(&config)?
-            && record["seed"].as_u64() == Some(plan.config.seed);
+    // A teacher folder that no longer parses is made again (publish_dir replaces only exid's own).
+    if let Ok(record) = crate::jobs::records::read::<crate::jobs::records::TeacherRecord>(&dir.join("teacher.json"), "teacher record") {
+        let same = record.dataset.key == data_key && record.rules.sha256 == rules_sha && record.config == config && record.seed == plan.config.seed;
         if same && dir.join("teacher.safetensors").is_file() {
             return Ok(());
         }
@@ -209,10 +206,8 @@ fn ensure_teacher(layout: &Layout, plan: &TeacherPlan, dir: &Path, printer: &Pri
 fn ensure_dynamics(layout: &Layout, plan: &spec::DynamicsPlan, dir: &Path, printer: &Printer) -> Result<()> {
     let data_dir = layout.dataset_dir(&plan.dataset);
     let data_key = data::read_manifest(&data_dir)?.key;
-    if let Ok(text) = std::fs::read_to_string(dir.join("dynamics.json")) {
-        let record: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
-        let same = record["dataset_key"].as_str() == Some(data_key.as_str()) && record["config"] == serde_json::to_value(&plan.config)? && record["seed"].as_u64() == Some(plan.seed);
-        if same && dir.join("dynamics.safetensors").is_file() {
+    if let Ok(record) = crate::jobs::records::read::<crate::jobs::records::DynamicsRecord>(&dir.join("dynamics.json"), "dynamics record") {
+        if record.dataset_key == data_key && record.config == plan.config && record.seed == plan.seed && dir.join("dynamics.safetensors").is_file() {
             return Ok(());
         }
     }
