@@ -18,6 +18,7 @@
 //!      var_s < var_t the critic is confidently better: update the teacher on M by cross-entropy
 //!      toward softmax(Q_θ(s,·)) (detached), lr `teacher_lr`, gradient norm clipped to
 //!      `teacher_clip`, and skip L_r this step; otherwise apply L_r. At other steps skip L_r.
+//!    The decision is `gate.rs`'s, shared with the continuous ExID.
 //!
 //! The mean-Q test of step 4 cannot pass: a_s is the argmax of the very Q it averages, so on M
 //! μ_t < μ_s always. After the warm start L_r is therefore applied only at the MC-dropout check
@@ -43,6 +44,7 @@ use serde::{Deserialize, Serialize};
 use tch::nn::Module;
 use tch::{Kind, Tensor};
 
+use super::gate;
 use super::cql::{Cql, CqlConfig, CqlTerms};
 use super::teacher::Teacher;
 use super::{Learner, Progress, Spec, Stats};
@@ -250,18 +252,16 @@ impl Exid {
     /// Whether to apply L_r this step, and whether the teacher was updated instead.
     fn gate(&mut self, batch: &Batch, q: &Tensor, reg: &Regularizer, progress: Progress) -> bool {
         let c = &self.config;
-        if progress.unit < c.warm_start || f64::try_from(&reg.mismatch_count).unwrap_or(0.0) == 0.0 {
-            return true;
+        let schedule = gate::Schedule { warm_start: c.warm_start, update_every: c.update_every, checks_per_unit: c.checks_per_unit, regularize_when_critic_prefers_own: c.regularize_when_critic_prefers_own };
+        let mismatch_count = f64::try_from(&reg.mismatch_count).unwrap_or(0.0);
+        if progress.unit < c.warm_start || mismatch_count == 0.0 {
+            return true; // the gate's step 1, decided before any Q is read
         }
         let q = q.detach();
         let mu_teacher = masked_mean(&nets::q_taken(&q, &reg.teacher_actions), &reg.mismatch);
         let mu_critic = masked_mean(&nets::q_taken(&q, &reg.critic_actions), &reg.mismatch);
-        if mu_teacher >= mu_critic {
-            return true;
-        }
-        let check_due = (progress.unit - c.warm_start) % c.update_every.max(1) == 0 && progress.step_in_unit < c.checks_per_unit;
-        if !check_due {
-            return c.regularize_when_critic_prefers_own;
+        if let gate::Before::Decided(apply) = gate::before_check(&schedule, progress, mismatch_count, mu_critic, mu_teacher) {
+            return apply;
         }
         self.mc_checks += 1;
         let passes = tch::no_grad(|| self.cql.critic.net.mc_dropout(&batch.observations, c.dropout, c.mc_passes, &mut self.dropout_masks));
@@ -270,7 +270,7 @@ impl Exid {
             masked_mean(&chosen.var_dim([0].as_slice(), true, false), &reg.mismatch)
         };
         let (var_critic, var_teacher) = (variance(&reg.critic_actions), variance(&reg.teacher_actions));
-        if var_critic >= var_teacher {
+        if gate::after_check(var_critic, var_teacher) {
             return true;
         }
         // The critic is better and confident: distil its Boltzmann policy into the teacher on M.

@@ -12,7 +12,8 @@
 //!    `checks_per_unit` steps every `update_every` units, MC dropout on Q₁'s last hidden layer:
 //!    if Var_T Q₁(s,a_π) < Var_T Q₁(s,a_t) on M, update the teacher toward the actor on M (Eq. 7,
 //!    here a squared error in action space, since both policies are deterministic at evaluation)
-//!    and skip L_r; otherwise apply it.
+//!    and skip L_r; otherwise apply it. Outside the check steps L_r is skipped, or applied with
+//!    `regularize_when_critic_prefers_own`, as in the discrete ExID: the decision is `gate.rs`'s.
 //! With λ = 0 the critic and actor updates are CQL-SAC's bit for bit (the regulariser draws no
 //! random numbers from CQL-SAC's streams).
 
@@ -22,6 +23,7 @@ use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
+use super::gate;
 use super::cql_sac::{CqlSac, CqlSacConfig};
 use super::exid::masked_mean;
 use super::teacher::Teacher;
@@ -46,6 +48,9 @@ pub struct ExidSacConfig {
     pub tolerance: f64,
     /// Units of unconditional regularisation. Default 30.
     pub warm_start: u64,
+    /// Apply L_r, outside the check steps, when the critic prefers its own actions (the gate's
+    /// step 3, `gate.rs`). Default false, as the discrete learner's (authors: MountainCar only).
+    pub regularize_when_critic_prefers_own: bool,
     /// Every this many units, check uncertainty. Default 15.
     pub update_every: u64,
     /// Steps of a checked unit that run the check. Default 2.
@@ -67,6 +72,7 @@ impl Default for ExidSacConfig {
             regularizer_factor: 1.0,
             tolerance: 0.1,
             warm_start: 30,
+            regularize_when_critic_prefers_own: false,
             update_every: 15,
             checks_per_unit: 2,
             dropout: 0.5,
@@ -115,17 +121,14 @@ impl ExidSac {
     /// forwards, detached.
     fn gate(&mut self, batch: &Batch, states: &Tensor, (policy, q_policy): (&Tensor, &Tensor), (taught, q_teacher): (&Tensor, &Tensor), mismatch: &Tensor, progress: Progress) -> bool {
         let c = &self.config;
+        let schedule = gate::Schedule { warm_start: c.warm_start, update_every: c.update_every, checks_per_unit: c.checks_per_unit, regularize_when_critic_prefers_own: c.regularize_when_critic_prefers_own };
         let count = f64::try_from(mismatch.sum(Kind::Float)).unwrap_or(0.0);
         if progress.unit < c.warm_start || count == 0.0 {
-            return true;
+            return true; // the gate's step 1, decided before any Q is read
         }
         let (mu_critic, mu_teacher) = (masked_mean(q_policy, mismatch), masked_mean(q_teacher, mismatch));
-        if mu_teacher >= mu_critic {
-            return true;
-        }
-        let due = (progress.unit - c.warm_start) % c.update_every.max(1) == 0 && progress.step_in_unit < c.checks_per_unit;
-        if !due {
-            return false;
+        if let gate::Before::Decided(apply) = gate::before_check(&schedule, progress, count, mu_critic, mu_teacher) {
+            return apply;
         }
         let variance = |actions: &Tensor, rng: &mut rand_pcg::Pcg64, critic: &super::sac::TwinCritic| {
             let input = Tensor::cat(&[states, actions], 1);
@@ -134,7 +137,7 @@ impl ExidSac {
         };
         let var_critic = variance(policy, &mut self.dropout_masks, &self.cql.sac.critic);
         let var_teacher = variance(taught, &mut self.dropout_masks, &self.cql.sac.critic);
-        if var_critic >= var_teacher {
+        if gate::after_check(var_critic, var_teacher) {
             return true;
         }
         // The critic is better and confident: move the teacher toward the actor on M.
@@ -155,6 +158,13 @@ impl ExidSac {
     }
 }
 
+/// L_r = c · mean_M Σ_k [Q_k(s, a_π) − Q_k(s, a_t)]² over the twin critics k (0 when M is
+/// empty); `mismatch` is M's 0/1 indicator per batch state; every tensor is [batch].
+pub fn regularizer((p1, p2): (&Tensor, &Tensor), (t1, t2): (&Tensor, &Tensor), mismatch: &Tensor, factor: f64) -> Tensor {
+    let per_state = (p1 - t1).square() + (p2 - t2).square();
+    (per_state * mismatch).sum(Kind::Float) / mismatch.sum(Kind::Float).clamp_min(1.0) * factor
+}
+
 impl Learner for ExidSac {
     fn update(&mut self, batch: &Batch, progress: Progress) -> Stats {
         let terms = self.cql.sac.critic_terms(batch);
@@ -168,8 +178,7 @@ impl Learner for ExidSac {
         let (t1, t2) = if self.config.detach_teacher_q { (t1.detach(), t2.detach()) } else { (t1, t2) };
         let q_policy = p1.minimum(&p2).detach();
         let q_teacher = t1.minimum(&t2).detach();
-        let per_state = (p1 - t1).square() + (p2 - t2).square();
-        let regularizer = (per_state * &mismatch).sum(Kind::Float) / mismatch.sum(Kind::Float).clamp_min(1.0) * self.config.regularizer_factor;
+        let regularizer = regularizer((&p1, &p2), (&t1, &t2), &mismatch, self.config.regularizer_factor);
         let states = terms.states.shallow_clone();
         let apply = self.gate(batch, &states, (&policy, &q_policy), (&taught, &q_teacher), &mismatch, progress);
         let mut loss = self.cql.critic_loss(&terms, &penalty);
@@ -228,5 +237,24 @@ impl Learner for ExidSac {
 
     fn take_events(&mut self) -> Vec<serde_json::Value> {
         std::mem::take(&mut self.events)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Three states, two in M: L_r = c · ((1−0)² + (2−0.5)² + (3−1)² + (−1−1)²) / 2 with
+    /// c = 2: (1 + 2.25 + 4 + 4) / 2 · 2 = 11.25; the third state (not in M) adds nothing.
+    #[test]
+    fn the_regularizer_matches_a_hand_computed_value() {
+        let column = |values: &[f32]| Tensor::from_slice(values);
+        let (p1, p2) = (column(&[1.0, 3.0, 100.0]), column(&[2.0, -1.0, 100.0]));
+        let (t1, t2) = (column(&[0.0, 1.0, 0.0]), column(&[0.5, 1.0, 0.0]));
+        let mismatch = column(&[1.0, 1.0, 0.0]);
+        let value = regularizer((&p1, &p2), (&t1, &t2), &mismatch, 2.0).double_value(&[]);
+        assert!((value - 11.25).abs() < 1e-9, "{value}");
+        let empty = column(&[0.0, 0.0, 0.0]);
+        assert_eq!(regularizer((&p1, &p2), (&t1, &t2), &empty, 2.0).double_value(&[]), 0.0, "0 when M is empty");
     }
 }

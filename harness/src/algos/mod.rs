@@ -13,6 +13,7 @@ pub mod dqn;
 pub mod dynamics;
 pub mod exid;
 pub mod exid_sac;
+pub mod gate;
 pub mod mopo;
 pub mod qrdqn;
 pub mod rem;
