@@ -4,8 +4,9 @@
 //! numpy computes otherwise fails this test instead of silently producing other tables.
 //!
 //! One exception is known and not yet explained: the AVX-512 Intel Xeon (Sapphire Rapids) this
-//! test was first run on computes other bits than every AVX2 machine checked (a real AMD EPYC,
-//! an emulated Haswell, an emulated EPYC-Rome), even with ATen's scalar kernels. Its bits are
+//! test was first run on computes other bits than the AMD EPYC (AVX2) that holds the reference,
+//! even with ATen's scalar kernels (emulators are no help: qemu's emulated Haswell and EPYC-Rome
+//! agree with each other and with neither real CPU). Its bits are
 //! committed as [`AVX512_XEON`] and accepted on AVX-512 machines, with a note; when a machine does
 //! not give the reference bits, the test also collects under a few extra controls and prints
 //! which of them, if any, bring the reference bits, which is the experiment that finds the cause.
@@ -27,7 +28,7 @@ struct Bits {
     exid_state: &'static str,
 }
 
-/// The reference: every AVX2 machine checked computes these.
+/// The reference, made on an AMD EPYC (AVX2, no AVX-512).
 const REFERENCE: Bits = Bits {
     made_on: "AMD EPYC, AVX2 without AVX-512 (2026-12-16)",
     collected: "231f5eb72189c79918db2c55d10087b705c42dfa81b125f496337fb3413c4e9d",

@@ -1,8 +1,8 @@
 //! One numerical path on every x86-64 CPU with AVX2 and FMA (x86-64-v3: every server CPU since
-//! about 2015), so that a seed fixes the bits and not only the distribution. Verified so far: an
-//! emulated Intel Haswell and an emulated AMD EPYC-Rome give the same bits; the real AVX-512
-//! machine this was written on gives other bits than both, on this path and on the scalar one,
-//! for a reason not yet found (see the README's Numerics section; `tests/golden.rs` watches it). libtorch, MKL, oneDNN
+//! about 2015), so that a seed fixes the bits and not only the distribution. Not yet achieved: a
+//! real AMD EPYC (AVX2) and a real AVX-512 Xeon give different bits on this path, and even on the
+//! scalar one, for a reason not yet found (qemu's emulated CPUs agree with neither; see the
+//! README's Numerics section; `tests/golden.rs` watches it and runs the experiment). libtorch, MKL, oneDNN
 //! and numpy each pick kernels by the instruction sets the CPU has, and kernels of different
 //! vector widths sum in different orders: the same seed gave three different datasets on one
 //! AVX-512 Xeon under three kernel choices. Before any of them starts, exid-core pins each:

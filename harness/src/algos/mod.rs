@@ -132,6 +132,11 @@ impl Algo {
         matches!(self, Algo::Sac | Algo::CqlSac | Algo::Td3Bc | Algo::ExidSac)
     }
 
+    /// Whether the algorithm learns with a teacher distilled from rules (ExID and ExID-SAC).
+    pub fn needs_teacher(self) -> bool {
+        matches!(self, Algo::Exid | Algo::ExidSac)
+    }
+
     /// Whether the algorithm can learn in an environment with continuous (or discrete) actions.
     pub fn fits(self, continuous: bool) -> bool {
         self == Algo::Mopo || self.is_continuous() == continuous

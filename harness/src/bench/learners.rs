@@ -377,8 +377,8 @@ impl UpdateShape {
             Algo::Dqn | Algo::Cql => (actions, 2, 1),    // online and target at s'; online at s
             Algo::Exid => (actions, 2, 1),               // as CQL (the teacher's actions are kept per row)
             Algo::Bcq => (actions, 3, 2),                // Q, imitation, target at s'; Q, imitation at s
-            Algo::QrDqn => (actions * 50, 1, 1),         // target at s'
-            Algo::Rem => (actions * 200, 1, 1),          // target at s'
+            Algo::QrDqn => (actions * crate::algos::qrdqn::QrDqnConfig::default().quantiles, 1, 1), // target at s'
+            Algo::Rem => (actions * crate::algos::rem::RemConfig::default().heads, 1, 1),           // target at s'
             other => unreachable!("{} is refused before the benchmark starts", other.name()),
         };
         UpdateShape { layers: vec![(inputs, 256), (256, 256), (256, 256)], outputs, forward_only, with_backward }

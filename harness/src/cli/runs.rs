@@ -129,7 +129,7 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
         text.push_str("| suite | protocol | env | dataset | algorithm | seeds | diverged | final return | best | gradient steps | teacher updates |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
     }
     for ((suite, protocol, env, dataset, algo), g) in &groups {
-        let updates = if algo == "exid" || algo == "exid-sac" { g.teacher_updates.iter().map(|u| u.to_string()).collect::<Vec<_>>().join(", ") } else { "–".into() };
+        let updates = if crate::algos::Algo::named(algo).is_some_and(crate::algos::Algo::needs_teacher) { g.teacher_updates.iter().map(|u| u.to_string()).collect::<Vec<_>>().join(", ") } else { "–".into() };
         let steps = if algo.ends_with("+DK") { "–".into() } else { format!("{:.0}", g.steps.iter().sum::<u64>() as f64 / g.steps.len().max(1) as f64) };
         let in_range = if with_in_range { format!(" {} |", ms(&g.in_range)) } else { String::new() };
         let (mark, diverged) = if g.diverged > 0 { (" †", format!("**{} of {}**", g.diverged, g.seeds.len())) } else { ("", "0".to_string()) };

@@ -25,14 +25,14 @@ pub struct TeacherArgs {
     /// random actions where no rule fires.
     #[arg(long, value_enum, default_value = "covered")]
     pub labels: Labels,
-    /// Passes over the training states (authors: 100).
-    #[arg(long, default_value_t = 100)]
+    /// Passes over the training states (the default is the authors').
+    #[arg(long, default_value_t = TeacherConfig::default().epochs)]
     pub epochs: usize,
-    /// Adam learning rate (authors: 1e-4).
-    #[arg(long, default_value_t = 1e-4)]
+    /// Adam learning rate (the default is the authors').
+    #[arg(long, default_value_t = TeacherConfig::default().lr)]
     pub lr: f64,
-    /// Minibatch size (authors: 128).
-    #[arg(long, default_value_t = 128)]
+    /// Minibatch size (the default is the authors').
+    #[arg(long, default_value_t = TeacherConfig::default().batch)]
     pub batch: i64,
     /// Seed of the weights, the epoch orders and the random labels.
     #[arg(long, default_value_t = 0)]

@@ -85,7 +85,7 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
     let mut env = Env::make(spec)?;
     let continuous = if continuous_env { Some(continuous_space(&data.transitions, spec, env.action_space())?) } else { None };
     let mut settings = job.settings.clone();
-    let uses_teacher = matches!(job.algo, Algo::Exid | Algo::ExidSac);
+    let uses_teacher = job.algo.needs_teacher();
     if !uses_teacher && job.teacher.is_some() {
         return Err(input_error!("--teacher is for --algo exid and exid-sac only (for rules at evaluation, use --with-rules FILE)"));
     }

@@ -214,7 +214,7 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> R
         let cell = &record.cell;
         let mode = cell.settings.protocol;
         let reference = record.reference.and_then(|r| Some((r.random?, r.expert?))).filter(|(random, expert)| expert != random);
-        let exid = matches!(cell.learner, crate::algos::Algo::Exid | crate::algos::Algo::ExidSac);
+        let exid = cell.learner.needs_teacher();
         let run = cell_dir.join("run");
         let curve = match mode {
             Protocol::Fair => csv_column(&run.join("evaluations.csv"), "mean_return")?,

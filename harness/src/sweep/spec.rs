@@ -92,7 +92,9 @@ pub struct RawTeacher {
 
 impl Default for RawTeacher {
     fn default() -> Self {
-        RawTeacher { epochs: 100, lr: 1e-4, batch: 128, seed: 0, kind: Kind::Random }
+        // The training itself defaults as `exid teacher` does: from the teacher's own config.
+        let teacher = crate::algos::teacher::TeacherConfig::default();
+        RawTeacher { epochs: teacher.epochs, lr: teacher.lr, batch: teacher.batch, seed: 0, kind: Kind::Random }
     }
 }
 
@@ -363,8 +365,8 @@ impl Sweep {
                         let known: Vec<&str> = protocols.keys().map(String::as_str).collect();
                         return Err(input_error!("{}: algorithm '{name}': {}", at(offset), crate::error::unknown_name("protocol", protocol_name, known)));
                     };
-                    let teacher = match learner {
-                        Algo::Exid | Algo::ExidSac => {
+                    let teacher = match learner.needs_teacher() {
+                        true => {
                             let Some(rules) = teacher_rules.clone().or_else(|| coverage.clone()) else {
                                 return Err(input_error!("{}: {} needs `teacher` (or `coverage`) rules for algorithm '{name}' (ExID)", at(env.id.span().start), spec.id));
                             };
@@ -373,12 +375,9 @@ impl Sweep {
                             });
                             Some(TeacherPlan { env: spec.id.clone(), rules, labels: protocol.labels, config: raw.teacher.clone(), behaviour_seed: raw.data.seed, behaviour_steps, identity })
                         }
-                        _ => None,
+                        false => None,
                     };
-                    let coverage_for_cell = match learner {
-                        Algo::Exid | Algo::ExidSac => coverage.clone().or_else(|| teacher_rules.clone()),
-                        _ => None,
-                    };
+                    let coverage_for_cell = learner.needs_teacher().then(|| coverage.clone().or_else(|| teacher_rules.clone())).flatten();
                     let with_rules = match (algo.with_rules, coverage.clone().or_else(|| teacher_rules.clone())) {
                         (false, _) => None,
                         (true, Some(rules)) => Some(rules),
