@@ -1,18 +1,17 @@
 //! What made a result: the command line, exid's version and commit, package versions, the machine.
 //! Every file under `results/` and every dataset or run folder carries one of these.
 
-use std::process::Command;
-
 use serde::Serialize;
 
 #[derive(Debug, Clone, Serialize)]
 pub struct Provenance {
     pub command: String,
     pub exid_version: String,
+    /// The commit the binary was built from (`+changes`: with uncommitted changes outside results/).
     pub git_commit: String,
     pub machine: Machine,
     pub packages: Vec<(String, String)>,
-    /// The numerical path (see `numerics`): portable results are the same on every x86-64 CPU.
+    /// The numerical path (see `numerics`): which kernels the libraries were pinned to.
     pub numerics: crate::numerics::Numerics,
 }
 
@@ -35,7 +34,7 @@ impl Provenance {
         Provenance {
             command: command_line(),
             exid_version: env!("CARGO_PKG_VERSION").to_string(),
-            git_commit: git_commit(),
+            git_commit: env!("EXID_BUILD_COMMIT").to_string(),
             machine: Machine::describe(),
             packages,
             numerics: crate::numerics::current(),
@@ -99,19 +98,6 @@ fn command_line() -> String {
         *first = "exid".to_string();
     }
     words.join(" ")
-}
-
-fn git_commit() -> String {
-    let output = Command::new("git").args(["rev-parse", "--short=12", "HEAD"]).current_dir(crate::paths::project_root()).output();
-    // Outputs under results/ are what the commands write, not changes to what made them.
-    let dirty = Command::new("git").args(["status", "--porcelain", "--untracked-files=no", "--", ".", ":!results"]).current_dir(crate::paths::project_root()).output();
-    match (output, dirty) {
-        (Ok(out), Ok(dirty)) if out.status.success() => {
-            let commit = String::from_utf8_lossy(&out.stdout).trim().to_string();
-            if dirty.stdout.is_empty() { commit } else { format!("{commit}+changes") }
-        }
-        _ => "unknown".to_string(),
-    }
 }
 
 /// The current time in UTC, RFC 3339 to the second (for log headers).
