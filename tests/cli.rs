@@ -1,15 +1,10 @@
 //! End-to-end: the `exid` binary as a user runs it.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Command;
 
-fn exid(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_exid")).args(args).env_remove("LD_LIBRARY_PATH").output().unwrap()
-}
-
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).into_owned()
-}
+mod common;
+use common::{exid, text};
 
 #[test]
 fn envs_list_shows_every_environment_of_the_mission() {

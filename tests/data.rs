@@ -16,9 +16,8 @@ fn collect_cartpole(out: &Path, seed: u64, steps: usize) -> Vec<collect::Collect
     collect::collect(&Registry::load_default().unwrap(), &settings, &QUIET).unwrap()
 }
 
-fn exid(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_exid")).args(args).output().unwrap()
-}
+mod common;
+use common::exid;
 
 #[test]
 fn same_seed_gives_byte_identical_arrays_and_a_rerun_reuses_them() {

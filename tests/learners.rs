@@ -12,6 +12,9 @@ use exid::data::Transitions;
 use exid::data::batch::TensorDataset;
 use exid::envs::{Action, ActionType, CollectDefaults, EnvSpec};
 use exid::knowledge::RuleSet;
+
+mod common;
+use common::{exid, read};
 use tch::Tensor;
 
 const STATES: usize = 5;
@@ -297,22 +300,15 @@ fn every_config_field_changes_behaviour() {
     }
 }
 
-fn exid_cli(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_exid")).args(args).output().unwrap()
-}
-
-fn read(path: &Path) -> String {
-    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
 
 #[test]
 fn a_run_killed_and_resumed_equals_an_uninterrupted_one() {
     let tmp = tempfile::tempdir().unwrap();
     let path = |name: &str| tmp.path().join(name).to_str().unwrap().to_string();
     let ok = |output: std::process::Output| assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
-    ok(exid_cli(&["-q", "collect", "--env", "CartPole-v1", "--out", &path("data"), "--steps", "600", "--kinds", "random,replay"]));
+    ok(exid(&["-q", "collect", "--env", "CartPole-v1", "--out", &path("data"), "--steps", "600", "--kinds", "random,replay"]));
     let rules = exid::paths::envs_dir().join("classic/rules/cartpole-teacher.rules");
-    ok(exid_cli(&["-q", "teacher", "--rules", rules.to_str().unwrap(), "--dataset", &path("data/random"), "--out", &path("teacher"), "--epochs", "2", "--episodes", "1"]));
+    ok(exid(&["-q", "teacher", "--rules", rules.to_str().unwrap(), "--dataset", &path("data/random"), "--out", &path("teacher"), "--epochs", "2", "--episodes", "1"]));
     std::fs::write(
         tmp.path().join("settings.toml"),
         "[train]\nsteps = 3000\nlog_every = 50\neval_every = 1000\neval_episodes = 2\ncheckpoint_every = 250\nunit_steps = 20\n\

@@ -5,15 +5,8 @@
 use std::path::Path;
 use std::process::Command;
 
-fn exid(args: &[&str], cwd: &Path) -> String {
-    let output = Command::new(env!("CARGO_BIN_EXE_exid")).args(args).current_dir(cwd).output().unwrap();
-    assert!(output.status.success(), "exid {}: {}", args.join(" "), String::from_utf8_lossy(&output.stderr));
-    String::from_utf8_lossy(&output.stdout).into_owned()
-}
-
-fn json(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
-}
+mod common;
+use common::{exid_ok as exid, json};
 
 fn collect(base: &Path) {
     exid(&["collect", "--env", "CartPole-v1", "--steps", "1000", "--kinds", "replay", "--seed", "3", "--out", "collected"], base);

@@ -2,7 +2,7 @@
 //! with the same results as one run straight.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 use std::time::Duration;
 
 use exid::envs::Registry;
@@ -12,13 +12,8 @@ fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
 }
 
-fn exid(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_exid")).args(args).env_remove("LD_LIBRARY_PATH").output().unwrap()
-}
-
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).into_owned()
-}
+mod common;
+use common::{exid, text};
 
 /// A folder holding a spec and copies of the files it names, so that tests can edit them.
 struct Scratch {
