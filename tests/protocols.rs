@@ -188,6 +188,6 @@ fn the_report_contrasts_exid_with_cql_on_each_protocol_and_on_the_frozen_measure
     assert!(md.contains("## ExID against CQL"), "{md}");
     assert!(md.contains("- `interleaved`: **exid** beats CQL on 1 of 1 tasks (CartPole-v1 (+100.0))"), "{md}");
     assert!(md.contains("- `interleaved`, frozen evaluation: **exid** beats CQL on 0 of 1 tasks; falls below it on 1 (CartPole-v1 (-100.0))"), "{md}");
-    assert!(md.contains("- `fair`: **exid** beats CQL on 0 of 1 tasks; falls below it on 0;"), "{md}");
+    assert!(md.contains("- `fair`: **exid** beats CQL on 0 of 1 tasks; falls below it on 0; unresolved at these seeds on 1."), "{md}");
     assert!(md.contains("| exid | fair | 1 | 5 | 0 |"), "the divergence table: {md}");
 }

@@ -180,7 +180,7 @@ pub(super) fn markdown(contrasts: &[Contrast], grouped: &BTreeMap<GroupKey, Vec<
             if !below.is_empty() {
                 sentence.push_str(&format!(" ({})", tasks_listed(&below)));
             }
-            sentence.push_str("; the rest are not resolved at these seeds.");
+            sentence.push_str(&format!("; unresolved at these seeds on {}.", rows.len() - above.len() - below.len()));
             let (_, runs, count) = diverged.get(&(variant.clone(), protocol.clone())).copied().unwrap_or_default();
             if *measure == Measure::Final && count > 0 {
                 sentence.push_str(&format!(" {count} of its {runs} runs diverged."));
