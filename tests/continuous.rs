@@ -62,6 +62,9 @@ fn knowledge(seed: u64) -> Knowledge {
 }
 
 fn build(algo: Algo, config: &str, seed: u64) -> Box<dyn Learner> {
+    // One libtorch thread, as every exid learner process runs: a second one spins against any other
+    // process on a 2-core machine (here 15x slower with a sweep beside it).
+    tch::set_num_threads(1);
     let knowledge = (algo == Algo::ExidSac).then(|| knowledge(seed));
     let spec = Spec { observation_dim: 1, actions: 1, seed, config: toml::from_str(config).unwrap(), knowledge, continuous: Some(space()), dynamics: None };
     algos::build(algo, spec).unwrap().0

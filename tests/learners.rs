@@ -79,6 +79,9 @@ fn chain_knowledge(seed: u64) -> Knowledge {
 }
 
 fn build(algo: Algo, config: &str, seed: u64) -> Box<dyn Learner> {
+    // One libtorch thread, as every exid learner process runs: a second one spins against any other
+    // process on a 2-core machine (here 15x slower with a sweep beside it).
+    tch::set_num_threads(1);
     let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(seed));
     let spec = Spec { observation_dim: STATES as i64, actions: 2, seed, config: table(config), knowledge, continuous: None, dynamics: None };
     algos::build(algo, spec).unwrap().0

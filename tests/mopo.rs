@@ -67,6 +67,9 @@ fn space() -> ContinuousSpace {
 }
 
 fn build(algo: Algo, config: &str, continuous: bool, seed: u64, data: &TensorDataset) -> Box<dyn Learner> {
+    // One libtorch thread, as every exid learner process runs: a second one spins against any other
+    // process on a 2-core machine (here 15x slower with a sweep beside it).
+    tch::set_num_threads(1);
     let dynamics = (algo == Algo::Mopo).then(|| {
         let action = if continuous { ActionInput::Continuous(1) } else { ActionInput::Discrete(2) };
         let mut model = Ensemble::new(2, action, &DynamicsConfig { max_epochs: 3, ..small_model() }, 0);
