@@ -143,7 +143,7 @@ fn padded(lo: f64, hi: f64) -> (f64, f64) {
 
 type Drawn = std::result::Result<(), Box<dyn std::error::Error>>;
 
-fn draw_curves<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, title: &str, x_label: &str, y_label: &str, curves: &[Curve], legend: SeriesLabelPosition) -> Drawn
+fn draw_curves<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, title: &str, x_label: &str, y_label: &str, curves: &[Curve]) -> Drawn
 where
     DB::ErrorType: 'static,
 {
@@ -157,31 +157,43 @@ where
     }
     let ((x0, x1), (y0, y1)) = (padded(x0, x1), padded(y0, y1));
     root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, title_font(title, 1800))
-        .margin(20)
-        .x_label_area_size(50)
-        .y_label_area_size(80)
-        .build_cartesian_2d(x0..x1, y0..y1)?;
+    // The legend gets its own column right of the plot, as in the interval charts: a suite with a
+    // grid of variants has a dozen curves, whose legend inside the plot would hide them.
+    let body = root.titled(title, title_font(title, 1800))?;
+    let (plot_area, legend_area) = body.split_horizontally(body.dim_in_pixel().0.saturating_sub(legend_width(curves)));
+    let mut chart = ChartBuilder::on(&plot_area).margin(20).x_label_area_size(50).y_label_area_size(80).build_cartesian_2d(x0..x1, y0..y1)?;
     chart.configure_mesh().x_desc(x_label).y_desc(y_label).label_style(("sans-serif", 18)).draw()?;
-    for curve in curves {
+    for (index, curve) in curves.iter().enumerate() {
         let color = curve.color;
         if curve.points.iter().any(|p| p.2 != p.1 || p.3 != p.1) {
             let band: Vec<(f64, f64)> = curve.points.iter().map(|p| (p.0, p.3)).chain(curve.points.iter().rev().map(|p| (p.0, p.2))).collect();
             chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.18).filled())))?;
         }
-        chart
-            .draw_series(LineSeries::new(curve.points.iter().map(|p| (p.0, p.1)), color.stroke_width(3)))?
-            .label(curve.label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
+        // More curves than colours: a colour's second use is dashed, in the legend too.
+        let repeat = curves[..index].iter().any(|c| c.color == color);
+        let line = curve.points.iter().map(|p| (p.0, p.1));
+        let row = 40 + 28 * index as i32;
+        if repeat {
+            chart.draw_series(DashedLineSeries::new(line, 10, 6, color.stroke_width(3)))?;
+            legend_area.draw(&PathElement::new(vec![(4, row), (11, row)], color.stroke_width(3)))?;
+            legend_area.draw(&PathElement::new(vec![(17, row), (24, row)], color.stroke_width(3)))?;
+        } else {
+            chart.draw_series(LineSeries::new(line, color.stroke_width(3)))?;
+            legend_area.draw(&PathElement::new(vec![(4, row), (24, row)], color.stroke_width(3)))?;
+        }
+        legend_area.draw(&Text::new(curve.label.clone(), (32, row - 9), ("sans-serif", 18)))?;
         // Markers show where evaluations were made; dense curves (profiles) need none.
         if curve.points.len() <= 40 {
             chart.draw_series(curve.points.iter().map(|p| Circle::new((p.0, p.1), 3, color.filled())))?;
         }
     }
-    draw_legend(&mut chart, legend)?;
     root.present()?;
     Ok(())
+}
+
+/// Pixels of the legend column: the longest label at about 11 px a character, and the key.
+fn legend_width(curves: &[Curve]) -> u32 {
+    curves.iter().map(|c| c.label.chars().count()).max().unwrap_or(0) as u32 * 11 + 60
 }
 
 /// Grouped dot-and-whisker chart: returns have no natural zero, so bars' lengths would mislead.
@@ -246,14 +258,14 @@ fn both_formats(stem: &Path, draw: impl Fn(&Path, bool) -> Drawn) -> Result<()> 
 
 const SIZE: (u32, u32) = (1000, 650);
 
-/// Line chart with bands; `legend_top` puts the legend in the upper right (for falling curves).
-pub fn curves(stem: &Path, title: &str, x_label: &str, y_label: &str, curves: &[Curve], legend_top: bool) -> Result<()> {
-    let legend = if legend_top { SeriesLabelPosition::UpperRight } else { SeriesLabelPosition::LowerRight };
+/// Line chart with bands, the legend in a column of its own (the figure widens to hold it).
+pub fn curves(stem: &Path, title: &str, x_label: &str, y_label: &str, curves: &[Curve]) -> Result<()> {
     if curves.iter().all(|c| c.points.is_empty()) {
         return Err(anyhow!("nothing to plot for {}", stem.display()));
     }
+    let size = (SIZE.0 + legend_width(curves), SIZE.1);
     both_formats(stem, |file, svg| {
-        if svg { draw_curves(SVGBackend::new(file, SIZE).into_drawing_area(), title, x_label, y_label, curves, legend.clone()) } else { draw_curves(BitMapBackend::new(file, SIZE).into_drawing_area(), title, x_label, y_label, curves, legend.clone()) }
+        if svg { draw_curves(SVGBackend::new(file, size).into_drawing_area(), title, x_label, y_label, curves) } else { draw_curves(BitMapBackend::new(file, size).into_drawing_area(), title, x_label, y_label, curves) }
     })
 }
 

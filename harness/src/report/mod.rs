@@ -522,7 +522,7 @@ fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, out: &Path) 
             Protocol::Fair => "return (frozen policy, mean over seeds, 95% CI)",
             Protocol::Interleaved => "last-10 average return (mean over seeds, 95% CI)",
         };
-        plot::curves(&stem, &format!("{env}, {dataset} — protocol {protocol} ({})", protocol_short(mode)), x_label, y_label, &curves, false)?;
+        plot::curves(&stem, &format!("{env}, {dataset} — protocol {protocol} ({})", protocol_short(mode)), x_label, y_label, &curves)?;
         made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
     }
     // Final returns per dataset, one chart per env and protocol.
@@ -584,7 +584,7 @@ fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, out: &Path) 
             .collect();
         let stem = dir.join(slug(&["profile", protocol]));
         let mode = runs.iter().find(|r| &r.protocol == protocol).map_or(Protocol::Fair, |r| r.mode);
-        plot::curves(&stem, &format!("Performance profile — protocol {protocol} ({})", protocol_short(mode)), "normalised final return τ (0 random, 1 behaviour's expert)", "fraction of runs above τ", &curves, true)?;
+        plot::curves(&stem, &format!("Performance profile — protocol {protocol} ({})", protocol_short(mode)), "normalised final return τ (0 random, 1 behaviour's expert)", "fraction of runs above τ", &curves)?;
         made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
     }
     // Coverage maps of the datasets (kept versus omitted states).
