@@ -98,7 +98,7 @@ impl Numerics {
     /// One line for the head of a results file.
     pub fn describe(&self) -> String {
         match self.mode {
-            Mode::Portable => "portable (kernels pinned: ATen avx2, MKL_CBWR=COMPATIBLE with AVX2 instructions, oneDNN AVX2, numpy without AVX-512; the same bits on the AVX2 CPUs checked so far, other bits on the AVX-512 Xeon checked: see the README's Numerics)".into(),
+            Mode::Portable => "portable (kernels pinned: ATen avx2, MKL_CBWR=COMPATIBLE, oneDNN AVX2, numpy without AVX-512; on the AMD EPYC checked the golden test's reference bits, on the AVX-512 Xeon checked other bits: see the README's Numerics)".into(),
             Mode::Native => "native (kernels chosen by this CPU: reproducible on the same CPU only)".into(),
         }
     }
