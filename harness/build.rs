@@ -23,11 +23,14 @@ fn build_commit() -> String {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("the crate sits in the project folder").to_path_buf();
     let git = |args: &[&str]| Command::new("git").args(args).current_dir(&root).output().ok().filter(|o| o.status.success()).map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
     if let Some(dir) = git(&["rev-parse", "--absolute-git-dir"]) {
-        for watched in ["HEAD", "index"] {
-            println!("cargo:rerun-if-changed={dir}/{watched}");
-        }
-        if let Some(reference) = git(&["symbolic-ref", "-q", "HEAD"]) {
-            println!("cargo:rerun-if-changed={dir}/{reference}");
+        let reference = git(&["symbolic-ref", "-q", "HEAD"]);
+        // Only files that exist: cargo reruns a script whose watched path is missing on every
+        // build (a branch ref may live in packed-refs only).
+        for watched in ["HEAD", "index", "packed-refs"].into_iter().map(str::to_string).chain(reference) {
+            let path = format!("{dir}/{watched}");
+            if std::path::Path::new(&path).exists() {
+                println!("cargo:rerun-if-changed={path}");
+            }
         }
     }
     println!("cargo:rerun-if-changed=src");
