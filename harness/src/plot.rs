@@ -238,10 +238,11 @@ where
         let x_of = |group: usize| group as f64 + width * (series_index as f64 + 1.0);
         let drawn: Vec<(usize, (f64, f64, f64))> = one.values.iter().enumerate().filter_map(|(g, v)| v.map(|v| (g, v))).collect();
         chart.draw_series(drawn.iter().map(|&(g, (_, lo, hi))| PathElement::new(vec![(x_of(g), lo), (x_of(g), hi)], color.stroke_width(3))))?;
-        chart
-            .draw_series(drawn.iter().map(|&(g, (v, _, _))| Circle::new((x_of(g), v), 7, color.filled())))?;
+        // More series than colours: a colour's second use is a ring, in the legend too.
+        let style = if series[..series_index].iter().any(|b| b.color == color) { color.stroke_width(3) } else { color.filled() };
+        chart.draw_series(drawn.iter().map(|&(g, (v, _, _))| Circle::new((x_of(g), v), 7, style)))?;
         let row = 40 + 28 * series_index as i32;
-        legend_area.draw(&Circle::new((14, row), 6, color.filled()))?;
+        legend_area.draw(&Circle::new((14, row), 6, style))?;
         legend_area.draw(&Text::new(one.label.clone(), (28, row - 9), ("sans-serif", 18)))?;
     }
     root.present()?;
