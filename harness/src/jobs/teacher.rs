@@ -3,7 +3,6 @@
 use std::path::Path;
 
 use anyhow::Result;
-use sha2::{Digest, Sha256};
 
 use super::records::{DatasetRef, FileRef, TeacherRecord};
 use crate::algos::teacher::{Teacher, TeacherConfig};
@@ -51,7 +50,7 @@ pub fn train(rules: &Path, dataset: &Path, config: &TeacherConfig, seed: u64, ep
     };
     let record = TeacherRecord {
         env: spec.id.clone(),
-        rules: FileRef { file: rules.path.clone(), sha256: hex::encode(Sha256::digest(std::fs::read(&rules.path)?)) },
+        rules: FileRef { file: rules.path.clone(), sha256: crate::data::sha256_file(&rules.path)? },
         dataset: DatasetRef { dir: dataset.to_path_buf(), key: data.manifest.key.clone() },
         config: config.clone(),
         seed,

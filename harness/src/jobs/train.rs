@@ -4,12 +4,11 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use sha2::{Digest, Sha256};
 
 use super::records::{self, DatasetRef, DynamicsRecord, DynamicsRef, FileRef, KnowledgeRef, RunIdentity, RunRecord, TeacherRecord};
 use crate::algos::teacher::Teacher;
 use crate::algos::{self, Algo, Learner, Spec};
-use crate::data::Dataset;
+use crate::data::{Dataset, sha256_file};
 use crate::data::batch::TensorDataset;
 use crate::envs::{Env, EnvSpec, Registry};
 use crate::input_error;
@@ -51,8 +50,8 @@ pub fn load_knowledge(teacher_dir: &Path, rules: Option<&Path>, spec: &EnvSpec) 
     if let Some(name) = teacher.non_finite_parameter() {
         return Err(input_error!("{}: the teacher's weights hold non-finite values ({name}); train it again with `exid teacher`", teacher_dir.display()));
     }
-    let weights_sha = hex::encode(Sha256::digest(std::fs::read(teacher_dir.join("teacher.safetensors"))?));
-    let rules_sha256 = hex::encode(Sha256::digest(std::fs::read(&rules_file)?));
+    let weights_sha = sha256_file(&teacher_dir.join("teacher.safetensors"))?;
+    let rules_sha256 = sha256_file(&rules_file)?;
     let identity = KnowledgeRef { teacher: teacher_dir.to_path_buf(), teacher_sha256: weights_sha, rules: rules_file, rules_sha256 };
     Ok((algos::exid::Knowledge { rules: rule_set.program, teacher }, identity))
 }
@@ -108,7 +107,7 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
     };
     let dk_rules = job.with_rules.as_deref().map(|file| RuleSet::load(file, spec)).transpose()?;
     let dk_identity = match &job.with_rules {
-        Some(file) => Some(FileRef { file: file.clone(), sha256: hex::encode(Sha256::digest(std::fs::read(file)?)) }),
+        Some(file) => Some(FileRef { file: file.clone(), sha256: sha256_file(file)? }),
         None => None,
     };
     let (dynamics, dynamics_identity) = match (job.algo, &job.dynamics) {
@@ -230,7 +229,7 @@ pub fn load_dynamics(dir: &Path, dataset_key: &str, spec: &EnvSpec) -> Result<(a
     let mut model = algos::dynamics::Ensemble::new(spec.features.len() as i64, record.action, &record.config, 0);
     let weights = dir.join("dynamics.safetensors");
     model.load(&weights)?;
-    let sha256 = hex::encode(Sha256::digest(std::fs::read(&weights)?));
+    let sha256 = sha256_file(&weights)?;
     Ok((model, DynamicsRef { dir: dir.to_path_buf(), sha256 }))
 }
 

@@ -189,7 +189,7 @@ fn teacher_config(plan: &TeacherPlan) -> TeacherConfig {
 fn ensure_teacher(layout: &Layout, plan: &TeacherPlan, dir: &Path, printer: &Printer) -> Result<()> {
     let data_dir = layout.collect_dir(&plan.env, plan.behaviour_seed, plan.behaviour_steps).join(plan.config.kind.name());
     let data_key = data::read_manifest(&data_dir)?.key;
-    let rules_sha = hex::encode(Sha256::digest(std::fs::read(&plan.rules)?));
+    let rules_sha = data::sha256_file(&plan.rules)?;
     let config = teacher_config(plan);
     // A teacher folder that no longer parses is made again (publish_dir replaces only exid's own).
     if let Ok(record) = crate::jobs::records::read::<crate::jobs::records::TeacherRecord>(&dir.join("teacher.json"), "teacher record") {

@@ -28,6 +28,7 @@ use toml::Spanned;
 use crate::algos::Algo;
 use crate::algos::teacher::Labels;
 use crate::collect::Kind;
+use crate::data::sha256_file;
 use crate::envs::Registry;
 use crate::input_error;
 use crate::run::settings::{SettingsFile, TrainSettings};
@@ -232,10 +233,6 @@ pub struct Sweep {
 /// The line of a byte offset, 1-based.
 fn line_of(text: &str, offset: usize) -> usize {
     text[..offset.min(text.len())].matches('\n').count() + 1
-}
-
-fn sha256_file(path: &Path) -> Result<String> {
-    Ok(hex::encode(Sha256::digest(std::fs::read(path)?)))
 }
 
 fn merge(base: &mut toml::Table, overrides: &toml::Table) {
