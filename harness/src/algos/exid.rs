@@ -254,15 +254,12 @@ impl Exid {
         let c = &self.config;
         let schedule = gate::Schedule { warm_start: c.warm_start, update_every: c.update_every, checks_per_unit: c.checks_per_unit, regularize_when_critic_prefers_own: c.regularize_when_critic_prefers_own };
         let mismatch_count = f64::try_from(&reg.mismatch_count).unwrap_or(0.0);
-        if progress.unit < c.warm_start || mismatch_count == 0.0 {
-            return true; // the gate's step 1, decided before any Q is read
-        }
         let q = q.detach();
-        let mu_teacher = masked_mean(&nets::q_taken(&q, &reg.teacher_actions), &reg.mismatch);
-        let mu_critic = masked_mean(&nets::q_taken(&q, &reg.critic_actions), &reg.mismatch);
-        if let gate::Before::Decided(apply) = gate::before_check(&schedule, progress, mismatch_count, mu_critic, mu_teacher) {
-            return apply;
-        }
+        let means = || (masked_mean(&nets::q_taken(&q, &reg.critic_actions), &reg.mismatch), masked_mean(&nets::q_taken(&q, &reg.teacher_actions), &reg.mismatch));
+        let (mu_critic, mu_teacher) = match gate::before_check(&schedule, progress, mismatch_count, means) {
+            gate::Before::Decided(apply) => return apply,
+            gate::Before::Check { mu_critic, mu_teacher } => (mu_critic, mu_teacher),
+        };
         self.mc_checks += 1;
         let passes = tch::no_grad(|| self.cql.critic.net.mc_dropout(&batch.observations, c.dropout, c.mc_passes, &mut self.dropout_masks));
         let variance = |actions: &Tensor| {

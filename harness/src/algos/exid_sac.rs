@@ -123,13 +123,11 @@ impl ExidSac {
         let c = &self.config;
         let schedule = gate::Schedule { warm_start: c.warm_start, update_every: c.update_every, checks_per_unit: c.checks_per_unit, regularize_when_critic_prefers_own: c.regularize_when_critic_prefers_own };
         let count = f64::try_from(mismatch.sum(Kind::Float)).unwrap_or(0.0);
-        if progress.unit < c.warm_start || count == 0.0 {
-            return true; // the gate's step 1, decided before any Q is read
-        }
-        let (mu_critic, mu_teacher) = (masked_mean(q_policy, mismatch), masked_mean(q_teacher, mismatch));
-        if let gate::Before::Decided(apply) = gate::before_check(&schedule, progress, count, mu_critic, mu_teacher) {
-            return apply;
-        }
+        let means = || (masked_mean(q_policy, mismatch), masked_mean(q_teacher, mismatch));
+        let (mu_critic, mu_teacher) = match gate::before_check(&schedule, progress, count, means) {
+            gate::Before::Decided(apply) => return apply,
+            gate::Before::Check { mu_critic, mu_teacher } => (mu_critic, mu_teacher),
+        };
         let variance = |actions: &Tensor, rng: &mut rand_pcg::Pcg64, critic: &super::sac::TwinCritic| {
             let input = Tensor::cat(&[states, actions], 1);
             let passes = tch::no_grad(|| critic.q1.mc_dropout(&input, c.dropout, c.mc_passes, rng)).squeeze_dim(2);

@@ -26,21 +26,27 @@ pub struct Schedule {
 }
 
 /// What the gate decided before any MC-dropout pass.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Before {
     /// Decided: apply L_r this step (true) or not.
     Decided(bool),
-    /// A check step: run the MC-dropout passes and call [`after_check`].
-    Check,
+    /// A check step: run the MC-dropout passes and call [`after_check`]; the means it read, for
+    /// the teacher-update event.
+    Check { mu_critic: f64, mu_teacher: f64 },
 }
 
-/// Steps 1–3 of the gate, from |M| and the two mean Q values over M.
-pub fn before_check(schedule: &Schedule, progress: Progress, mismatch_count: f64, mu_critic: f64, mu_teacher: f64) -> Before {
-    if progress.unit < schedule.warm_start || mismatch_count == 0.0 || mu_teacher >= mu_critic {
+/// Steps 1–3 of the gate, from |M| and `means`, the mean Q values over M of the critic's and the
+/// teacher's actions, (μ_critic, μ_teacher): read only after step 1, which needs no Q.
+pub fn before_check(schedule: &Schedule, progress: Progress, mismatch_count: f64, means: impl FnOnce() -> (f64, f64)) -> Before {
+    if progress.unit < schedule.warm_start || mismatch_count == 0.0 {
+        return Before::Decided(true);
+    }
+    let (mu_critic, mu_teacher) = means();
+    if mu_teacher >= mu_critic {
         return Before::Decided(true);
     }
     let due = (progress.unit - schedule.warm_start) % schedule.update_every.max(1) == 0 && progress.step_in_unit < schedule.checks_per_unit;
-    if due { Before::Check } else { Before::Decided(schedule.regularize_when_critic_prefers_own) }
+    if due { Before::Check { mu_critic, mu_teacher } } else { Before::Decided(schedule.regularize_when_critic_prefers_own) }
 }
 
 /// Step 4: true to apply L_r, false to refine the teacher instead.
@@ -60,20 +66,21 @@ mod tests {
 
     #[test]
     fn the_gate_follows_the_authors_steps() {
-        // 1. Warm start and an empty M.
-        assert_eq!(before_check(&SCHEDULE, at(29, 50), 5.0, 2.0, 1.0), Before::Decided(true));
-        assert_eq!(before_check(&SCHEDULE, at(31, 0), 0.0, 2.0, 1.0), Before::Decided(true));
+        // 1. Warm start and an empty M, decided without reading Q.
+        assert_eq!(before_check(&SCHEDULE, at(29, 50), 5.0, || unreachable!("no Q is read in the warm start")), Before::Decided(true));
+        assert_eq!(before_check(&SCHEDULE, at(29, 50), 5.0, || (2.0, 1.0)), Before::Decided(true));
+        assert_eq!(before_check(&SCHEDULE, at(31, 0), 0.0, || (2.0, 1.0)), Before::Decided(true));
         // 2. The teacher's actions look at least as good.
-        assert_eq!(before_check(&SCHEDULE, at(31, 0), 5.0, 1.0, 1.0), Before::Decided(true));
+        assert_eq!(before_check(&SCHEDULE, at(31, 0), 5.0, || (1.0, 1.0)), Before::Decided(true));
         // 3. The critic prefers its own, no check due: the switch decides.
-        assert_eq!(before_check(&SCHEDULE, at(31, 0), 5.0, 2.0, 1.0), Before::Decided(false));
+        assert_eq!(before_check(&SCHEDULE, at(31, 0), 5.0, || (2.0, 1.0)), Before::Decided(false));
         let mountaincar = Schedule { regularize_when_critic_prefers_own: true, ..SCHEDULE };
-        assert_eq!(before_check(&mountaincar, at(31, 0), 5.0, 2.0, 1.0), Before::Decided(true));
+        assert_eq!(before_check(&mountaincar, at(31, 0), 5.0, || (2.0, 1.0)), Before::Decided(true));
         // Check steps: the first two steps of units 30, 45, 60, …
-        assert_eq!(before_check(&SCHEDULE, at(30, 0), 5.0, 2.0, 1.0), Before::Check);
-        assert_eq!(before_check(&SCHEDULE, at(45, 1), 5.0, 2.0, 1.0), Before::Check);
-        assert_eq!(before_check(&SCHEDULE, at(45, 2), 5.0, 2.0, 1.0), Before::Decided(false));
-        assert_eq!(before_check(&SCHEDULE, at(46, 0), 5.0, 2.0, 1.0), Before::Decided(false));
+        assert_eq!(before_check(&SCHEDULE, at(30, 0), 5.0, || (2.0, 1.0)), Before::Check { mu_critic: 2.0, mu_teacher: 1.0 });
+        assert_eq!(before_check(&SCHEDULE, at(45, 1), 5.0, || (2.0, 1.0)), Before::Check { mu_critic: 2.0, mu_teacher: 1.0 });
+        assert_eq!(before_check(&SCHEDULE, at(45, 2), 5.0, || (2.0, 1.0)), Before::Decided(false));
+        assert_eq!(before_check(&SCHEDULE, at(46, 0), 5.0, || (2.0, 1.0)), Before::Decided(false));
         // 4. After the check.
         assert!(after_check(0.5, 0.5) && after_check(0.6, 0.5));
         assert!(!after_check(0.4, 0.5), "a more certain critic refines the teacher instead");
