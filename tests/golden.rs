@@ -65,12 +65,7 @@ fn has_avx512() -> bool {
 fn collect_with(extra: &[(&str, &str)], cwd: &Path, name: &str) -> String {
     let mut command = Command::new(env!("CARGO_BIN_EXE_exid"));
     command.args(COLLECT).args(["--out", name]).current_dir(cwd).env("EXID_NUMERICS", "native");
-    command.envs([
-        ("ATEN_CPU_CAPABILITY", "avx2"),
-        ("MKL_CBWR", "COMPATIBLE"),
-        ("ONEDNN_MAX_CPU_ISA", "AVX2"),
-        ("NPY_DISABLE_CPU_FEATURES", "X86_V4 AVX512_ICL AVX512_SPR"),
-    ]);
+    command.envs(exid::numerics::PORTABLE.iter().copied());
     command.envs(extra.iter().copied());
     let output = command.output().unwrap();
     assert!(output.status.success(), "collect with {extra:?}: {}", String::from_utf8_lossy(&output.stderr));

@@ -9,7 +9,7 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use serde::Serialize;
 
-use super::stats::{REPLICATES, mean, quantile};
+use super::stats::{REPLICATES, difference_ci, mean};
 use super::{GroupKey, Run, seed_of};
 use crate::run::settings::Protocol;
 
@@ -59,20 +59,6 @@ enum Verdict {
     Above,
     Below,
     Unresolved,
-}
-
-/// Percentile 95% interval of mean(a*) − mean(b*), a* and b* drawn with replacement from `a` and
-/// `b` (keeping their sizes).
-pub fn difference_ci(a: &[f64], b: &[f64], replicates: usize, seed: u64) -> (f64, f64) {
-    use rand::RngExt;
-    if a.is_empty() || b.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let mut rng = crate::seed::rng(seed, "report-difference");
-    let mut draw = |values: &[f64]| (0..values.len()).map(|_| values[rng.random_range(0..values.len())]).sum::<f64>() / values.len() as f64;
-    let mut estimates: Vec<f64> = (0..replicates).map(|_| draw(a) - draw(b)).collect();
-    estimates.sort_by(f64::total_cmp);
-    (quantile(&estimates, 0.025), quantile(&estimates, 0.975))
 }
 
 /// Every ExID group against the CQL group of the same protocol and task.
@@ -191,32 +177,4 @@ pub(super) fn markdown(contrasts: &[Contrast], grouped: &BTreeMap<GroupKey, Vec<
     }
     md.push('\n');
     md
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// Two samples whose every resample keeps them apart: the interval is that of the exact
-    /// bootstrap, and it excludes 0.
-    #[test]
-    fn the_difference_interval_brackets_the_difference() {
-        let a = [10.0, 12.0, 11.0, 13.0, 9.0];
-        let b = [1.0, 2.0, 0.0, 3.0, 1.5];
-        let (low, high) = difference_ci(&a, &b, 20_000, 4);
-        let difference = mean(&a) - mean(&b);
-        assert!(low < difference && difference < high, "{low} < {difference} < {high}");
-        // Extremes: every a* ≥ 9 and every b* ≤ 3, so the difference is at least 6.
-        assert!(low >= 6.0 && high <= 13.0 - 0.0);
-        assert_eq!(difference_ci(&a, &b, 1000, 4), difference_ci(&a, &b, 1000, 4), "a seed fixes the interval");
-        assert!(difference_ci(&a, &[], 1000, 4).0.is_nan());
-    }
-
-    /// Identical samples: the interval straddles 0 symmetrically enough to leave it unresolved.
-    #[test]
-    fn equal_samples_are_not_resolved() {
-        let a = [3.0, 5.0, 4.0, 6.0, 2.0];
-        let (low, high) = difference_ci(&a, &a, 5000, 1);
-        assert!(low < 0.0 && high > 0.0);
-    }
 }

@@ -168,9 +168,9 @@ struct ReferenceReturns {
 }
 
 #[derive(Debug, serde::Deserialize)]
-pub(crate) struct BehaviourEvaluation {
-    pub mean_return: f64,
-    pub mean_in_range: Option<f64>,
+struct BehaviourEvaluation {
+    mean_return: f64,
+    mean_in_range: Option<f64>,
 }
 
 /// Rows of a CSV as (first column, column `name`).
