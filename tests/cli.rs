@@ -13,7 +13,7 @@ fn envs_list_shows_every_environment_of_the_mission() {
     let stdout = text(&output.stdout);
     let mut ids = vec![
         "CartPole-v1", "MountainCar-v0", "Acrobot-v1", "LunarLander-v3", "MiniGrid-LavaGapS7-v0",
-        "MiniGrid-Dynamic-Obstacles-Random-6x6-v0", "highway-fast-v0",
+        "MiniGrid-Dynamic-Obstacles-Random-6x6-v0", "highway-fast-v0", "salespromotion-v0",
     ]
     .into_iter()
     .map(String::from)
@@ -134,4 +134,33 @@ fn the_behaviour_controller_is_evaluated_on_the_learners_episodes_with_its_time_
     let refused = exid(&["eval", "--policy", "controller:expert", "--env", "CartPole-v1", "--episodes", "1"]);
     assert_eq!(refused.status.code(), Some(2));
     assert!(text(&refused.stderr).contains("its behaviour is online-dqn, not a fixed controller"), "{}", text(&refused.stderr));
+}
+
+#[test]
+fn salespromotion_collects_its_four_behaviour_kinds_and_evaluates_its_heuristic() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sp");
+    let output = exid(&["-q", "collect", "--env", "salespromotion-v0", "--steps", "500", "--seed", "3", "--out", out.to_str().unwrap()]);
+    assert!(output.status.success(), "{}", text(&output.stderr));
+    let mean_return = |kind: &str| {
+        let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join(kind).join("manifest.json")).unwrap()).unwrap();
+        assert_eq!(manifest["counts"]["episodes"], 10, "{kind}: 500 transitions are 10 users' 50 days");
+        manifest["metrics"]["returns"]["mean"].as_f64().unwrap()
+    };
+    let (expert, noisy, random) = (mean_return("expert"), mean_return("noisy"), mean_return("random"));
+    mean_return("mixed");
+    assert!(!out.join("replay").exists(), "a fixed controller has no replay data");
+    // The heuristic earns about NeoRL-2's normalisation maximum (602), uniform coupons about its
+    // minimum (358); 10 users each, standard errors about 45.
+    assert!(expert > random + 100.0 && noisy > random, "expert {expert}, noisy {noisy}, random {random}");
+
+    let refused = exid(&["collect", "--env", "salespromotion-v0", "--kinds", "replay", "--steps", "500", "--out", dir.path().join("r").to_str().unwrap()]);
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(text(&refused.stderr).contains("the reactivation-heuristic behaviour learns nothing, so there is no `replay` kind"), "{}", text(&refused.stderr));
+
+    let record = dir.path().join("eval.json");
+    let output = exid(&["-q", "eval", "--policy", "controller:expert", "--env", "salespromotion-v0", "--episodes", "2", "--seed", "1", "--out", record.to_str().unwrap()]);
+    assert!(output.status.success(), "{}", text(&output.stderr));
+    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(record).unwrap()).unwrap();
+    assert_eq!(record["report"]["episodes"][0]["steps"], 50, "{record}");
 }

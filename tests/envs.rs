@@ -31,7 +31,7 @@ fn trajectory(id: &str, seed: u64, steps: usize) -> Vec<Vec<f32>> {
 fn every_family_resets_and_steps_with_the_declared_spaces() {
     let registry = registry();
     let families: std::collections::BTreeSet<_> = registry.specs().map(|s| s.family.clone()).collect();
-    assert_eq!(families.into_iter().collect::<Vec<_>>(), ["classic", "highway", "minigrid", "simglucose"]);
+    assert_eq!(families.into_iter().collect::<Vec<_>>(), ["classic", "highway", "minigrid", "salespromotion", "simglucose"]);
     for (id, steps, space) in [
         ("CartPole-v1", 50, Space::Discrete { n: 2 }),
         ("LunarLander-v3", 50, Space::Discrete { n: 4 }),
@@ -120,6 +120,80 @@ assert np.array_equal(slow, fast), "FastParams changed the trajectory"
         let code = std::ffi::CString::new(code).unwrap();
         py.run(&code, None, None).map_err(|e| exid::python::describe(py, &e)).unwrap();
     });
+}
+
+/// Runs Python `code` in the embedded interpreter; a Python exception fails the test with its text.
+fn run_python(code: &str) -> String {
+    exid::python::start().unwrap();
+    pyo3::Python::attach(|py| {
+        let code = std::ffi::CString::new(code).unwrap();
+        let locals = pyo3::types::PyDict::new(py);
+        py.run(&code, None, Some(&locals)).map_err(|e| exid::python::describe(py, &e)).unwrap();
+        use pyo3::types::PyAnyMethods;
+        locals.get_item("result").and_then(|r| r.extract::<String>()).unwrap_or_default()
+    })
+}
+
+#[test]
+fn salespromotion_replays_neorl2s_seven_recorded_episodes_bit_for_bit_and_matches_its_val_statistics() {
+    let root = exid::paths::project_root();
+    let helper = root.join("tests/salespromotion/replay.py");
+    let adapter = root.join("envs/salespromotion/adapter.py");
+    let reference = root.join("tests/data/salespromotion/reference-rollouts.npz");
+    // Every hidden state, observation, reward and rule draw of the 350 recorded days exactly (the
+    // port fed with the recorded draws), the user model's test vectors to 1e-6 (2e-6 for the fee's
+    // standard deviation), the user order and seed -> user table, and the port's own seeded draws
+    // against NeoRL-2's val-mode means for the same users.
+    let summary = run_python(&format!(
+        "import importlib.util\nspec = importlib.util.spec_from_file_location('salespromotion_replay', {helper:?})\n\
+         helper = importlib.util.module_from_spec(spec); spec.loader.exec_module(helper)\n\
+         result = helper.main({adapter:?}, {reference:?})\n"
+    ));
+    assert!(summary.starts_with("7 episodes, 350 days replayed"), "{summary}");
+    println!("{summary}");
+}
+
+#[test]
+fn salespromotion_refuses_unknown_users_misshaped_actions_and_damaged_weights_naming_the_env_and_call() {
+    let registry = registry();
+    let mut spec = registry.get("salespromotion-v0").unwrap().clone();
+    spec.config["user"] = serde_json::json!(10_000);
+    let error = Env::make(&spec).err().expect("user 10000 does not exist");
+    assert_eq!(
+        error.to_string(),
+        "environment salespromotion-v0: make failed: Python raised ValueError: salespromotion: unknown user index 10000 (expected an integer from 0 to 9999)"
+    );
+
+    let mut env = Env::make(registry.get("salespromotion-v0").unwrap()).unwrap();
+    env.reset(Some(1)).unwrap();
+    let error = env.step(&Action::Continuous(vec![0.5])).unwrap_err();
+    assert_eq!(error.to_string(), "environment salespromotion-v0: step failed: action Continuous([0.5]) is outside the action space Box(2, [-1, 1])");
+    let error = env.step(&Action::Continuous(vec![f32::NAN, 0.0])).unwrap_err();
+    assert!(error.to_string().starts_with("environment salespromotion-v0: step failed: Python raised ValueError: salespromotion: step: action [nan, 0.0] is not finite"), "{error}");
+
+    // A copy of the family whose weight file has one byte changed.
+    let tmp = tempfile::tempdir().unwrap();
+    let source = exid::paths::envs_dir().join("salespromotion");
+    let copy = tmp.path().join("salespromotion");
+    for dir in ["", "data", "rules"] {
+        std::fs::create_dir_all(copy.join(dir)).unwrap();
+        for entry in std::fs::read_dir(source.join(dir)).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_file() {
+                std::fs::copy(&path, copy.join(dir).join(path.file_name().unwrap())).unwrap();
+            }
+        }
+    }
+    let weights = copy.join("data/user_model.npz");
+    let mut bytes = std::fs::read(&weights).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 1;
+    std::fs::write(&weights, bytes).unwrap();
+    let damaged = Registry::load(tmp.path()).unwrap();
+    let error = Env::make(damaged.get("salespromotion-v0").unwrap()).err().expect("a damaged weight file is refused");
+    let message = error.to_string();
+    assert!(message.starts_with("environment salespromotion-v0: make failed: Python raised DataError: salespromotion: "), "{message}");
+    assert!(message.contains("user_model.npz has sha256") && message.contains("expected d17152ecaef2"), "{message}");
 }
 
 #[test]

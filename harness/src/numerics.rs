@@ -13,6 +13,7 @@
 //! | MKL (matrix products) | `MKL_CBWR` | `COMPATIBLE`, the only branch MKL promises to give the same results on Intel and other CPUs |
 //! | oneDNN | `ONEDNN_MAX_CPU_ISA` | `AVX2` |
 //! | numpy (the simulators) | `NPY_DISABLE_CPU_FEATURES` | its x86-64-v4 and AVX-512 kernels off |
+//! | numpy's OpenBLAS (Sales Promotion's user model) | `OPENBLAS_CORETYPE` | `Haswell` (its AVX2 kernels) |
 //!
 //! Why AVX2 and not the baseline: ATen's baseline kernels are scalar and cost another 1.6× on a
 //! training run (`results/bench.md`), and glibc's libm picks its FMA variants of exp, log, sin and
@@ -32,6 +33,7 @@ pub const PORTABLE: &[(&str, &str)] = &[
     ("MKL_CBWR", "COMPATIBLE"),
     ("ONEDNN_MAX_CPU_ISA", "AVX2"),
     ("NPY_DISABLE_CPU_FEATURES", "X86_V4 AVX512_ICL AVX512_SPR"),
+    ("OPENBLAS_CORETYPE", "Haswell"),
 ];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -98,7 +100,7 @@ impl Numerics {
     /// One line for the head of a results file.
     pub fn describe(&self) -> String {
         match self.mode {
-            Mode::Portable => "portable (kernels pinned: ATen avx2, MKL_CBWR=COMPATIBLE, oneDNN AVX2, numpy without AVX-512; on the AMD EPYC checked the golden test's reference bits, on the AVX-512 Xeon checked other bits: see the README's Numerics)".into(),
+            Mode::Portable => "portable (kernels pinned: ATen avx2, MKL_CBWR=COMPATIBLE, oneDNN AVX2, numpy without AVX-512, OpenBLAS Haswell; on the AMD EPYC checked the golden test's reference bits, on the AVX-512 Xeon checked other bits: see the README's Numerics)".into(),
             Mode::Native => "native (kernels chosen by this CPU: reproducible on the same CPU only)".into(),
         }
     }

@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use super::Summary;
 use crate::envs::check::random_policy;
-use crate::envs::{Env, EnvSpec, Registry, Space};
+use crate::envs::{Env, EnvSpec, Registry};
 use crate::printer::Printer;
 
 #[derive(Debug, Clone)]
@@ -46,9 +46,6 @@ pub fn run(registry: &Registry, settings: &Settings, printer: &Printer) -> Resul
     let mut results = Vec::new();
     for id in &settings.envs {
         let spec = registry.get(id)?;
-        if !matches!(Env::make(spec)?.action_space(), Space::Discrete { .. }) {
-            bail!(crate::error::InputError(format!("{id}: the bridge benchmark needs a discrete action space")));
-        }
         let (mut rust, mut python) = (Vec::new(), Vec::new());
         for repeat in 0..settings.repeats {
             let seed = settings.seed + repeat as u64;
@@ -125,15 +122,16 @@ pub fn table(results: &[EnvResult], settings: &Settings) -> String {
          by more than the bridge adds.\n\n",
         settings.steps, settings.repeats
     );
-    text.push_str("| env | Python µs/step | Rust µs/step | bridge overhead µs/step | Python time / Rust time | goal ≤ 3 µs |\n");
-    text.push_str("|---|---|---|---|---|---|\n");
+    text.push_str("| env | Python µs/step | Rust µs/step | Rust steps/s | bridge overhead µs/step | Python time / Rust time | goal ≤ 3 µs |\n");
+    text.push_str("|---|---|---|---|---|---|---|\n");
     for r in results {
         let verdict = if r.overhead_us.median <= 3.0 { "met" } else { "missed" };
         text.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {verdict} |\n",
+            "| {} | {} | {} | {:.0} | {} | {} | {verdict} |\n",
             r.env,
             r.python.show(2),
             r.rust.show(2),
+            1e6 / r.rust.median,
             r.overhead_us.show(2),
             r.rust_over_python_speed.show(3)
         ));

@@ -115,8 +115,8 @@ pub enum BenchCommand {
     /// Cost of the pyo3 bridge per environment step: the same random-policy loop from Rust and in
     /// plain Python, alternated; writes bridge.md and bridge.json.
     Bridge {
-        /// Environments to measure (discrete actions).
-        #[arg(long, value_delimiter = ',', default_value = "CartPole-v1,LunarLander-v3")]
+        /// Environments to measure (uniform random actions, discrete or continuous).
+        #[arg(long, value_delimiter = ',', default_value = "CartPole-v1,LunarLander-v3,salespromotion-v0")]
         envs: Vec<String>,
         /// Steps per run.
         #[arg(long, default_value_t = 50_000)]

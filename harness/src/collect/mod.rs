@@ -6,7 +6,8 @@
 //! - `replay`: every transition the online DQN saw while training (discrete envs only);
 //! - `expert`: the final greedy policy; `noisy`: the final policy with ε = 0.2;
 //! - `random`: a uniform random policy; `mixed`: 80% of `random` followed by 20% of `expert`.
-//! For simglucose the behaviour is a basal-rate controller family (see `controller`).
+//! For simglucose and Sales Promotion the behaviour is a fixed controller family (see `controller`):
+//! no learning agent, so no `replay` kind.
 
 pub mod controller;
 pub mod online_dqn;
@@ -76,6 +77,7 @@ pub struct Collected {
 enum Recipe {
     OnlineDqn { config: online_dqn::Config, noisy_epsilon: f64, mixed_random_share: f64 },
     BasalController { basal_rate: f32, noise_sigma: f64, mixed_random_share: f64 },
+    ReactivationHeuristic { noisy_share: f64, mixed_random_share: f64 },
 }
 
 pub fn collect(registry: &crate::envs::Registry, settings: &Settings, printer: &Printer) -> Result<Vec<Collected>> {
@@ -85,29 +87,33 @@ pub fn collect(registry: &crate::envs::Registry, settings: &Settings, printer: &
         return Err(input_error!("--steps {steps} is too few: at least 10 transitions per kind"));
     }
     let behaviour = spec.collect.behaviour.as_deref().unwrap_or("online-dqn");
-    let kinds: Vec<Kind> = match (settings.kinds.is_empty(), behaviour) {
-        (true, "basal-controller") => Kind::ALL.into_iter().filter(|k| *k != Kind::Replay).collect(),
-        (true, _) => Kind::ALL.to_vec(),
+    let fixed = controller::Behaviour::named(behaviour);
+    if behaviour != "online-dqn" && fixed.is_none() {
+        return Err(input_error!("{}: unknown behaviour '{behaviour}' in the registry (expected online-dqn, basal-controller or reactivation-heuristic)", spec.id));
+    }
+    let kinds: Vec<Kind> = match (settings.kinds.is_empty(), fixed) {
+        (true, Some(_)) => Kind::ALL.into_iter().filter(|k| *k != Kind::Replay).collect(),
+        (true, None) => Kind::ALL.to_vec(),
         (false, _) => settings.kinds.clone(),
     };
+    if fixed.is_some() && kinds.contains(&Kind::Replay) {
+        return Err(input_error!("{}: the {behaviour} behaviour learns nothing, so there is no `replay` kind (expected expert, noisy, random or mixed)", spec.id));
+    }
     let mut env = Env::make(spec)?;
-    let recipe = match behaviour {
-        "online-dqn" => Recipe::OnlineDqn {
+    let recipe = match fixed {
+        None => Recipe::OnlineDqn {
             config: online_dqn::Config::new(steps, spec.collect.gamma.unwrap_or(0.99)),
             noisy_epsilon: NOISY_EPSILON,
             mixed_random_share: MIXED_RANDOM_SHARE,
         },
-        "basal-controller" => {
-            if kinds.contains(&Kind::Replay) {
-                return Err(input_error!("{}: the basal-controller behaviour learns nothing, so there is no `replay` kind (expected expert, noisy, random or mixed)", spec.id));
-            }
-            Recipe::BasalController {
-                basal_rate: env.attribute("basal_rate")? as f32,
-                noise_sigma: controller::BasalController::NOISE_SIGMA,
-                mixed_random_share: MIXED_RANDOM_SHARE,
-            }
+        Some(controller::Behaviour::BasalController) => Recipe::BasalController {
+            basal_rate: env.attribute("basal_rate")? as f32,
+            noise_sigma: controller::BasalController::NOISE_SIGMA,
+            mixed_random_share: MIXED_RANDOM_SHARE,
+        },
+        Some(controller::Behaviour::Reactivation) => {
+            Recipe::ReactivationHeuristic { noisy_share: controller::Reactivation::NOISY_SHARE, mixed_random_share: MIXED_RANDOM_SHARE }
         }
-        other => return Err(input_error!("{}: unknown behaviour '{other}' in the registry (expected online-dqn or basal-controller)", spec.id)),
     };
     let packages = crate::python::package_versions(crate::provenance::SIMULATOR_PACKAGES)?;
     let recipe_json = serde_json::json!({ "recipe": recipe, "steps": steps, "seed": settings.seed, "env": EnvRecord::of(spec), "packages": packages, "format": FORMAT });
@@ -190,8 +196,13 @@ fn generate(env: &mut Env, spec: &EnvSpec, recipe: &Recipe, steps: usize, run_se
             policy.rng = seed::rng(run_seed, "collect-noisy-exploration");
             kinds.push((Kind::Noisy, run(Kind::Noisy, &mut policy, env)?));
         }
-        Recipe::BasalController { basal_rate, .. } => {
-            let make = |variant, purpose| controller::BasalController { basal: *basal_rate, variant, rng: seed::rng(run_seed, purpose) };
+        Recipe::BasalController { .. } | Recipe::ReactivationHeuristic { .. } => {
+            let make = |variant, purpose| match recipe {
+                Recipe::BasalController { basal_rate, .. } => {
+                    controller::Controller::Basal(controller::BasalController { basal: *basal_rate, variant, rng: seed::rng(run_seed, purpose) })
+                }
+                _ => controller::Controller::Reactivation(controller::Reactivation { variant, rng: seed::rng(run_seed, purpose) }),
+            };
             kinds.push((Kind::Expert, run(Kind::Expert, &mut make(controller::Variant::Expert, "collect-expert"), env)?));
             kinds.push((Kind::Noisy, run(Kind::Noisy, &mut make(controller::Variant::Noisy, "collect-noisy"), env)?));
             let mut controller_random = make(controller::Variant::Random, "collect-random-actions");
@@ -212,12 +223,10 @@ fn generate(env: &mut Env, spec: &EnvSpec, recipe: &Recipe, steps: usize, run_se
 }
 
 /// The fixed controller variant that makes `kind` data, where the environment's behaviour is one
-/// (simglucose's basal controller); None for a learned behaviour and for `replay` or `mixed` data,
-/// which no single controller makes.
+/// (simglucose's basal controller, Sales Promotion's reactivation heuristic); None for a learned
+/// behaviour and for `replay` or `mixed` data, which no single controller makes.
 pub fn controller_variant(spec: &EnvSpec, kind: Kind) -> Option<controller::Variant> {
-    if spec.collect.behaviour.as_deref() != Some("basal-controller") {
-        return None;
-    }
+    spec.collect.behaviour.as_deref().and_then(controller::Behaviour::named)?;
     match kind {
         Kind::Expert => Some(controller::Variant::Expert),
         Kind::Noisy => Some(controller::Variant::Noisy),
@@ -228,20 +237,25 @@ pub fn controller_variant(spec: &EnvSpec, kind: Kind) -> Option<controller::Vari
 
 /// The behaviour controller that makes an environment's `expert`, `noisy` or `random` data, to
 /// evaluate it on the same episodes as the learners (`exid eval --policy controller:KIND`).
-pub fn behaviour_controller(spec: &EnvSpec, env: &mut Env, kind: &str, rng: rand_pcg::Pcg64) -> Result<controller::BasalController> {
+pub fn behaviour_controller(spec: &EnvSpec, env: &mut Env, kind: &str, rng: rand_pcg::Pcg64) -> Result<controller::Controller> {
     let behaviour = spec.collect.behaviour.as_deref().unwrap_or("online-dqn");
-    if behaviour != "basal-controller" {
+    let Some(fixed) = controller::Behaviour::named(behaviour) else {
         return Err(input_error!(
-            "{}: its behaviour is {behaviour}, not a fixed controller (controller:KIND evaluates the basal-controller of simglucose)",
+            "{}: its behaviour is {behaviour}, not a fixed controller (controller:KIND evaluates simglucose's basal-controller and Sales Promotion's reactivation-heuristic)",
             spec.id
         ));
-    }
+    };
     let variant = Kind::ALL
         .into_iter()
         .find(|k| k.name() == kind)
         .and_then(|k| controller_variant(spec, k))
         .ok_or_else(|| input_error!("unknown controller kind '{kind}' (expected expert, noisy or random)"))?;
-    Ok(controller::BasalController { basal: env.attribute("basal_rate")? as f32, variant, rng })
+    Ok(match fixed {
+        controller::Behaviour::BasalController => {
+            controller::Controller::Basal(controller::BasalController { basal: env.attribute("basal_rate")? as f32, variant, rng })
+        }
+        controller::Behaviour::Reactivation => controller::Controller::Reactivation(controller::Reactivation { variant, rng }),
+    })
 }
 
 /// The first `rows` transitions; the cut episode's last row is marked truncated.

@@ -69,7 +69,7 @@ pub enum ActionType {
 #[derive(Debug, Clone, Default, Deserialize, serde::Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct CollectDefaults {
-    /// "online-dqn" (discrete) or "basal-controller" (simglucose).
+    /// "online-dqn" (discrete), "basal-controller" (simglucose) or "reactivation-heuristic" (Sales Promotion).
     pub behaviour: Option<String>,
     /// Environment steps of behaviour training and transitions per dataset kind.
     pub steps: Option<usize>,
