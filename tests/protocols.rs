@@ -6,7 +6,7 @@ use std::path::Path;
 use std::process::Command;
 
 mod common;
-use common::{exid_ok as exid, json};
+use common::{exid_ok as exid, json, read};
 
 fn collect(base: &Path) {
     exid(&["collect", "--env", "CartPole-v1", "--steps", "1000", "--kinds", "replay", "--seed", "3", "--out", "collected"], base);
@@ -190,4 +190,33 @@ fn the_report_contrasts_exid_with_cql_on_each_protocol_and_on_the_frozen_measure
     assert!(md.contains("- `interleaved`, frozen evaluation: **exid** beats CQL on 0 of 1 tasks; falls below it on 1 (CartPole-v1 (-100.0))"), "{md}");
     assert!(md.contains("- `fair`: **exid** beats CQL on 0 of 1 tasks; falls below it on 0; unresolved at these seeds on 1."), "{md}");
     assert!(md.contains("| exid | fair | 1 | 5 | 0 |"), "the divergence table: {md}");
+}
+
+/// An environment with a published scale (Sales Promotion: NeoRL-2's normalised score) gets its
+/// score beside the return, per group; others get none.
+#[test]
+fn the_report_shows_neorl2s_normalised_score_for_sales_promotion_only() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("sweep");
+    // NeoRL-2's random and expert returns: scores 0 and 100.
+    for (seed, final_return) in [(1u64, 357.62), (2, 602.21)] {
+        fake_cell(&dir, "sac", "fair", seed, final_return, None);
+        let path = dir.join(format!("cells/sac-fair-{seed}/cell.json"));
+        let mut record = json(&path);
+        record["cell"]["env"] = serde_json::json!("salespromotion-v0");
+        std::fs::write(&path, record.to_string()).unwrap();
+    }
+    fake_cell(&dir, "cql", "fair", 1, 100.0, None);
+    let out = tmp.path().join("report");
+    exid(&["report", dir.to_str().unwrap(), "--out", out.to_str().unwrap()], tmp.path());
+    let groups = json(&out.join("report.json"))["report"]["groups"].clone();
+    let group = |env: &str| groups.as_array().unwrap().iter().find(|g| g["env"] == env).unwrap().clone();
+    let score = group("salespromotion-v0")["score"].clone();
+    let (mean, std) = (score[0].as_f64().unwrap(), score[1].as_f64().unwrap());
+    assert!((mean - 50.0).abs() < 1e-9 && (std - 50.0 * 2f64.sqrt()).abs() < 1e-9, "{score}");
+    assert!(group("CartPole-v1").get("score").is_none());
+    let markdown = read(&out.join("report.md"));
+    assert!(markdown.contains("salespromotion-v0: NeoRL-2 normalised score, 100·(R − 357.62) / (602.21 − 357.62)"), "{markdown}");
+    assert!(markdown.contains("| 50.0 ± 70.7 |"), "{markdown}");
+    assert!(read(&out.join("report.csv")).lines().next().unwrap().ends_with(",score_mean,score_std"));
 }

@@ -39,6 +39,26 @@ pub struct EnvSpec {
     /// A clinical or task measure every evaluation reports beside the return: the share of
     /// steps whose observed `feature` lies in [low, high] (simglucose: time in range, 70–180 mg/dL).
     pub in_range: Option<InRange>,
+    /// A published normalisation of the return that reports show beside it (Sales Promotion:
+    /// NeoRL-2's normalised score).
+    pub score: Option<Score>,
+}
+
+/// score = 100 · (R − low) / (high − low) of an episode's undiscounted return R.
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Score {
+    /// What reports call it, with its source ("NeoRL-2 normalised score").
+    pub name: String,
+    /// The returns that score 0 and 100.
+    pub low: f64,
+    pub high: f64,
+}
+
+impl Score {
+    pub fn of(&self, episode_return: f64) -> f64 {
+        100.0 * (episode_return - self.low) / (self.high - self.low)
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
@@ -107,6 +127,7 @@ struct EnvEntry {
     config: Option<toml::Table>,
     description: Option<String>,
     in_range: Option<InRange>,
+    score: Option<Score>,
 }
 
 /// The column of feature `name`, or an error listing the features.
@@ -216,7 +237,14 @@ fn load_family(file: &Path) -> Result<Vec<EnvSpec>> {
             feature_index(&features, &measure.feature).map_err(|e| input_error!("{}: in_range: {e}", at(&id)))?;
         }
         check_names(&actions, "action").map_err(|e| input_error!("{}: {e}", at(&id)))?;
+        let score = entry.score.or_else(|| defaults.score.clone());
+        if let Some(score) = &score
+            && !(score.low.is_finite() && score.high.is_finite() && score.high > score.low)
+        {
+            return Err(input_error!("{}: score: expected finite low < high, found low {} and high {}", at(&id), score.low, score.high));
+        }
         specs.push(EnvSpec {
+            score,
             config: serde_json::to_value(&config).context("converting an env config to JSON")?,
             description: entry.description.unwrap_or_else(|| family.description.clone()),
             in_range,

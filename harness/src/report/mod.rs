@@ -86,6 +86,10 @@ pub struct Group {
     /// that define the measure: simglucose's time in range).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub in_range: Option<(f64, f64)>,
+    /// Mean and standard deviation over seeds of the final return's published normalisation,
+    /// where the environment defines one (Sales Promotion: NeoRL-2's normalised score).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub score: Option<(f64, f64)>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -342,6 +346,7 @@ fn summarise(key: &GroupKey, runs: &[&Run]) -> Group {
             let shares: Vec<f64> = runs.iter().filter_map(|r| r.in_range.map(|v| 100.0 * v)).collect();
             (!shares.is_empty() && shares.len() == runs.len()).then(|| crate::eval::mean_std(&shares))
         },
+        score: None,
     }
 }
 
@@ -602,6 +607,13 @@ fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, out: &Path) 
     Ok(made)
 }
 
+/// The environments whose registry entry defines a published score, by id (none if the registry
+/// cannot be read: the report then shows returns only).
+fn published_scores() -> BTreeMap<String, crate::envs::Score> {
+    let Ok(registry) = crate::envs::Registry::load_default() else { return BTreeMap::new() };
+    registry.specs().filter_map(|s| s.score.clone().map(|score| (s.id.clone(), score))).collect()
+}
+
 fn fmt(value: f64) -> String {
     if value.is_finite() { format!("{value:.1}") } else { "–".to_string() }
 }
@@ -637,6 +649,17 @@ fn markdown(report: &Report, dir: &Path, contrast_section: &str) -> String {
         let with_in_range = of_protocol.iter().any(|g| g.in_range.is_some());
         let with_frozen = of_protocol.iter().any(|g| g.frozen_final.is_some());
         let with_gate = of_protocol.iter().any(|g| g.regularized_share.is_some());
+        let with_score = of_protocol.iter().any(|g| g.score.is_some());
+        if with_score {
+            let scores = published_scores();
+            let mut named: Vec<String> = of_protocol
+                .iter()
+                .filter(|g| g.score.is_some())
+                .filter_map(|g| scores.get(&g.env).map(|s| format!("{}: {}, 100·(R − {}) / ({} − {})", g.env, s.name, s.low, s.high, s.low)))
+                .collect();
+            named.dedup();
+            md.push_str(&format!("*score*: the final return on the environment's published scale (mean ± std over seeds); {}.\n\n", named.join("; ")));
+        }
         if with_in_range {
             md.push_str("*in range*: the share of evaluation steps inside the environment's in-range measure (simglucose: time in range, CGM 70–180 mg/dL), final evaluation, % (mean ± std over seeds).\n\n");
         }
@@ -652,6 +675,9 @@ fn markdown(report: &Report, dir: &Path, contrast_section: &str) -> String {
         let mut header = vec!["env", "dataset", "algorithm", "seeds", "diverged", "final return", "final IQM [95% CI]", "best"];
         if with_frozen {
             header.push("frozen final");
+        }
+        if with_score {
+            header.push("score");
         }
         if with_in_range {
             header.push("in range");
@@ -676,6 +702,9 @@ fn markdown(report: &Report, dir: &Path, contrast_section: &str) -> String {
             ];
             if with_frozen {
                 row.push(pm(g.frozen_final));
+            }
+            if with_score {
+                row.push(pm(g.score));
             }
             if with_in_range {
                 row.push(g.in_range.map_or("–".to_string(), |(m, s)| format!("{m:.1} ± {s:.1}")));
@@ -736,11 +765,11 @@ fn markdown(report: &Report, dir: &Path, contrast_section: &str) -> String {
 }
 
 fn csv(report: &Report) -> String {
-    let mut out = String::from("protocol,mode,env,dataset,algo,seeds,diverged,final_mean,final_std,final_iqm,final_iqm_low,final_iqm_high,best_mean,best_std,frozen_final_mean,frozen_final_std,teacher_updates,regularized_share,mc_checks\n");
+    let mut out = String::from("protocol,mode,env,dataset,algo,seeds,diverged,final_mean,final_std,final_iqm,final_iqm_low,final_iqm_high,best_mean,best_std,frozen_final_mean,frozen_final_std,teacher_updates,regularized_share,mc_checks,score_mean,score_std\n");
     for g in &report.groups {
         let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
         out.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             g.protocol,
             serde_json::to_value(g.mode).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default(),
             g.env,
@@ -760,6 +789,8 @@ fn csv(report: &Report) -> String {
             g.teacher_updates.as_ref().map_or(String::new(), |u| u.iter().map(u64::to_string).collect::<Vec<_>>().join(";")),
             g.regularized_share.as_ref().map_or(String::new(), |u| u.iter().map(f64::to_string).collect::<Vec<_>>().join(";")),
             g.mc_checks.as_ref().map_or(String::new(), |u| u.iter().map(u64::to_string).collect::<Vec<_>>().join(";")),
+            opt(g.score.map(|s| s.0)),
+            opt(g.score.map(|s| s.1)),
         ));
     }
     out
@@ -773,7 +804,13 @@ pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<St
         return Err(crate::input_error!("{}: no finished cell to report ({found} cells found)", dir.display()));
     }
     let grouped = group(&runs);
-    let groups: Vec<Group> = grouped.iter().map(|(key, runs)| summarise(key, runs)).collect();
+    let mut groups: Vec<Group> = grouped.iter().map(|(key, runs)| summarise(key, runs)).collect();
+    let scores = published_scores();
+    for g in &mut groups {
+        if let Some(score) = scores.get(&g.env) {
+            g.score = Some(crate::eval::mean_std(&g.final_returns.iter().map(|r| score.of(*r)).collect::<Vec<_>>()));
+        }
+    }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let tasks = normalised_tasks(&runs);
     let figures = figures(&runs, &groups, &tasks, out)?;
