@@ -29,10 +29,10 @@ fn envs_list_shows_every_environment_of_the_mission() {
 
 #[test]
 fn envs_check_reports_determinism_and_speed() {
-    let output = exid(&["envs", "check", "CartPole-v1", "MiniGrid-LavaGapS7-v0", "--steps", "300", "--seed", "4"]);
+    let output = exid(&["envs", "check", "CartPole-v1", "MiniGrid-LavaGapS7-v0", "salespromotion-v0", "--steps", "300", "--seed", "4"]);
     assert!(output.status.success(), "{}", text(&output.stderr));
     let stdout = text(&output.stdout);
-    for id in ["CartPole-v1", "MiniGrid-LavaGapS7-v0"] {
+    for id in ["CartPole-v1", "MiniGrid-LavaGapS7-v0", "salespromotion-v0"] {
         let line = stdout.lines().find(|l| l.starts_with(id)).unwrap_or_else(|| panic!("{stdout}"));
         assert!(line.trim_end().ends_with("yes"), "{line}");
     }

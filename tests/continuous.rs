@@ -46,6 +46,7 @@ fn bandit_spec() -> EnvSpec {
         collect: CollectDefaults::default(),
         description: String::new(),
         in_range: None,
+        score: None,
     }
 }
 
@@ -66,7 +67,7 @@ fn build(algo: Algo, config: &str, seed: u64) -> Box<dyn Learner> {
     // process on a 2-core machine (here 15x slower with a sweep beside it).
     tch::set_num_threads(1);
     let knowledge = (algo == Algo::ExidSac).then(|| knowledge(seed));
-    let spec = Spec { observation_dim: 1, actions: 1, seed, config: toml::from_str(config).unwrap(), knowledge, continuous: Some(space()), dynamics: None };
+    let spec = Spec { observation_dim: 1, actions: 1, seed, config: toml::from_str(config).unwrap(), knowledge, continuous: Some(space()), dynamics: None, behaviour: None };
     algos::build(algo, spec).unwrap().0
 }
 

@@ -271,3 +271,46 @@ mod properties {
         }
     }
 }
+
+/// BVE's next actions and MCE's returns-to-go of a reduced dataset are its parent's episodes',
+/// row by row through parent_index; a missing parent is refused by name.
+#[test]
+fn a_reduced_datasets_behaviour_columns_come_from_its_parents_episodes() {
+    use exid::data::behaviour::BehaviourEpisodes;
+    let tmp = tempfile::tempdir().unwrap();
+    let collected = collect_cartpole(&tmp.path().join("full"), 2, 1500);
+    let parent = Dataset::load(&collected[0].dir).unwrap();
+    let registry = Registry::load_default().unwrap();
+    let features = |env: &str| Ok(registry.get(env)?.features.clone());
+    let spec = OmissionSpec::load(&write_spec(tmp.path(), "half.toml", "keep = \"theta_dot > -0.1\"\nfraction = 0.5\nmode = \"random\"\nseed = 3\n"), features).unwrap();
+    exid::data::reduce::reduce(&parent, &spec, &tmp.path().join("half")).unwrap();
+    let reduced = Dataset::load(&tmp.path().join("half")).unwrap();
+
+    let whole = BehaviourEpisodes::of(&parent).unwrap().columns(0.99);
+    let columns = BehaviourEpisodes::of(&reduced).unwrap().columns(0.99);
+    let rows = reduced.transitions.parent_index.clone().unwrap();
+    assert!(rows.len() > 100 && rows.windows(2).any(|w| w[1] != w[0] + 1), "the reduction leaves gaps");
+    for (i, &r) in rows.iter().enumerate() {
+        let r = r as usize;
+        assert_eq!((columns.next_action[i], columns.has_next[i], columns.return_to_go[i]), (whole.next_action[r], whole.has_next[r], whole.return_to_go[r]));
+    }
+    // Independently: a parent row's next action is the next row's, inside an episode.
+    let t = &parent.transitions;
+    let actions = match &t.actions {
+        exid::data::Actions::Discrete(a) => a.clone(),
+        _ => unreachable!(),
+    };
+    for r in 0..t.len() - 1 {
+        let inside = !t.terminated[r] && !t.truncated[r] && !t.episode_starts[r + 1];
+        assert_eq!(whole.has_next[r], inside, "row {r}");
+        if inside {
+            assert_eq!(whole.next_action[r], actions[r + 1]);
+            let expected = t.rewards[r] as f64 + 0.99 * whole.return_to_go[r + 1] as f64;
+            assert!((whole.return_to_go[r] as f64 - expected).abs() < 1e-4, "row {r}");
+        }
+    }
+
+    std::fs::rename(&collected[0].dir, tmp.path().join("moved")).unwrap();
+    let message = format!("{:#}", BehaviourEpisodes::of(&reduced).unwrap_err());
+    assert!(message.contains("its parent dataset") && message.contains("is not there"), "{message}");
+}

@@ -37,6 +37,36 @@ fn chain(copies: usize) -> Transitions {
     t
 }
 
+/// Episodes of a uniform random walk on the chain from state 0, each until the goal (terminated)
+/// or 12 steps (truncated): data with whole episodes, for the learners that read the behaviour's
+/// next actions and returns (BVE, MCE).
+fn chain_walks(episodes: usize) -> Transitions {
+    use rand::RngExt;
+    let one_hot = |s: usize| (0..STATES).map(|i| if i == s { 1.0 } else { 0.0 }).collect::<Vec<f32>>();
+    let mut rng = exid::seed::rng(0, "test-walks");
+    let mut t = Transitions::empty(STATES, None);
+    for _ in 0..episodes {
+        let mut s = 0usize;
+        for step in 0..12 {
+            let a: usize = rng.random_range(0..2);
+            let next = if a == 1 { s + 1 } else { s.saturating_sub(1) };
+            let end = next == STATES - 1;
+            t.push(&one_hot(s), &Action::Discrete(a as i64), if end { 1.0 } else { 0.0 }, &one_hot(next), end, !end && step == 11, step == 0);
+            if end {
+                break;
+            }
+            s = next;
+        }
+    }
+    t
+}
+
+/// The data each learner trains on in these tests: random walks for those that need whole
+/// episodes, the enumerated chain for the others.
+fn data_for(algo: Algo) -> Transitions {
+    if algo.needs_behaviour() { chain_walks(40) } else { chain(10) }
+}
+
 /// Q* of the chain (γ = 0.9): right is optimal everywhere.
 fn optimal_q(s: usize, a: usize) -> f64 {
     let v = |s: usize| GAMMA.powi(3 - s as i32); // V*(s) for s ≤ 3
@@ -67,6 +97,7 @@ fn chain_spec() -> EnvSpec {
         collect: CollectDefaults::default(),
         description: String::new(),
         in_range: None,
+        score: None,
     }
 }
 
@@ -83,7 +114,8 @@ fn build(algo: Algo, config: &str, seed: u64) -> Box<dyn Learner> {
     // process on a 2-core machine (here 15x slower with a sweep beside it).
     tch::set_num_threads(1);
     let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(seed));
-    let spec = Spec { observation_dim: STATES as i64, actions: 2, seed, config: table(config), knowledge, continuous: None, dynamics: None };
+    let behaviour = algo.needs_behaviour().then(|| exid::data::behaviour::BehaviourEpisodes::of_episodes(&data_for(algo)).unwrap());
+    let spec = Spec { observation_dim: STATES as i64, actions: 2, seed, config: table(config), knowledge, continuous: None, dynamics: None, behaviour };
     algos::build(algo, spec).unwrap().0
 }
 
@@ -121,6 +153,46 @@ fn dqn_and_cql_recover_the_optimal_policy_and_dqn_the_optimal_values() {
     }
 }
 
+/// The behaviour-value learners and CRR on random walks: a random walk's values still rise toward
+/// the goal (Q^β(0, left) = 0.247 < Q^β(0, right) = 0.302 at γ 0.9), so acting greedily on Q^β
+/// (BVE, MCE) or by CRR's filtered cloning goes right; MCE's values are the walk's own
+/// discounted returns, below Q*.
+#[test]
+fn crr_bve_and_mce_go_right_on_random_walk_data() {
+    let walks = chain_walks(400);
+    let data = TensorDataset::new(&walks);
+    let config = "hidden = [64, 64]\nlr = 1e-3\ngamma = 0.9\ntarget_every = 50\n";
+    for algo in [Algo::Crr, Algo::Bve, Algo::Mce] {
+        // BVE without its ranking term: on uniformly random data the term pulls the two actions'
+        // values together (each is the data's action half the time), so only plain BVE
+        // evaluates Q^β here.
+        let config = match algo {
+            Algo::Mce => "hidden = [64, 64]\nlr = 1e-3\ngamma = 0.9\n".to_string(),
+            Algo::Bve => format!("{config}ranking = 0.0\n"),
+            _ => config.to_string(),
+        };
+        let config = config.as_str();
+        let mut learner = build_on(algo, config, 3, &walks);
+        train(learner.as_mut(), &data, 2000, 3);
+        let scores = tch::no_grad(|| learner.action_scores(&states()));
+        for s in 0..STATES - 1 {
+            let (left, right) = (scores.double_value(&[s as i64, 0]), scores.double_value(&[s as i64, 1]));
+            assert!(right > left, "{algo:?}: state {s} prefers left ({left:.3} vs {right:.3})");
+            if algo == Algo::Mce {
+                assert!(right < optimal_q(s, 1) + 0.05, "MCE Q({s}, right) = {right:.3} is above Q* {:.3}", optimal_q(s, 1));
+            }
+        }
+    }
+}
+
+/// As `build`, with the behaviour's episodes taken from `data`.
+fn build_on(algo: Algo, config: &str, seed: u64, data: &Transitions) -> Box<dyn Learner> {
+    tch::set_num_threads(1);
+    let behaviour = algo.needs_behaviour().then(|| exid::data::behaviour::BehaviourEpisodes::of_episodes(data).unwrap());
+    let spec = Spec { observation_dim: STATES as i64, actions: 2, seed, config: table(config), knowledge: None, continuous: None, dynamics: None, behaviour };
+    algos::build(algo, spec).unwrap().0
+}
+
 fn critic_state(learner: &dyn Learner) -> BTreeMap<String, Tensor> {
     learner.state().into_iter().filter(|(name, _)| name.starts_with("critic.")).collect()
 }
@@ -156,7 +228,7 @@ fn exid_with_lambda_zero_is_cql_bit_for_bit_and_with_lambda_not() {
 fn exid_per_row_knowledge_equals_evaluating_the_batch() {
     use exid::algos::exid::{Exid, ExidConfig};
     let config = ExidConfig { hidden: vec![32, 32], ..ExidConfig::default() };
-    let spec = Spec { observation_dim: STATES as i64, actions: 2, seed: 3, config: toml::Table::new(), knowledge: Some(chain_knowledge(3)), continuous: None, dynamics: None };
+    let spec = Spec { observation_dim: STATES as i64, actions: 2, seed: 3, config: toml::Table::new(), knowledge: Some(chain_knowledge(3)), continuous: None, dynamics: None, behaviour: None };
     let mut learner = Exid::new(spec, &config).unwrap();
     let (first, second) = (chain_knowledge(3), chain_knowledge(5));
     let direct = |k: &Knowledge, observations: &Tensor| (k.rules.evaluate(observations).covered, k.teacher.forward(observations).argmax(1, false));
@@ -209,9 +281,9 @@ fn each_regularizer_form_matches_a_hand_computation() {
 /// same seed giving the same result, another seed another one, and every config field mattering.
 #[test]
 fn every_algorithm_passes_the_shared_tester() {
-    let data = TensorDataset::new(&chain(10));
     let base = "hidden = [16, 16]\n";
-    for algo in [Algo::Dqn, Algo::Bc, Algo::Cql, Algo::Bcq, Algo::QrDqn, Algo::Rem, Algo::Exid] {
+    for algo in [Algo::Dqn, Algo::Bc, Algo::Cql, Algo::Bcq, Algo::QrDqn, Algo::Rem, Algo::Crr, Algo::Bve, Algo::Mce, Algo::Exid] {
+        let data = TensorDataset::new(&data_for(algo));
         let config = match algo {
             Algo::QrDqn => format!("{base}quantiles = 8\n"),
             Algo::Rem => format!("{base}heads = 4\n"),
@@ -255,6 +327,7 @@ fn perturb(name: &str, value: &serde_json::Value) -> serde_json::Value {
         ("dropout", _) => json!(0.1),
         ("threshold", _) => json!(0.9),
         ("form", v) => json!(if v == "paper" { "target" } else { "paper" }),
+        ("filter", v) => json!(if v == "binary" { "exp" } else { "binary" }),
         // Discounts and probabilities stay in [0, 1], where settings must keep them.
         ("gamma", _) => json!(0.9),
         ("epsilon" | "tau" | "polyak" | "real_ratio", v) if v.is_f64() => json!(v.as_f64().unwrap() / 2.0),
@@ -268,7 +341,6 @@ fn perturb(name: &str, value: &serde_json::Value) -> serde_json::Value {
 
 #[test]
 fn every_config_field_changes_behaviour() {
-    let data = TensorDataset::new(&chain(10));
     // ExID with sparse checks, so that both branches of every gate are reached.
     let bases = [
         (Algo::Dqn, "hidden = [16, 16]\ntarget_every = 10\n"),
@@ -277,16 +349,23 @@ fn every_config_field_changes_behaviour() {
         (Algo::Bcq, "hidden = [16, 16]\n"),
         (Algo::QrDqn, "hidden = [16, 16]\nquantiles = 8\ntarget_every = 10\n"),
         (Algo::Rem, "hidden = [16, 16]\nheads = 4\ntarget_every = 10\n"),
+        // The exp filter, so that its temperature β matters.
+        (Algo::Crr, "hidden = [16, 16]\ntarget_every = 10\nfilter = \"exp\"\n"),
+        (Algo::Bve, "hidden = [16, 16]\ntarget_every = 10\n"),
+        (Algo::Mce, "hidden = [16, 16]\n"),
         // A nearly fixed teacher keeps the mismatch set non-empty, so the gates stay in play.
         // The paper's form: its gaps stay wide enough here that the MC-dropout check goes both ways.
         (Algo::Exid, "hidden = [16, 16]\ntarget_every = 10\nwarm_start = 1\nupdate_every = 3\nchecks_per_unit = 4\nmc_passes = 4\nteacher_lr = 1e-6\nform = \"paper\"\n"),
     ];
     for (algo, base) in bases {
+        let data = TensorDataset::new(&data_for(algo));
+        let behaviour = || algo.needs_behaviour().then(|| exid::data::behaviour::BehaviourEpisodes::of_episodes(&data_for(algo)).unwrap());
         let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(5));
-        let (_, resolved) = algos::build(algo, Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: table(base), knowledge, continuous: None, dynamics: None }).unwrap();
+        let (_, resolved) = algos::build(algo, Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: table(base), knowledge, continuous: None, dynamics: None, behaviour: behaviour() }).unwrap();
         let run = |config: &toml::Table| {
             let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(5));
-            let mut learner = algos::build(algo, Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: config.clone(), knowledge, continuous: None, dynamics: None }).unwrap().0;
+            let spec = Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: config.clone(), knowledge, continuous: None, dynamics: None, behaviour: behaviour() };
+            let mut learner = algos::build(algo, spec).unwrap().0;
             train(learner.as_mut(), &data, 150, 4);
             let state: Vec<Tensor> = learner.state().into_iter().map(|(_, t)| t).collect();
             state

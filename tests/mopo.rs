@@ -85,6 +85,7 @@ fn build(algo: Algo, config: &str, continuous: bool, seed: u64, data: &TensorDat
         knowledge: None,
         continuous: continuous.then(space),
         dynamics,
+        behaviour: None,
     };
     algos::build(algo, spec).unwrap().0
 }

@@ -7,13 +7,16 @@
 
 pub mod bc;
 pub mod bcq;
+pub mod bve;
 pub mod cql;
 pub mod cql_sac;
+pub mod crr;
 pub mod dqn;
 pub mod dynamics;
 pub mod exid;
 pub mod exid_sac;
 pub mod gate;
+pub mod mce;
 pub mod mopo;
 pub mod qrdqn;
 pub mod rem;
@@ -115,6 +118,12 @@ pub enum Algo {
     Bcq,
     QrDqn,
     Rem,
+    /// Critic-Regularized Regression (Wang et al. 2020).
+    Crr,
+    /// Behaviour value estimation with a ranking regulariser (Gulcehre et al. 2021).
+    Bve,
+    /// Monte-Carlo estimation of the behaviour's Q (Schweighofer et al. 2022).
+    Mce,
     Exid,
     Sac,
     CqlSac,
@@ -137,6 +146,12 @@ impl Algo {
         matches!(self, Algo::Exid | Algo::ExidSac)
     }
 
+    /// Whether the algorithm learns from the behaviour's own next actions or returns-to-go, which
+    /// a reduced dataset reads from its parent (BVE, MCE).
+    pub fn needs_behaviour(self) -> bool {
+        matches!(self, Algo::Bve | Algo::Mce)
+    }
+
     /// Whether the algorithm can learn in an environment with continuous (or discrete) actions.
     pub fn fits(self, continuous: bool) -> bool {
         self == Algo::Mopo || self.is_continuous() == continuous
@@ -155,6 +170,9 @@ impl Algo {
             Algo::Bcq => "bcq",
             Algo::QrDqn => "qr-dqn",
             Algo::Rem => "rem",
+            Algo::Crr => "crr",
+            Algo::Bve => "bve",
+            Algo::Mce => "mce",
             Algo::Exid => "exid",
         }
     }
@@ -172,6 +190,9 @@ pub struct Spec {
     pub continuous: Option<ContinuousSpace>,
     /// MOPO's trained dynamics ensemble (made by `exid dynamics`).
     pub dynamics: Option<dynamics::Ensemble>,
+    /// The behaviour's episodes behind the training data (BVE's next actions, MCE's returns);
+    /// None for the other learners and for a learner rebuilt only to act.
+    pub behaviour: Option<crate::data::behaviour::BehaviourEpisodes>,
 }
 
 /// What the continuous learners need besides sizes: the action box their tanh outputs map onto,
@@ -217,6 +238,9 @@ pub fn check_config(algo: Algo, table: &toml::Table) -> Result<serde_json::Value
         Algo::Bcq => typed::<bcq::BcqConfig>(algo, table),
         Algo::QrDqn => typed::<qrdqn::QrDqnConfig>(algo, table),
         Algo::Rem => typed::<rem::RemConfig>(algo, table),
+        Algo::Crr => typed::<crr::CrrConfig>(algo, table),
+        Algo::Bve => typed::<bve::BveConfig>(algo, table),
+        Algo::Mce => typed::<mce::MceConfig>(algo, table),
         Algo::Exid => typed::<exid::ExidConfig>(algo, table),
         Algo::Sac => typed::<sac::SacConfig>(algo, table),
         Algo::CqlSac => typed::<cql_sac::CqlSacConfig>(algo, table),
@@ -265,9 +289,9 @@ fn check_number(key: &str, value: f64, field: &str, in_array: bool) -> Result<()
         return out_of("a finite number");
     }
     let count = in_array && key == "hidden"
-        || matches!(key, "batch" | "epochs" | "max_epochs" | "members" | "elites" | "heads" | "quantiles" | "mc_passes" | "target_every" | "policy_delay" | "update_every" | "cql_samples" | "patience");
+        || matches!(key, "batch" | "epochs" | "max_epochs" | "members" | "elites" | "heads" | "quantiles" | "mc_passes" | "target_every" | "policy_delay" | "update_every" | "cql_samples" | "patience" | "samples");
     match key {
-        _ if key == "lr" || key.ends_with("_lr") || key == "kappa" || key == "initial_alpha" || key == "teacher_clip" => {
+        _ if key == "lr" || key.ends_with("_lr") || key == "kappa" || key == "initial_alpha" || key == "teacher_clip" || key == "beta" => {
             if value <= 0.0 {
                 return out_of("a number above 0");
             }
@@ -287,7 +311,7 @@ fn check_number(key: &str, value: f64, field: &str, in_array: bool) -> Result<()
                 return out_of("a number in [0, 1)");
             }
         }
-        "alpha" | "cql_alpha" | "lambda" | "penalty" | "regularizer_factor" | "policy_noise" | "noise_clip" | "horizon" => {
+        "alpha" | "cql_alpha" | "lambda" | "penalty" | "regularizer_factor" | "policy_noise" | "noise_clip" | "horizon" | "ranking" | "margin" => {
             if value < 0.0 {
                 return out_of("a number of at least 0");
             }
@@ -330,6 +354,18 @@ pub fn build(algo: Algo, spec: Spec) -> Result<(Box<dyn Learner>, serde_json::Va
         Algo::Rem => {
             let config: rem::RemConfig = parse_config(algo, &spec.config)?;
             boxed(rem::Rem::new(&spec, &config), &config)
+        }
+        Algo::Crr => {
+            let config: crr::CrrConfig = parse_config(algo, &spec.config)?;
+            boxed(crr::Crr::new(&spec, &config), &config)
+        }
+        Algo::Bve => {
+            let config: bve::BveConfig = parse_config(algo, &spec.config)?;
+            boxed(bve::Bve::new(&spec, &config), &config)
+        }
+        Algo::Mce => {
+            let config: mce::MceConfig = parse_config(algo, &spec.config)?;
+            boxed(mce::Mce::new(&spec, &config), &config)
         }
         Algo::Exid => {
             let config: exid::ExidConfig = parse_config(algo, &spec.config)?;

@@ -180,7 +180,7 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
         } else {
             None
         };
-        let learner_spec = Spec { observation_dim: spec.features.len() as i64, actions, seed, config: toml::Table::new(), knowledge, continuous: None, dynamics: None };
+        let learner_spec = Spec { observation_dim: spec.features.len() as i64, actions, seed, config: toml::Table::new(), knowledge, continuous: None, dynamics: None, behaviour: None };
         Ok(algos::build(algo, learner_spec)?.0)
     };
 

@@ -61,7 +61,7 @@ pub enum Command {
     Teacher(teacher::TeacherArgs),
     /// Train MOPO's dynamics ensemble on a dataset (shared by every MOPO seed on it).
     Dynamics(dynamics::DynamicsArgs),
-    /// Train a learner (dqn, bc, cql, bcq, qr-dqn, rem, exid; sac, cql-sac, td3-bc, exid-sac;
+    /// Train a learner (dqn, bc, cql, bcq, qr-dqn, rem, crr, bve, mce, exid; sac, cql-sac, td3-bc, exid-sac;
     /// mopo) on a dataset, in a run folder;
     /// running it again on the same folder resumes from the checkpoint.
     Train(train::TrainArgs),

@@ -3,6 +3,7 @@
 //! `collect`, above the learners.
 
 pub mod batch;
+pub mod behaviour;
 mod format;
 pub mod metrics;
 pub mod minari;

@@ -120,7 +120,9 @@ pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary>
         _ => (None, None),
     };
     let continuous_identity = continuous.clone();
-    let spec_for_learner = Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed: job.seed, config: job.algo_table.clone(), knowledge, continuous, dynamics };
+    let behaviour = job.algo.needs_behaviour().then(|| crate::data::behaviour::BehaviourEpisodes::of(&data)).transpose()?;
+    let spec_for_learner =
+        Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed: job.seed, config: job.algo_table.clone(), knowledge, continuous, dynamics, behaviour };
     let (mut learner, config) = algos::build(job.algo, spec_for_learner).with_context(|| job.config_source.clone())?;
 
     let identity = RunIdentity {
@@ -251,7 +253,9 @@ pub fn restore(run: &Path) -> Result<(Box<dyn Learner>, EnvSpec)> {
         Some(dynamics) => Some(load_dynamics(&dynamics.dir, &identity.dataset.key, &spec)?.0),
         None => None,
     };
-    let (mut learner, _) = algos::build(algo, Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed, config, knowledge, continuous, dynamics })?;
+    // Acting needs no behaviour columns (BVE's and MCE's are for their updates only).
+    let (mut learner, _) =
+        algos::build(algo, Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed, config, knowledge, continuous, dynamics, behaviour: None })?;
     let checkpoint = run.join("checkpoint/state.safetensors");
     let state: std::collections::BTreeMap<String, tch::Tensor> =
         tch::Tensor::read_safetensors(&checkpoint).map_err(|e| input_error!("{}: no readable checkpoint ({e})", checkpoint.display()))?.into_iter().collect();

@@ -1,0 +1,100 @@
+//! Monte-Carlo estimation (MCE, as in Schweighofer et al. 2022's OfflineRL suite): Q regressed on
+//! the discounted return the behaviour actually collected after each transition, then greedy
+//! acting. No bootstrap at all: Q^β from the episodes' own returns-to-go.
+//!
+//! G_t = Σ_k γ^k r_{t+k} to the end of the recorded episode (data/behaviour.rs)
+//! L = Huber(Q(s,a), G_t)
+//!
+//! G_t of a reduced dataset is summed over its parent's episodes, so a kept transition carries the
+//! return its episode earned, including the omitted steps. An episode cut by a time limit (or by
+//! the cut of `mixed` data) sums only what was recorded: its returns are low near the cut.
+//!
+//! Checked against kschweig/OfflineRL 05715d2, source/agents/mce.py (Huber loss on the
+//! remaining reward, greedy acting). Deviation: 1. exid's 3×256 SELU critic (the ExID networks).
+
+use std::collections::BTreeMap;
+
+use anyhow::Result;
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor};
+
+use super::dqn::QCritic;
+use super::{Learner, Progress, Spec, Stats};
+use crate::data::batch::Batch;
+use crate::nets;
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct MceConfig {
+    /// Adam learning rate. Default 1e-3 (as exid's other critics; environments set their own).
+    pub lr: f64,
+    /// Discount γ of the returns-to-go. Default 0.99.
+    pub gamma: f64,
+    /// Hidden widths of the Q-network. Default [256, 256, 256] (deviation 1).
+    pub hidden: Vec<i64>,
+}
+
+impl Default for MceConfig {
+    fn default() -> Self {
+        MceConfig { lr: 1e-3, gamma: 0.99, hidden: vec![256, 256, 256] }
+    }
+}
+
+/// Huber(Q(s, a_data), G): the regression on the behaviour's returns-to-go.
+pub fn monte_carlo_loss(q: &Tensor, actions: &Tensor, returns: &Tensor) -> Tensor {
+    nets::huber(&nets::q_taken(q, actions), returns)
+}
+
+pub struct Mce {
+    critic: QCritic,
+    /// G_t per dataset row; None only in a learner rebuilt to act (`exid eval --run`).
+    returns: Option<Tensor>,
+}
+
+impl Mce {
+    pub fn new(spec: &Spec, config: &MceConfig) -> Mce {
+        let returns = spec.behaviour.as_ref().map(|episodes| Tensor::from_slice(&episodes.columns(config.gamma).return_to_go));
+        // The critic's target network is never read: MCE does not bootstrap.
+        Mce { critic: QCritic::new(spec, &config.hidden, config.lr, config.gamma, u64::MAX, false), returns }
+    }
+}
+
+impl Learner for Mce {
+    fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
+        let returns = self.returns.as_ref().expect("a training run builds MCE with the behaviour's episodes").index_select(0, &batch.index);
+        let q = self.critic.q(&batch.observations);
+        let loss = monte_carlo_loss(&q, &batch.actions, &returns);
+        self.critic.step(&loss);
+        vec![
+            ("mc_loss", loss.detach()),
+            ("q_mean", nets::q_taken(&q, &batch.actions).mean(Kind::Float).detach()),
+            ("q_abs_max", q.detach().abs().max()),
+        ]
+    }
+
+    fn action_scores(&self, states: &Tensor) -> Tensor {
+        self.critic.q(states)
+    }
+
+    fn state(&self) -> Vec<(String, Tensor)> {
+        self.critic.state("critic")
+    }
+
+    fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        self.critic.load_state("critic", state)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_monte_carlo_loss_by_hand() {
+        let q = Tensor::from_slice2(&[[1.0f32, 5.0], [2.0, 0.0]]);
+        let actions = Tensor::from_slice(&[1i64, 0]);
+        let returns = Tensor::from_slice(&[5.5f32, 4.0]);
+        // |5 − 5.5| = 0.5 → 0.125; |2 − 4| = 2 → 1.5; mean 0.8125.
+        assert_eq!(monte_carlo_loss(&q, &actions, &returns).double_value(&[]), 0.8125);
+    }
+}
