@@ -115,8 +115,8 @@ class Simglucose(gym.Env):
 
 
 def make(env_id, config):
+    # Built directly, not through gymnasium's global registry: an id registered there keeps the
+    # class of the first adapter that registered it, even when another copy of the adapter asks.
     config = dict(config)
     max_episode_steps = int(config.pop("max_episode_steps", 480))
-    if env_id not in gym.registry:
-        gym.register(id=env_id, entry_point=Simglucose, max_episode_steps=max_episode_steps)
-    return gym.make(env_id, max_episode_steps=max_episode_steps, **config)
+    return gym.wrappers.TimeLimit(Simglucose(**config), max_episode_steps=max_episode_steps)
