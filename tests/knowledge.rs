@@ -74,6 +74,14 @@ fn probe_states(spec: &EnvSpec, count: i64) -> Tensor {
     match spec.family.as_str() {
         "minigrid" => Tensor::randint(11, [count, dims], (Kind::Float, tch::Device::Cpu)) / 10.0,
         "simglucose" => Tensor::rand([count, dims], (Kind::Float, tch::Device::Cpu)) * 400.0 + 20.0,
+        "salespromotion" => {
+            // The counters' ranges (orders 0-150, orders and fee per day, weekday, cost, gmv,
+            // coupons given, reactivations), half of them snapped to a 0.1 grid.
+            let range = Tensor::from_slice(&[150f32, 2.0, 60.0, 6.0, 50.0, 80.0, 100.0, 8.0]);
+            let wide = Tensor::rand([count / 2, dims], (Kind::Float, tch::Device::Cpu)) * &range;
+            let snapped = (Tensor::rand([count - count / 2, dims], (Kind::Float, tch::Device::Cpu)) * &range * 10.0).round() / 10.0;
+            Tensor::cat(&[wide, snapped], 0)
+        }
         _ => {
             let wide = Tensor::randn([count / 2, dims], (Kind::Float, tch::Device::Cpu));
             let snapped = (Tensor::randn([count - count / 2, dims], (Kind::Float, tch::Device::Cpu)) * 100.0).round() / 100.0;
