@@ -20,8 +20,9 @@ S < 2^32: train_users[RandomState(S).permutation(5000)[0]]; larger seeds seed Ra
 32-bit words. `users = "val"` picks among the 5000 validation users the same way (upstream's val
 mode steps all of them at once; here each episode is one of them, so held-out users can evaluate).
 
-Speed: the user model runs as 5-member stacked float32 products (one BLAS call per layer and head
-kind), the day's rules and state update in Python floats. Replay mode (`replay=` a recorded
+Speed: the 15 networks of the user model run as one stacked float32 product per layer (see
+UserModel), the day's rules and state update in Python floats: about 5,000 steps/s on one core,
+most of it the network, whose 2.6 MB of weights are streamed from memory every day. Replay mode (`replay=` a recorded
 episode's draws) consumes recorded draws instead of the RNG: the tests replay NeoRL-2's own
 recorded episodes with it.
 """
@@ -240,6 +241,7 @@ class Simulator:
         self.days = 60.0
         self.weekday = 1.0
         self.obs = [float(v) for v in observation4] + [0.0, 0.0, 0.0, 0.0]
+        # A dict of lists (the replay test sets one) records each day's states and model outputs.
         self.trace = None
 
     def coupons(self, action):
