@@ -53,7 +53,9 @@ impl BehaviourEpisodes {
         match (&dataset.transitions.parent_index, &dataset.manifest.parent) {
             (None, _) => Self::of_episodes(&dataset.transitions).with_context(|| format!("{}", dataset.dir.display())),
             (Some(rows), Some(parent)) => {
-                let path = if parent.path.is_absolute() { parent.path.clone() } else { dataset.dir.join(&parent.path) };
+                // As the manifest records it (relative paths are the reducer's working directory's,
+                // as `data plot` reads them too).
+                let path = parent.path.clone();
                 let loaded = load_parent(&path, &dataset.dir)?;
                 if loaded.manifest.key != parent.key {
                     return Err(input_error!(
