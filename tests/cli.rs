@@ -164,3 +164,19 @@ fn salespromotion_collects_its_four_behaviour_kinds_and_evaluates_its_heuristic(
     let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(record).unwrap()).unwrap();
     assert_eq!(record["report"]["episodes"][0]["steps"], 50, "{record}");
 }
+
+/// BVE and MCE read a reduced dataset's parent episodes at the path `exid reduce` recorded, here
+/// a relative one: run from the same working directory, they train.
+#[test]
+fn bve_and_mce_train_on_a_reduction_made_with_relative_paths() {
+    let dir = tempfile::tempdir().unwrap();
+    let cwd = dir.path();
+    common::exid_ok(&["-q", "collect", "--env", "CartPole-v1", "--steps", "600", "--kinds", "replay", "--seed", "2", "--out", "full"], cwd);
+    let spec = exid::paths::envs_dir().join("classic/omission/cartpole-replay.toml");
+    common::exid_ok(&["-q", "reduce", "--dataset", "full/replay", "--spec", spec.to_str().unwrap(), "--out", "reduced"], cwd);
+    std::fs::write(cwd.join("s.toml"), "[train]\nsteps = 100\nlog_every = 50\neval_every = 100\neval_episodes = 1\ncheckpoint_every = 100\n").unwrap();
+    for algo in ["bve", "mce"] {
+        let stdout = common::exid_ok(&["train", "--algo", algo, "--dataset", "reduced", "--config", "s.toml", "--out", algo], cwd);
+        assert!(stdout.contains("after 100 gradient steps"), "{algo}: {stdout}");
+    }
+}
