@@ -618,7 +618,7 @@ fn fmt(value: f64) -> String {
     if value.is_finite() { format!("{value:.1}") } else { "–".to_string() }
 }
 
-fn markdown(report: &Report, dir: &Path, contrast_section: &str) -> String {
+fn markdown(report: &Report, dir: &Path, contrast_section: &str, scores: &BTreeMap<String, crate::envs::Score>) -> String {
     let mut md = String::new();
     md.push_str(&format!("# Sweep report: `{}`\n\n", crate::paths::shown(dir)));
     md.push_str(&format!("{} of {} cells finished and reported.\n\n", report.cells_finished, report.cells_found));
@@ -651,7 +651,6 @@ fn markdown(report: &Report, dir: &Path, contrast_section: &str) -> String {
         let with_gate = of_protocol.iter().any(|g| g.regularized_share.is_some());
         let with_score = of_protocol.iter().any(|g| g.score.is_some());
         if with_score {
-            let scores = published_scores();
             let mut named: Vec<String> = of_protocol
                 .iter()
                 .filter(|g| g.score.is_some())
@@ -818,7 +817,7 @@ pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<St
     let contrast_section = contrast::markdown(&contrasts, &grouped);
     let report = Report { cells_found: found, cells_finished: finished, aggregate: aggregate(&tasks, &diverged_normalised(&runs)), improvement: improvements(&groups), contrasts, unnormalised: unnormalised_tasks(&runs), groups, figures };
     let provenance = crate::provenance::Provenance::collect();
-    let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, dir, &contrast_section), provenance.markdown());
+    let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, dir, &contrast_section, &scores), provenance.markdown());
     crate::fsio::write_atomic(&out.join("report.md"), md.as_bytes())?;
     crate::fsio::write_atomic(&out.join("report.csv"), csv(&report).as_bytes())?;
     let json = serde_json::json!({ "report": report, "provenance": provenance });
