@@ -230,6 +230,15 @@ def _episode_user(seed, users):
     return int(users[state.permutation(len(users))[0]])
 
 
+def repeated_sum(value, count):
+    """value added to itself `count` times, one addition at a time: the spec's reading of how
+    upstream sums its list of identical coupon prices (spec section 4, steps 1 and 4)."""
+    total = 0.0
+    for _ in range(count):
+        total += value
+    return total
+
+
 class Simulator:
     """One user's hidden state and the counters the observation keeps (spec sections 3, 4, 7)."""
 
@@ -265,10 +274,7 @@ class Simulator:
         s = self.s
         k = int(count)
         s[16] = min(k, 5) / 5
-        total = 0.0
-        for _ in range(k):
-            total += price
-        s[17] = (1 - total / k) / DEPTH_SCALE if k > 0 else 0.0
+        s[17] = (1 - repeated_sum(price, k) / k) / DEPTH_SCALE if k > 0 else 0.0
         h = [v * c for v, c in zip(s, SCALE)]
         if self.trace is not None:
             self.trace["state18_pre"].append(list(s))
@@ -289,10 +295,7 @@ class Simulator:
         n, fee = self.rules(h, n, fee, k)
         used = min(n, k)
         if used > 0:
-            total = 0.0
-            for _ in range(int(used)):
-                total += price
-            mean_price, depth = total / used, min(1.0, 1 - price)
+            mean_price, depth = repeated_sum(price, int(used)) / used, min(1.0, 1 - price)
         else:
             mean_price, depth = 0.95, 0.25
         react = n if (h[10] >= 1 and n >= 1 and used > 0) else 0.0
