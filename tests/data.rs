@@ -149,6 +149,14 @@ fn tampered_truncated_misshaped_or_missing_files_are_rejected_clearly() {
     let message = error_of(&missing_array);
     assert!(message.contains("array 'rewards' is missing"), "{message}");
 
+    // The metrics are typed: a missing one is an error naming the file and the field, not a NaN.
+    let no_metric = copy("no-metric");
+    rewrite_manifest(&no_metric, &|m| {
+        m["metrics"].as_object_mut().unwrap().remove("saco");
+    });
+    let message = error_of(&no_metric);
+    assert!(message.contains("no-metric/manifest.json: not a valid exid manifest: missing field `saco`"), "{message}");
+
     let no_file = copy("no-file");
     std::fs::remove_file(no_file.join("transitions.npz")).unwrap();
     assert!(error_of(&no_file).contains("array file is missing"));

@@ -150,7 +150,7 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
                 return Ok(());
             }
             let m = &manifest.metrics;
-            let r = &m["returns"];
+            let r = &m.returns;
             printer.result(format!("dataset      {}", dataset.display()));
             printer.result(format!("env          {}", manifest.env.id));
             let origin = if let Some(reduction) = manifest.origin.get("reduction") {
@@ -162,11 +162,11 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
             };
             printer.result(format!("origin       {origin}"));
             printer.result(format!("transitions  {} in {} episodes", manifest.counts.transitions, manifest.counts.episodes));
-            let of = m["returns_of"].as_str().map(|s| format!(", of {s}")).unwrap_or_default();
-            printer.result(format!("returns      mean {:.2} ± {:.2} (min {:.2}, max {:.2}) over {} episodes{of}", num(&r["mean"]), num(&r["std"]), num(&r["min"]), num(&r["max"]), r["episodes"]));
+            let of = m.returns_of.as_ref().map(|s| format!(", of {s}")).unwrap_or_default();
+            printer.result(format!("returns      mean {:.2} ± {:.2} (min {:.2}, max {:.2}) over {} episodes{of}", r.mean, r.std, r.min, r.max, r.episodes));
             printer.result(format!("coverage     {} unique states, {} unique state-action pairs on a {}-bin grid; SACo {:.3} (vs {})",
-                m["unique_states"], m["unique_state_actions"], m["grid"]["bins"], num(&m["saco"]), m["saco_reference"].as_str().unwrap_or("?")));
-            printer.result(format!("quality      TQ {}", m["tq"].as_f64().map_or("-".into(), |v| format!("{v:.3}"))));
+                m.unique_states, m.unique_state_actions, m.grid.bins, m.saco, m.saco_reference));
+            printer.result(format!("quality      TQ {}", m.tq.map_or("-".into(), |v| format!("{v:.3}"))));
             if let Some(measure) = Registry::load_default().ok().and_then(|r| r.get(&manifest.env.id).ok().and_then(|spec| spec.in_range.clone())) {
                 let data = Dataset::load(&dataset)?;
                 let column = crate::envs::feature_index(&data.manifest.env.features, &measure.feature)?;
@@ -174,9 +174,9 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
                 let inside = (0..t.len()).filter(|&row| measure.contains(t.next_observation(row)[column])).count();
                 printer.result(format!("in range     {:.1}% of next states with {} in [{}, {}] ({})", 100.0 * inside as f64 / t.len().max(1) as f64, measure.feature, measure.low, measure.high, measure.name));
             }
-            if let Some(omitted) = m.get("omitted") {
+            if let Some(omitted) = &m.omitted {
                 printer.result(format!("omitted      {} parent states; next states inside the omitted region {:.1}%; states in boundary cells {:.1}%",
-                    omitted["parent_states_omitted"], 100.0 * num(&omitted["next_states_in_omitted_region"]), 100.0 * num(&omitted["states_in_boundary_cells"])));
+                    omitted.parent_states_omitted, 100.0 * omitted.next_states_in_omitted_region, 100.0 * omitted.states_in_boundary_cells));
             }
             Ok(())
         }
@@ -240,8 +240,4 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
             Ok(())
         }
     }
-}
-
-fn num(value: &serde_json::Value) -> f64 {
-    value.as_f64().unwrap_or(f64::NAN)
 }

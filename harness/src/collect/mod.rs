@@ -142,8 +142,8 @@ pub fn collect(registry: &crate::envs::Registry, settings: &Settings, printer: &
         let transitions = find(kind).expect("every requested kind was generated");
         let mut metrics = describe(transitions, &grid, reference_count, reference_name);
         if let (Some(random), Some(expert)) = (random_return, expert_return) {
-            metrics["tq"] = serde_json::json!(metrics::trajectory_quality(metrics["returns"]["mean"].as_f64().unwrap_or(f64::NAN), random, expert));
-            metrics["tq_reference"] = serde_json::json!({ "random": random, "expert": expert });
+            metrics.tq = metrics::trajectory_quality(metrics.returns.mean, random, expert);
+            metrics.tq_reference = Some(metrics::TqReference { expert, random });
         }
         let manifest = Manifest {
             format: FORMAT.to_string(),
@@ -279,9 +279,9 @@ pub fn describe_collected(collected: &[Collected]) -> Vec<String> {
                 c.dir.display(),
                 c.manifest.counts.transitions,
                 c.manifest.counts.episodes,
-                m["returns"]["mean"].as_f64().unwrap_or(f64::NAN),
-                m["saco"].as_f64().unwrap_or(f64::NAN),
-                m["tq"].as_f64().map_or("-".to_string(), |v| format!("{v:.3}")),
+                m.returns.mean,
+                m.saco,
+                m.tq.map_or("-".to_string(), |v| format!("{v:.3}")),
                 if c.cached { "  (cached)" } else { "" }
             )
         })

@@ -197,7 +197,7 @@ pub struct Manifest {
     pub counts: Counts,
     /// SHA-256 of every array file.
     pub files: std::collections::BTreeMap<String, String>,
-    pub metrics: serde_json::Value,
+    pub metrics: super::metrics::DatasetMetrics,
     pub parent: Option<ParentRecord>,
     pub provenance: serde_json::Value,
 }

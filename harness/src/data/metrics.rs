@@ -21,11 +21,14 @@ use serde::{Deserialize, Serialize};
 
 use super::format::{Actions, Transitions};
 
+/// The discretisation that SACo and the coverage counts use. (Fields in alphabetical order, as
+/// manifests have always written them.)
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
 pub struct Grid {
     pub bins: usize,
-    pub low: Vec<f32>,
     pub high: Vec<f32>,
+    pub low: Vec<f32>,
 }
 
 impl Grid {
@@ -63,12 +66,57 @@ impl Grid {
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
 pub struct Returns {
     pub episodes: usize,
-    pub mean: f64,
-    pub std: f64,
-    pub min: f64,
     pub max: f64,
+    pub mean: f64,
+    pub min: f64,
+    pub std: f64,
+}
+
+/// A manifest's `metrics`: what a dataset's content measures (Schweighofer et al.'s TQ and SACo,
+/// coverage counts), and for a reduction how much of the omitted region it still touches.
+/// Fields in alphabetical order, the order manifests have always been written in.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DatasetMetrics {
+    pub grid: Grid,
+    /// A reduction's view of the region its predicate omits (absent when it keeps by fraction only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub omitted: Option<OmittedRegion>,
+    pub returns: Returns,
+    /// What `returns` is over, when not this dataset's own episodes (a reduction: its parent's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub returns_of: Option<String>,
+    pub saco: f64,
+    /// The data SACo is relative to.
+    pub saco_reference: String,
+    /// Null when the collection had no random and expert returns to scale by.
+    pub tq: Option<f64>,
+    pub tq_reference: Option<TqReference>,
+    pub unique_state_actions: usize,
+    pub unique_states: usize,
+}
+
+/// The returns TQ scales between: the random policy's (0) and the expert's (1).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TqReference {
+    pub expert: f64,
+    pub random: f64,
+}
+
+/// A reduction's measures of the omitted region.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct OmittedRegion {
+    /// Share of the reduction's next states that lie in the omitted region.
+    pub next_states_in_omitted_region: f64,
+    /// Parent states the predicate removed.
+    pub parent_states_omitted: usize,
+    /// Share of the reduction's states in grid cells that also hold omitted parent states.
+    pub states_in_boundary_cells: f64,
 }
 
 /// Returns of the dataset's episodes (row ranges from one start to the next; the last episode of

@@ -35,21 +35,16 @@ pub fn reduce(parent: &Dataset, spec: &OmissionSpec, out: &Path) -> Result<(Mani
     let record = spec.record(kept_by_predicate);
     let key = key(&parent.manifest.key, spec);
 
-    let grid: Grid = serde_json::from_value(parent.manifest.metrics["grid"].clone())
-        .unwrap_or_else(|_| Grid::spanning(&[&parent.transitions], Grid::DEFAULT_BINS));
+    let grid = parent.manifest.metrics.grid.clone();
     let mut metrics = describe(&reduced, &grid, metrics::unique_state_actions(&parent.transitions, &grid), "parent");
-    metrics["returns"] = serde_json::to_value(source_episode_returns(&parent.transitions, &rows))?;
-    metrics["returns_of"] = serde_json::json!("the parent episodes that kept transitions come from");
-    if let Some(reference) = parent.manifest.metrics.get("tq_reference").filter(|r| !r.is_null()) {
-        let (random, expert) = (reference["random"].as_f64(), reference["expert"].as_f64());
-        if let (Some(random), Some(expert)) = (random, expert) {
-            let mean = metrics["returns"]["mean"].as_f64().unwrap_or(f64::NAN);
-            metrics["tq"] = serde_json::json!(metrics::trajectory_quality(mean, random, expert));
-            metrics["tq_reference"] = reference.clone();
-        }
+    metrics.returns = source_episode_returns(&parent.transitions, &rows);
+    metrics.returns_of = Some("the parent episodes that kept transitions come from".to_string());
+    if let Some(reference) = parent.manifest.metrics.tq_reference {
+        metrics.tq = metrics::trajectory_quality(metrics.returns.mean, reference.random, reference.expert);
+        metrics.tq_reference = Some(reference);
     }
     if let Some((_, predicate)) = &spec.keep {
-        metrics["omitted"] = omitted_region(parent, &reduced, predicate, &grid);
+        metrics.omitted = Some(omitted_region(parent, &reduced, predicate, &grid));
     }
     let manifest = Manifest {
         format: FORMAT.to_string(),
@@ -78,21 +73,23 @@ fn source_episode_returns(parent: &Transitions, rows: &[usize]) -> metrics::Retu
 }
 
 /// Counts, returns, uniqueness and SACo of `t` on `grid`, against a reference count.
-pub fn describe(t: &Transitions, grid: &Grid, reference_unique_state_actions: usize, reference: &str) -> serde_json::Value {
+pub fn describe(t: &Transitions, grid: &Grid, reference_unique_state_actions: usize, reference: &str) -> metrics::DatasetMetrics {
     let unique_state_actions = metrics::unique_state_actions(t, grid);
-    serde_json::json!({
-        "grid": grid,
-        "returns": metrics::returns(t),
-        "unique_states": metrics::unique_states(t, grid),
-        "unique_state_actions": unique_state_actions,
-        "saco": unique_state_actions as f64 / reference_unique_state_actions.max(1) as f64,
-        "saco_reference": reference,
-        "tq": null,
-        "tq_reference": null,
-    })
+    metrics::DatasetMetrics {
+        grid: grid.clone(),
+        omitted: None,
+        returns: metrics::returns(t),
+        returns_of: None,
+        saco: unique_state_actions as f64 / reference_unique_state_actions.max(1) as f64,
+        saco_reference: reference.to_string(),
+        tq: None,
+        tq_reference: None,
+        unique_state_actions,
+        unique_states: metrics::unique_states(t, grid),
+    }
 }
 
-fn omitted_region(parent: &Dataset, reduced: &Transitions, predicate: &crate::knowledge::Predicate, grid: &Grid) -> serde_json::Value {
+fn omitted_region(parent: &Dataset, reduced: &Transitions, predicate: &crate::knowledge::Predicate, grid: &Grid) -> metrics::OmittedRegion {
     let next = crate::nets::states_tensor(&reduced.next_observations, reduced.observation_dim);
     let next_kept = Vec::<bool>::try_from(&predicate.evaluate(&next)).expect("one bool per state");
     let next_omitted = next_kept.iter().filter(|kept| !**kept).count();
@@ -105,9 +102,9 @@ fn omitted_region(parent: &Dataset, reduced: &Transitions, predicate: &crate::kn
         .map(|(row, _)| grid.cell(parent.transitions.observation(row)))
         .collect();
     let boundary = (0..reduced.len()).filter(|&row| omitted_cells.contains(&grid.cell(reduced.observation(row)))).count();
-    serde_json::json!({
-        "parent_states_omitted": parent_kept.iter().filter(|kept| !**kept).count(),
-        "next_states_in_omitted_region": next_omitted as f64 / reduced.len().max(1) as f64,
-        "states_in_boundary_cells": boundary as f64 / reduced.len().max(1) as f64,
-    })
+    metrics::OmittedRegion {
+        next_states_in_omitted_region: next_omitted as f64 / reduced.len().max(1) as f64,
+        parent_states_omitted: parent_kept.iter().filter(|kept| !**kept).count(),
+        states_in_boundary_cells: boundary as f64 / reduced.len().max(1) as f64,
+    }
 }

@@ -363,7 +363,7 @@ pub fn run_cell(layout: &Layout, cell: &Cell, registry: &Registry, printer: &Pri
 /// scores), the teacher's, and the behaviour controller's on the same episodes, for `exid report`.
 fn cell_record(layout: &Layout, cell: &Cell, registry: &Registry) -> Result<serde_json::Value> {
     let collected = layout.collected_dir(&cell.dataset);
-    let reference = data::read_manifest(&collected)?.metrics["tq_reference"].clone();
+    let reference = data::read_manifest(&collected)?.metrics.tq_reference;
     let dataset = data::read_manifest(&layout.dataset_dir(&cell.dataset))?;
     let teacher = cell.teacher.as_ref().map(|t| layout.teacher_dir(t));
     let teacher_return = teacher
@@ -380,7 +380,7 @@ fn cell_record(layout: &Layout, cell: &Cell, registry: &Registry) -> Result<serd
         "behaviour_evaluation": behaviour.map(|r| serde_json::json!({ "mean_return": r["mean_return"], "mean_in_range": r["mean_in_range"] })),
         "dataset_dir": layout.dataset_dir(&cell.dataset),
         "dataset_transitions": dataset.counts.transitions,
-        "dataset_return": dataset.metrics["returns"]["mean"],
+        "dataset_return": dataset.metrics.returns.mean,
         "reference": reference,
         "teacher_dir": teacher,
         "teacher_return": teacher_return,
