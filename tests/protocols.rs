@@ -68,7 +68,8 @@ fn the_report_counts_diverged_seeds_in_groups_and_aggregates() {
         let record = serde_json::json!({
             "cell": { "env": "CartPole-v1", "dataset": { "label": "reduced-replay" }, "protocol": "fair", "algo": "exid", "learner": "exid", "seed": seed, "settings": { "protocol": "fair" }, "map": null },
             "reference": { "random": 20.0, "expert": 200.0 },
-            "dataset_dir": "",
+            "dataset_dir": "", "dataset_return": 50.0, "dataset_transitions": 1000,
+            "behaviour_evaluation": null, "teacher_dir": null, "teacher_return": null,
         });
         std::fs::write(cell.join("cell.json"), record.to_string()).unwrap();
         let summary = serde_json::json!({
@@ -144,7 +145,8 @@ fn fake_cell(dir: &Path, algo: &str, protocol: &str, seed: u64, final_return: f6
     let record = serde_json::json!({
         "cell": { "env": "CartPole-v1", "dataset": { "label": "reduced-replay" }, "protocol": protocol, "algo": algo, "learner": learner, "seed": seed, "settings": { "protocol": mode }, "map": null },
         "reference": { "random": 20.0, "expert": 200.0 },
-        "dataset_dir": "",
+        "dataset_dir": "", "dataset_return": 50.0, "dataset_transitions": 1000,
+        "behaviour_evaluation": null, "teacher_dir": null, "teacher_return": null,
     });
     std::fs::write(cell.join("cell.json"), record.to_string()).unwrap();
     let mut summary = serde_json::json!({

@@ -108,6 +108,45 @@ pub struct DynamicsRecord {
     pub provenance: serde_json::Value,
 }
 
+/// A behaviour controller's return on a sweep's evaluation episodes
+/// (`COLLECT/behaviour-KIND-eEPISODESxSEED.json`), valid while the collected data beside it has
+/// the key it names.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BehaviourEvaluationRecord {
+    pub dataset_key: String,
+    pub env: String,
+    pub policy: String,
+    pub provenance: serde_json::Value,
+    pub report: crate::eval::EvalReport,
+    pub seed: u64,
+}
+
+/// A sweep cell's cell.json: its labels and settings (`C`: the sweep's own cell when written,
+/// the part a report reads when read back), the data's reference returns (for normalised
+/// scores), the teacher's return, and the behaviour controller's on the same episodes. (Fields in
+/// alphabetical order, as cell.json has always listed them.)
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CellRecord<C> {
+    pub behaviour_evaluation: Option<BehaviourReturn>,
+    pub cell: C,
+    pub dataset_dir: PathBuf,
+    /// The mean return of the episodes the dataset's transitions come from.
+    pub dataset_return: f64,
+    pub dataset_transitions: usize,
+    /// The collection's random and expert returns, where it had both.
+    pub reference: Option<crate::data::metrics::TqReference>,
+    pub teacher_dir: Option<PathBuf>,
+    /// The teacher's own return on evaluation episodes, where it was evaluated.
+    pub teacher_return: Option<f64>,
+}
+
+/// The behaviour controller's mean return (and in-range share) on a cell's evaluation episodes.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BehaviourReturn {
+    pub mean_in_range: Option<f64>,
+    pub mean_return: f64,
+}
+
 /// The current provenance as a record holds it.
 pub fn provenance() -> serde_json::Value {
     serde_json::to_value(crate::provenance::Provenance::collect()).expect("provenance serialises")

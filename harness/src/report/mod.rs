@@ -133,14 +133,8 @@ pub struct Report {
     pub figures: Vec<String>,
 }
 
-/// cell.json as the report reads it (`sweep` writes it; fields the report does not use are left out).
-#[derive(Debug, serde::Deserialize)]
-struct CellView {
-    cell: CellLabels,
-    reference: Option<ReferenceReturns>,
-    dataset_dir: PathBuf,
-    behaviour_evaluation: Option<BehaviourEvaluation>,
-}
+/// cell.json as the report reads it: the sweep's record with the part of its cell the report uses.
+type CellView = crate::jobs::records::CellRecord<CellLabels>;
 
 #[derive(Debug, serde::Deserialize)]
 struct CellLabels {
@@ -162,19 +156,6 @@ struct DatasetLabel {
 #[derive(Debug, serde::Deserialize)]
 struct CellProtocol {
     protocol: Protocol,
-}
-
-/// The behaviour run's random and expert returns (the normalisation's scale), where known.
-#[derive(Debug, serde::Deserialize)]
-struct ReferenceReturns {
-    random: Option<f64>,
-    expert: Option<f64>,
-}
-
-#[derive(Debug, serde::Deserialize)]
-struct BehaviourEvaluation {
-    mean_return: f64,
-    mean_in_range: Option<f64>,
 }
 
 /// Rows of a CSV as (first column, column `name`).
@@ -217,7 +198,7 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> R
         let summary: crate::run::Summary = crate::jobs::records::read(&final_file, "run summary")?;
         let cell = &record.cell;
         let mode = cell.settings.protocol;
-        let reference = record.reference.and_then(|r| Some((r.random?, r.expert?))).filter(|(random, expert)| expert != random);
+        let reference = record.reference.map(|r| (r.random, r.expert)).filter(|(random, expert)| expert != random);
         let exid = cell.learner.needs_teacher();
         let run = cell_dir.join("run");
         let curve = match mode {

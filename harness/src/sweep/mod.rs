@@ -27,6 +27,7 @@ use anyhow::{Context, Result};
 use sha2::{Digest, Sha256};
 
 use crate::algos::teacher::TeacherConfig;
+use crate::jobs::records::{self, BehaviourEvaluationRecord, BehaviourReturn, CellRecord, TeacherRecord};
 use crate::jobs::train::{TrainJob, execute};
 use crate::collect;
 use crate::data::{self, Dataset};
@@ -221,11 +222,9 @@ fn ensure_behaviour_evaluation(layout: &Layout, cell: &Cell, file: &Path, regist
     // reward included, and the simulator versions are in that key).
     let collected = layout.collected_dir(&cell.dataset);
     let data_key = data::read_manifest(&collected)?.key;
-    if let Ok(text) = std::fs::read_to_string(file) {
-        let record: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
-        if record["dataset_key"].as_str() == Some(data_key.as_str()) {
-            return Ok(());
-        }
+    // An unreadable or stale record (another collection's) is made again.
+    if file.is_file() && records::read::<BehaviourEvaluationRecord>(file, "behaviour evaluation").is_ok_and(|record| record.dataset_key == data_key) {
+        return Ok(());
     }
     let spec = registry.get(&cell.env)?;
     let mut env = crate::envs::Env::make(spec)?;
@@ -235,7 +234,7 @@ fn ensure_behaviour_evaluation(layout: &Layout, cell: &Cell, file: &Path, regist
     let mut controller = collect::behaviour_controller(spec, &mut env, kind, crate::seed::rng(settings.seed, "eval-controller"))?;
     let report = crate::eval::evaluate(&mut env, &mut controller, &settings)?;
     printer.note(format!("behaviour controller ({kind}) of {} on the cells' {} evaluation episodes: return {:.2}", cell.env, settings.episodes, report.mean_return));
-    let record = serde_json::json!({ "policy": format!("controller:{kind}"), "env": cell.env, "seed": settings.seed, "dataset_key": data_key, "report": report, "provenance": crate::provenance::Provenance::collect() });
+    let record = BehaviourEvaluationRecord { policy: format!("controller:{kind}"), env: cell.env.clone(), seed: settings.seed, dataset_key: data_key, report, provenance: records::provenance() };
     crate::fsio::write_atomic(file, serde_json::to_string_pretty(&record)?.as_bytes())?;
     Ok(())
 }
@@ -361,28 +360,29 @@ pub fn run_cell(layout: &Layout, cell: &Cell, registry: &Registry, printer: &Pri
 
 /// cell.json: the cell's labels and settings, the data's reference returns (for normalised
 /// scores), the teacher's, and the behaviour controller's on the same episodes, for `exid report`.
-fn cell_record(layout: &Layout, cell: &Cell, registry: &Registry) -> Result<serde_json::Value> {
-    let collected = layout.collected_dir(&cell.dataset);
-    let reference = data::read_manifest(&collected)?.metrics.tq_reference;
+fn cell_record<'a>(layout: &Layout, cell: &'a Cell, registry: &Registry) -> Result<CellRecord<&'a Cell>> {
+    let reference = data::read_manifest(&layout.collected_dir(&cell.dataset))?.metrics.tq_reference;
     let dataset = data::read_manifest(&layout.dataset_dir(&cell.dataset))?;
-    let teacher = cell.teacher.as_ref().map(|t| layout.teacher_dir(t));
-    let teacher_return = teacher
-        .as_ref()
-        .and_then(|dir| std::fs::read_to_string(dir.join("teacher.json")).ok())
-        .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
-        .map(|record| record["evaluation"]["mean_return"].clone());
-    let behaviour = match layout.behaviour_evaluation(cell, registry)? {
-        Some(file) => Some(serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(&file).with_context(|| format!("reading {}", file.display()))?)?["report"].clone()),
+    let teacher_dir = cell.teacher.as_ref().map(|t| layout.teacher_dir(t));
+    let teacher_return = match &teacher_dir {
+        Some(dir) => records::read::<TeacherRecord>(&dir.join("teacher.json"), "teacher record")?.evaluation.map(|e| e.mean_return),
         None => None,
     };
-    Ok(serde_json::json!({
-        "cell": cell,
-        "behaviour_evaluation": behaviour.map(|r| serde_json::json!({ "mean_return": r["mean_return"], "mean_in_range": r["mean_in_range"] })),
-        "dataset_dir": layout.dataset_dir(&cell.dataset),
-        "dataset_transitions": dataset.counts.transitions,
-        "dataset_return": dataset.metrics.returns.mean,
-        "reference": reference,
-        "teacher_dir": teacher,
-        "teacher_return": teacher_return,
-    }))
+    let behaviour_evaluation = match layout.behaviour_evaluation(cell, registry)? {
+        Some(file) => {
+            let report = records::read::<BehaviourEvaluationRecord>(&file, "behaviour evaluation")?.report;
+            Some(BehaviourReturn { mean_return: report.mean_return, mean_in_range: report.mean_in_range })
+        }
+        None => None,
+    };
+    Ok(CellRecord {
+        cell,
+        behaviour_evaluation,
+        dataset_dir: layout.dataset_dir(&cell.dataset),
+        dataset_transitions: dataset.counts.transitions,
+        dataset_return: dataset.metrics.returns.mean,
+        reference,
+        teacher_dir,
+        teacher_return,
+    })
 }
