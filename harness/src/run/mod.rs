@@ -249,6 +249,13 @@ fn load_checkpoint(dir: &Path, learner: &mut dyn Learner) -> Result<Option<Posit
     Ok(Some(position))
 }
 
+/// The gradient step a run folder's checkpoint holds, if it holds a readable one (a sweep's
+/// progress display; resuming reads the whole checkpoint).
+pub fn checkpointed_step(dir: &Path) -> Option<u64> {
+    let text = std::fs::read_to_string(dir.join("checkpoint/position.json")).ok()?;
+    serde_json::from_str::<Position>(&text).ok().map(|position| position.step)
+}
+
 fn log_events(dir: &Path, learner: &mut dyn Learner) -> Result<u64> {
     let events = learner.take_events();
     for event in &events {

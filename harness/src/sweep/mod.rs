@@ -279,11 +279,7 @@ pub fn status(layout: &Layout, cell: &Cell) -> Result<Status> {
     if dir.join("failed.json").is_file() {
         return Ok(Status::Failed(dir.join("log.txt")));
     }
-    let at = std::fs::read_to_string(dir.join("run/checkpoint/position.json"))
-        .ok()
-        .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
-        .and_then(|position| position["step"].as_u64());
-    Ok(Status::Pending(at))
+    Ok(Status::Pending(crate::run::checkpointed_step(&dir.join("run"))))
 }
 
 /// Cells sorted by what is left to do: how many are done, which run in another process (indices),

@@ -159,10 +159,9 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, print
                     if exit.success() {
                         outcome.done += 1;
                         total.inc(1);
-                        let summary = std::fs::read_to_string(layout.cell_dir(&cell.key).join("run/final.json"))
-                            .ok()
-                            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-                            .map(|s| format!(": final return {:.2}", s["final_return"].as_f64().unwrap_or(f64::NAN)))
+                        // The cell's own process wrote and checked it; this only shows it.
+                        let summary = crate::jobs::records::read::<crate::run::Summary>(&layout.cell_dir(&cell.key).join("run/final.json"), "run summary")
+                            .map(|s| format!(": final return {:.2}", s.final_return))
                             .unwrap_or_default();
                         say(format!("done {} ({}){summary}", cell.label(), cell.key));
                     } else if code == Some(crate::interrupt::EXIT_INTERRUPTED) || (stopping && code.is_none()) {
