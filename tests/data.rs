@@ -157,6 +157,14 @@ fn tampered_truncated_misshaped_or_missing_files_are_rejected_clearly() {
     let message = error_of(&no_metric);
     assert!(message.contains("no-metric/manifest.json: not a valid exid manifest: missing field `saco`"), "{message}");
 
+    // So is the origin: a collection's record without its seed is refused with the field.
+    let no_seed = copy("no-seed");
+    rewrite_manifest(&no_seed, &|m| {
+        m["origin"].as_object_mut().unwrap().remove("seed");
+    });
+    let message = error_of(&no_seed);
+    assert!(message.contains("no-seed/manifest.json: not a valid exid manifest: origin: missing field `seed`"), "{message}");
+
     let no_file = copy("no-file");
     std::fs::remove_file(no_file.join("transitions.npz")).unwrap();
     assert!(error_of(&no_file).contains("array file is missing"));

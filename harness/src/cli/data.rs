@@ -127,13 +127,13 @@ pub fn reduce(args: ReduceArgs, printer: &Printer) -> Result<()> {
         Ok(registry.get(env)?.features.clone())
     })?;
     let (manifest, _) = crate::data::reduce::reduce(&parent, &spec, &args.out)?;
-    let origin = &manifest.origin["reduction"];
+    let crate::data::Origin::Reduced(origin) = &manifest.origin else { anyhow::bail!("internal: the reduction of {} records no reduction", args.out.display()) };
     printer.result(format!(
         "{}: {} of {} transitions ({} kept by the predicate, fraction {}, {:?} mode), {} episodes",
         args.out.display(),
         manifest.counts.transitions,
         parent.transitions.len(),
-        origin["kept_by_predicate"],
+        origin.reduction.kept_by_predicate,
         spec.fraction,
         spec.mode,
         manifest.counts.episodes
@@ -153,12 +153,19 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
             let r = &m.returns;
             printer.result(format!("dataset      {}", dataset.display()));
             printer.result(format!("env          {}", manifest.env.id));
-            let origin = if let Some(reduction) = manifest.origin.get("reduction") {
-                format!("reduced from {} by {} (keep {}, fraction {}, mode {})",
-                    manifest.parent.as_ref().map(|p| crate::paths::shown(&p.path)).unwrap_or_default(),
-                    reduction["spec_file"].as_str().map(|f| crate::paths::shown(f.as_ref())).unwrap_or_default(), reduction["keep"], reduction["fraction"], reduction["mode"])
-            } else {
-                format!("{} data of behaviour {}, seed {}", manifest.origin["kind"].as_str().unwrap_or("?"), manifest.origin["behaviour"]["policy"].as_str().unwrap_or("?"), manifest.origin["seed"])
+            let origin = match &manifest.origin {
+                crate::data::Origin::Reduced(reduced) => {
+                    let r = &reduced.reduction;
+                    // As JSON values, so a string shows its quotes and an absent predicate `null`.
+                    let (keep, fraction, mode) = (serde_json::to_value(&r.keep)?, serde_json::to_value(r.fraction)?, serde_json::to_value(r.mode)?);
+                    format!(
+                        "reduced from {} by {} (keep {keep}, fraction {fraction}, mode {mode})",
+                        manifest.parent.as_ref().map(|p| crate::paths::shown(&p.path)).unwrap_or_default(),
+                        crate::paths::shown(&r.spec_file),
+                    )
+                }
+                crate::data::Origin::Collected(c) => format!("{} data of behaviour {}, seed {}", c.kind, c.behaviour.policy, c.seed),
+                crate::data::Origin::Imported(i) => format!("imported from {} dataset {} (root {})", i.imported.format, i.imported.id, i.imported.root.display()),
             };
             printer.result(format!("origin       {origin}"));
             printer.result(format!("transitions  {} in {} episodes", manifest.counts.transitions, manifest.counts.episodes));
@@ -212,7 +219,7 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
                 format: crate::data::FORMAT.to_string(),
                 key: hex::encode(sha2::Sha256::new().chain_update(&id).chain_update(root.to_string_lossy().as_bytes()).finalize()),
                 env: crate::data::EnvRecord::of(spec),
-                origin: serde_json::json!({ "imported": { "format": "minari", "id": id, "root": root } }),
+                origin: crate::data::Origin::Imported(crate::data::Import { imported: crate::data::ImportRecord { format: "minari".into(), id: id.clone(), root: root.clone() } }),
                 counts: crate::data::Counts { transitions: 0, episodes: 0 },
                 files: Default::default(),
                 metrics: crate::data::reduce::describe(&transitions, &grid, reference, "itself"),

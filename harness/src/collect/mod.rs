@@ -137,6 +137,7 @@ pub fn collect(registry: &crate::envs::Registry, settings: &Settings, printer: &
     let expert_return = find(Kind::Expert).map(|t| metrics::returns(t).mean);
     let provenance = serde_json::to_value(crate::provenance::Provenance::collect())?;
 
+    let behaviour_record: data::BehaviourRecord = serde_json::from_value(serde_json::to_value(&recipe)?)?;
     let mut written = Vec::new();
     for &kind in &kinds {
         let transitions = find(kind).expect("every requested kind was generated");
@@ -149,7 +150,7 @@ pub fn collect(registry: &crate::envs::Registry, settings: &Settings, printer: &
             format: FORMAT.to_string(),
             key: key(kind),
             env: EnvRecord::of(spec),
-            origin: serde_json::json!({ "behaviour": recipe, "kind": kind, "steps": steps, "seed": settings.seed }),
+            origin: data::Origin::Collected(data::Collection { behaviour: behaviour_record.clone(), kind: kind.name().to_string(), seed: settings.seed, steps }),
             counts: data::Counts { transitions: 0, episodes: 0 },
             files: Default::default(),
             metrics,

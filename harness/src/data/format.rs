@@ -184,6 +184,76 @@ impl Transitions {
     }
 }
 
+/// How a dataset came to be (a manifest's `origin`): collected by a behaviour policy, reduced
+/// from a parent by an omission spec, or imported. Written without a tag, as manifests always
+/// were; read by the key that tells them apart (`reduction`, `imported`, else a collection), so a
+/// malformed one is refused with the field that is wrong.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+#[serde(untagged)]
+pub enum Origin {
+    Collected(Collection),
+    Reduced(Reduction),
+    Imported(Import),
+}
+
+/// Data a behaviour policy generated. (Fields of these records in alphabetical order, as
+/// manifests have always listed them.)
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Collection {
+    pub behaviour: BehaviourRecord,
+    /// The dataset kind: replay, expert, noisy, random or mixed.
+    pub kind: String,
+    pub seed: u64,
+    /// Environment steps per kind.
+    pub steps: usize,
+}
+
+/// The behaviour policy's name and its settings as collect recorded them (shown, never computed on).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct BehaviourRecord {
+    pub policy: String,
+    #[serde(flatten)]
+    pub settings: serde_json::Map<String, serde_json::Value>,
+}
+
+/// A reduction of a parent dataset.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Reduction {
+    pub parent_origin: Box<Origin>,
+    pub reduction: super::omission::ReductionRecord,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Import {
+    pub imported: ImportRecord,
+}
+
+/// Where imported data came from.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ImportRecord {
+    pub format: String,
+    pub id: String,
+    pub root: std::path::PathBuf,
+}
+
+impl<'de> Deserialize<'de> for Origin {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Origin, D::Error> {
+        let value = serde_json::Value::deserialize(deserializer)?;
+        let origin = if value.get("reduction").is_some() {
+            serde_json::from_value(value).map(Origin::Reduced)
+        } else if value.get("imported").is_some() {
+            serde_json::from_value(value).map(Origin::Imported)
+        } else {
+            serde_json::from_value(value).map(Origin::Collected)
+        };
+        origin.map_err(|e| serde::de::Error::custom(format!("origin: {e}")))
+    }
+}
+
 /// Everything a dataset says about itself.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -193,7 +263,7 @@ pub struct Manifest {
     pub key: String,
     pub env: EnvRecord,
     /// How the data was generated (behaviour policy and its settings), or how it was reduced.
-    pub origin: serde_json::Value,
+    pub origin: Origin,
     pub counts: Counts,
     /// SHA-256 of every array file.
     pub files: std::collections::BTreeMap<String, String>,

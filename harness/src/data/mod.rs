@@ -11,6 +11,7 @@ pub mod omission;
 pub mod reduce;
 
 pub use format::{
-    ARRAYS_FILE, Actions, Counts, Dataset, EnvRecord, FORMAT, MANIFEST_FILE, Manifest, ParentRecord, Transitions, read_manifest,
+    ARRAYS_FILE, Actions, BehaviourRecord, Collection, Counts, Dataset, EnvRecord, FORMAT, Import, ImportRecord, MANIFEST_FILE, Manifest, Origin,
+    ParentRecord, Reduction, Transitions, read_manifest,
     sha256_file, verify_files, write,
 };

@@ -62,17 +62,18 @@ pub struct OmissionSpec {
     pub seed: u64,
 }
 
-/// The canonical description recorded in a reduced dataset's manifest (and hashed into its key).
+/// The canonical description recorded in a reduced dataset's manifest (fields in alphabetical
+/// order, as manifests have always listed them).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct ReductionRecord {
-    pub spec_file: PathBuf,
-    pub spec_sha256: String,
-    pub keep: Option<String>,
     pub fraction: f64,
-    pub mode: Mode,
-    pub seed: u64,
+    pub keep: Option<String>,
     /// Rows of the parent whose state the predicate keeps, before the fraction.
     pub kept_by_predicate: usize,
+    pub mode: Mode,
+    pub seed: u64,
+    pub spec_file: PathBuf,
+    pub spec_sha256: String,
 }
 
 impl OmissionSpec {

@@ -50,7 +50,7 @@ pub fn reduce(parent: &Dataset, spec: &OmissionSpec, out: &Path) -> Result<(Mani
         format: FORMAT.to_string(),
         key,
         env: parent.manifest.env.clone(),
-        origin: serde_json::json!({ "reduction": record, "parent_origin": parent.manifest.origin }),
+        origin: super::Origin::Reduced(super::format::Reduction { parent_origin: Box::new(parent.manifest.origin.clone()), reduction: record }),
         counts: super::format::Counts { transitions: 0, episodes: 0 },
         files: Default::default(),
         metrics,

@@ -15,13 +15,16 @@ pub fn plot_states(dataset: &std::path::Path, x: &str, y: &str, out: &std::path:
     let (cx, cy) = (crate::envs::feature_index(features, x)?, crate::envs::feature_index(features, y)?);
     let point = |t: &crate::data::Transitions, row: usize| (t.observation(row)[cx], t.observation(row)[cy]);
     let env = &data.manifest.env.id;
-    let reduction = data.manifest.origin.get("reduction").cloned();
+    let reduction = match &data.manifest.origin {
+        crate::data::Origin::Reduced(reduced) => Some(reduced.reduction.clone()),
+        _ => None,
+    };
     let (title, series) = match (reduction, &data.manifest.parent) {
         (Some(reduction), Some(parent)) => {
             let parent_data = Dataset::load(&parent.path).map_err(|e| e.context(format!("loading the parent dataset of {}", dataset.display())))?;
             let t = &parent_data.transitions;
             let selected: std::collections::HashSet<usize> = data.transitions.parent_index.iter().flatten().map(|&i| i as usize).collect();
-            let keep = reduction["keep"].as_str().map(str::to_string);
+            let keep = reduction.keep.clone();
             let kept_mask: Vec<bool> = match &keep {
                 Some(text) => {
                     let expr = crate::knowledge::parse_predicate(text, features, &parent.path, text, crate::knowledge::Pos { line: 1, col: 1 })?;
@@ -35,7 +38,7 @@ pub fn plot_states(dataset: &std::path::Path, x: &str, y: &str, out: &std::path:
                 groups[group].push(point(t, row));
             }
             let [omitted, unsampled, kept] = groups;
-            let title = format!("{env}: {} (fraction {})", keep.as_deref().map_or("no omission".to_string(), |k| format!("keep {k}")), reduction["fraction"]);
+            let title = format!("{env}: {} (fraction {})", keep.as_deref().map_or("no omission".to_string(), |k| format!("keep {k}")), reduction.fraction);
             let series = vec![
                 Series { label: "kept by the predicate, not drawn by the fraction".into(), color: GREY, points: unsampled },
                 Series { label: "omitted (predicate false)".into(), color: PALETTE[1], points: omitted },
@@ -45,7 +48,11 @@ pub fn plot_states(dataset: &std::path::Path, x: &str, y: &str, out: &std::path:
         }
         _ => {
             let t = &data.transitions;
-            let title = format!("{env}: {} data", data.manifest.origin["kind"].as_str().unwrap_or("dataset"));
+            let kind = match &data.manifest.origin {
+                crate::data::Origin::Collected(c) => c.kind.as_str(),
+                _ => "dataset",
+            };
+            let title = format!("{env}: {kind} data");
             (title, vec![Series { label: "states".into(), color: PALETTE[0], points: (0..t.len()).map(|r| point(t, r)).collect() }])
         }
     };
