@@ -22,6 +22,12 @@ use super::sac::{CriticTerms, Sac, SacConfig};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 
+/// One critic's P_k = mean_s [ log Σ_j exp(Q_k(s, a_j) − log μ(a_j)) − Q_k(s, a_data) ], from the
+/// proposals' importance-weighted values Q_k(s, a_j) − log μ(a_j), [B, M], and Q_k(s, a_data), [B].
+pub fn conservative_penalty(weighted: &Tensor, data: &Tensor) -> Tensor {
+    (weighted.logsumexp([1], false) - data).mean(Kind::Float)
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct CqlSacConfig {
@@ -89,8 +95,8 @@ impl CqlSac {
         let (h1, h2) = self.sac.critic.q(&states, &here);
         let (t1, t2) = self.sac.critic.q(&states, &there);
         let per_critic = |u: &Tensor, h: &Tensor, t: &Tensor, data: &Tensor| {
-            let proposals = Tensor::cat(&[(u - uniform_density).view([b, n]), (h - &here_log).view([b, n]), (t - &there_log).view([b, n])], 1);
-            (proposals.logsumexp([1], false) - data).mean(Kind::Float)
+            let weighted = Tensor::cat(&[(u - uniform_density).view([b, n]), (h - &here_log).view([b, n]), (t - &there_log).view([b, n])], 1);
+            conservative_penalty(&weighted, data)
         };
         per_critic(&u1, &h1, &t1, &terms.q1) + per_critic(&u2, &h2, &t2, &terms.q2)
     }
@@ -144,5 +150,20 @@ impl Learner for CqlSac {
 
     fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
         CqlSac::load_streams(self, streams)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn conservative_penalty_by_hand() {
+        // Row 0: log(e⁰ + e⁰) − 0 = ln 2; row 1: log(e¹ + e³) − 2.
+        let weighted = Tensor::from_slice2(&[[0.0f32, 0.0], [1.0, 3.0]]);
+        let data = Tensor::from_slice(&[0.0f32, 2.0]);
+        let expected = (2f64.ln() + ((1f64.exp() + 3f64.exp()).ln() - 2.0)) / 2.0;
+        let got = conservative_penalty(&weighted, &data).double_value(&[]);
+        assert!((got - expected).abs() < 1e-6, "{got} vs {expected}");
     }
 }

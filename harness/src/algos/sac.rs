@@ -127,9 +127,8 @@ impl Actor {
         let noise = nets::normal(rng, &mean.size(), 1.0);
         let pre = &mean + log_std.exp() * &noise;
         let action = pre.tanh();
-        let gaussian = (noise.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist([1].as_slice(), false, Kind::Float);
-        let squash = (action.square().neg() + (1.0 + 1e-6)).log().sum_dim_intlist([1].as_slice(), false, Kind::Float);
-        (action, gaussian - squash)
+        let log_prob = squashed_log_prob(&noise, &log_std, &action);
+        (action, log_prob)
     }
 
     /// tanh of the mean: the action taken at evaluation.
@@ -224,9 +223,38 @@ impl Temperature {
     }
 
     pub fn step(&mut self, log_prob: &Tensor) {
-        let loss = -(&self.log_alpha * (log_prob.detach() + self.target_entropy)).mean(Kind::Float);
+        let loss = temperature_loss(&self.log_alpha, log_prob, self.target_entropy);
         self.optimizer.backward_step(&loss);
     }
+}
+
+/// y = r + γ(1 − terminated)·(min_k Q'_k(s', a') − α log π(a'|s')).
+pub fn soft_target(rewards: &Tensor, terminated: &Tensor, next_min_q: &Tensor, next_log_prob: &Tensor, alpha: &Tensor, gamma: f64) -> Tensor {
+    let soft = next_min_q - alpha * next_log_prob;
+    rewards + (1.0 - terminated) * soft * gamma
+}
+
+/// L_Q = Σ_k mean (Q_k(s,a) − y)² (SAC's and TD3's twin critics).
+pub fn twin_td_loss(q1: &Tensor, q2: &Tensor, target: &Tensor) -> Tensor {
+    (q1 - target).square().mean(Kind::Float) + (q2 - target).square().mean(Kind::Float)
+}
+
+/// L_π = mean (α log π(a|s) − min_k Q_k(s, a)).
+pub fn actor_loss(alpha: &Tensor, log_prob: &Tensor, q1: &Tensor, q2: &Tensor) -> Tensor {
+    (alpha * log_prob - q1.minimum(q2)).mean(Kind::Float)
+}
+
+/// L_α = −mean log α · (log π(a|s) + H̄), log π without gradient.
+pub fn temperature_loss(log_alpha: &Tensor, log_prob: &Tensor, target_entropy: f64) -> Tensor {
+    -(log_alpha * (log_prob.detach() + target_entropy)).mean(Kind::Float)
+}
+
+/// log π(a|s) of a tanh-squashed Gaussian sample a = tanh(μ + σ·ε): the Gaussian's log-density of
+/// ε per dimension minus tanh's log-Jacobian log(1 − a² + 10⁻⁶), summed over dimensions.
+pub fn squashed_log_prob(noise: &Tensor, log_std: &Tensor, action: &Tensor) -> Tensor {
+    let gaussian = (noise.square() * -0.5 - log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist([1].as_slice(), false, Kind::Float);
+    let squash = (action.square().neg() + (1.0 + 1e-6)).log().sum_dim_intlist([1].as_slice(), false, Kind::Float);
+    gaussian - squash
 }
 
 /// The pieces of one SAC critic step (CQL-SAC and ExID add their terms to them).
@@ -267,11 +295,10 @@ impl Sac {
         let actions = self.space.to_unit(&batch.actions);
         let target = tch::no_grad(|| {
             let (next_actions, next_log_prob) = self.actor.sample(&next, &mut self.noise);
-            let soft = self.critic.target_min(&next, &next_actions) - self.temperature.alpha() * next_log_prob;
-            &batch.rewards + (1.0 - &batch.terminated) * soft * self.gamma
+            soft_target(&batch.rewards, &batch.terminated, &self.critic.target_min(&next, &next_actions), &next_log_prob, &self.temperature.alpha(), self.gamma)
         });
         let (q1, q2) = self.critic.q(&states, &actions);
-        let td = (&q1 - &target).square().mean(Kind::Float) + (&q2 - &target).square().mean(Kind::Float);
+        let td = twin_td_loss(&q1, &q2, &target);
         CriticTerms { states, actions, q1, q2, td }
     }
 
@@ -279,7 +306,7 @@ impl Sac {
     pub fn actor_step(&mut self, states: &Tensor) -> (Tensor, Tensor) {
         let (actions, log_prob) = self.actor.sample(states, &mut self.noise);
         let (q1, q2) = self.critic.q(states, &actions);
-        let loss = (self.temperature.alpha() * &log_prob - q1.minimum(&q2)).mean(Kind::Float);
+        let loss = actor_loss(&self.temperature.alpha(), &log_prob, &q1, &q2);
         self.actor.optimizer.backward_step(&loss);
         self.temperature.step(&log_prob);
         (loss.detach(), log_prob.mean(Kind::Float).detach())
@@ -357,5 +384,52 @@ impl Learner for Sac {
     fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
         self.noise = super::stream_from(streams, "policy_noise")?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scalar(t: &Tensor) -> f64 {
+        t.double_value(&[])
+    }
+
+    #[test]
+    fn soft_target_and_twin_loss_by_hand() {
+        // y = r + γ(1 − done)(min Q' − α log π): row 0: 1 + 0.5·(2 − 0.1·(−1)) = 2.05; row 1 ends: 3.
+        let alpha = Tensor::from_slice(&[0.1f32]);
+        let y = soft_target(&Tensor::from_slice(&[1.0f32, 3.0]), &Tensor::from_slice(&[0.0f32, 1.0]), &Tensor::from_slice(&[2.0f32, 9.0]), &Tensor::from_slice(&[-1.0f32, 4.0]), &alpha, 0.5);
+        let y = Vec::<f32>::try_from(&y).unwrap();
+        assert!((y[0] - 2.05).abs() < 1e-6 && y[1] == 3.0, "{y:?}");
+        // Σ_k mean (Q_k − y)²: Q1 off by (1, 0), Q2 by (0, 2): 0.5 + 2 = 2.5.
+        let target = Tensor::from_slice(&[1.0f32, 1.0]);
+        let loss = twin_td_loss(&Tensor::from_slice(&[2.0f32, 1.0]), &Tensor::from_slice(&[1.0f32, 3.0]), &target);
+        assert!((scalar(&loss) - 2.5).abs() < 1e-7);
+    }
+
+    #[test]
+    fn actor_and_temperature_losses_by_hand() {
+        // mean(α log π − min(Q1, Q2)) with α 0.5: row 0: 0.5·(−2) − 1 = −2; row 1: 0.5·2 − (−1) = 2 → 0.
+        let alpha = Tensor::from_slice(&[0.5f32]);
+        let log_prob = Tensor::from_slice(&[-2.0f32, 2.0]);
+        let loss = actor_loss(&alpha, &log_prob, &Tensor::from_slice(&[1.0f32, 4.0]), &Tensor::from_slice(&[3.0f32, -1.0]));
+        assert!(scalar(&loss).abs() < 1e-7, "{}", scalar(&loss));
+        // −mean log α·(log π + H̄), H̄ = −1: log α = 0.3: −0.3·((−2 − 1) + (2 − 1))/2 = 0.3.
+        let log_alpha = Tensor::from_slice(&[0.3f32]);
+        assert!((scalar(&temperature_loss(&log_alpha, &log_prob, -1.0)) - 0.3).abs() < 1e-6);
+    }
+
+    #[test]
+    fn squashed_log_prob_by_hand() {
+        // One dimension, ε = 0, log σ = 0, a = tanh(0) = 0: log N(0; 0, 1) − log(1 − 0 + 1e-6).
+        let zero = Tensor::zeros([1, 1], (Kind::Float, Device::Cpu));
+        let got = scalar(&squashed_log_prob(&zero, &zero, &zero));
+        let expected = -0.5 * (2.0 * std::f64::consts::PI).ln() - (1.0f64 + 1e-6).ln();
+        assert!((got - expected).abs() < 1e-6, "{got} vs {expected}");
+        // a = 0.5 with ε = 1, log σ = 0.2: −0.5 − 0.2 − ½ln 2π − ln(1 − 0.25 + 1e-6).
+        let got = scalar(&squashed_log_prob(&Tensor::from_slice2(&[[1.0f32]]), &Tensor::from_slice2(&[[0.2f32]]), &Tensor::from_slice2(&[[0.5f32]])));
+        let expected = -0.5 - 0.2 - 0.5 * (2.0 * std::f64::consts::PI).ln() - (0.75f64 + 1e-6).ln();
+        assert!((got - expected).abs() < 1e-5, "{got} vs {expected}");
     }
 }

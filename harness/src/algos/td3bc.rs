@@ -22,6 +22,14 @@ use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::nets::{self, Activation, Mlp};
 
+/// L_π = −λ·mean Q_1(s, π(s)) + mean (π(s) − a)², λ = α / mean|Q_1(s, π(s))| (no gradient, at
+/// least 10⁻⁶ in the denominator); returns (L_π, the BC term).
+pub fn actor_loss(q: &Tensor, policy: &Tensor, actions: &Tensor, alpha: f64) -> (Tensor, Tensor) {
+    let lambda = alpha / f64::try_from(q.abs().mean(Kind::Float).detach()).unwrap_or(1.0).max(1e-6);
+    let bc = (policy - actions).square().mean(Kind::Float);
+    (-q.mean(Kind::Float) * lambda + &bc, bc)
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct Td3BcConfig {
@@ -94,16 +102,14 @@ impl Learner for Td3Bc {
             &batch.rewards + (1.0 - &batch.terminated) * self.critic.target_min(&next, &next_actions) * c.gamma
         });
         let (q1, q2) = self.critic.q(&states, &actions);
-        let td = (&q1 - &target).square().mean(Kind::Float) + (&q2 - &target).square().mean(Kind::Float);
+        let td = super::sac::twin_td_loss(&q1, &q2, &target);
         self.critic.step(&td);
         self.updates += 1;
         let mut stats = vec![("td_loss", td.detach()), ("q_mean", q1.mean(Kind::Float).detach())];
         if self.updates % c.policy_delay.max(1) == 0 {
             let policy = self.actor.squashed(&states);
             let q = self.critic.q(&states, &policy).0;
-            let lambda = c.alpha / f64::try_from(q.abs().mean(Kind::Float).detach()).unwrap_or(1.0).max(1e-6);
-            let bc = (&policy - &actions).square().mean(Kind::Float);
-            let loss = -q.mean(Kind::Float) * lambda + &bc;
+            let (loss, bc) = actor_loss(&q, &policy, &actions, c.alpha);
             self.actor.optimizer.backward_step(&loss);
             self.critic.update_targets();
             nets::soft_update(&mut self.target_store, &self.actor.store, c.tau);
@@ -148,5 +154,22 @@ impl Learner for Td3Bc {
     fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
         self.noise = super::stream_from(streams, "target_noise")?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn actor_loss_by_hand() {
+        // Q = [1, −3]: mean|Q| = 2, so λ = 2.5 / 2 = 1.25 and −λ·mean Q = −1.25·(−1) = 1.25;
+        // BC: ((0.5 − 0)² + (−0.5 − 0.5)²) / 2 = (0.25 + 1) / 2 = 0.625.
+        let q = Tensor::from_slice(&[1.0f32, -3.0]);
+        let policy = Tensor::from_slice2(&[[0.5f32], [-0.5]]);
+        let actions = Tensor::from_slice2(&[[0.0f32], [0.5]]);
+        let (loss, bc) = actor_loss(&q, &policy, &actions, 2.5);
+        assert!((bc.double_value(&[]) - 0.625).abs() < 1e-7);
+        assert!((loss.double_value(&[]) - (1.25 + 0.625)).abs() < 1e-6, "{}", loss.double_value(&[]));
     }
 }
