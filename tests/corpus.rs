@@ -2,6 +2,8 @@
 //! bad input and must answer with its documented exit code and an `exid: …` message that names
 //! the problem, with no panic, no Python traceback, nothing left behind and every input unchanged.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -32,7 +34,7 @@ fn root() -> PathBuf {
 }
 
 fn exid(args: &[String], env: &BTreeMap<String, String>, cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_exid")).args(args).envs(env).current_dir(cwd).env_remove("LD_LIBRARY_PATH").output().unwrap()
+    common::command().args(args).envs(env).current_dir(cwd).output().unwrap()
 }
 
 fn ok(args: &[&str], cwd: &Path) {
@@ -217,14 +219,14 @@ fn two_trainings_in_one_run_folder_do_not_both_run() {
     let settings = base.join("long.toml");
     std::fs::write(&settings, "[train]\nsteps = 4000\nlog_every = 100\neval_every = 4000\neval_episodes = 1\ncheckpoint_every = 4000\n").unwrap();
     let args = ["train", "--algo", "cql", "--dataset", "collected/replay", "--config", settings.to_str().unwrap(), "--out", "run"];
-    let first = Command::new(env!("CARGO_BIN_EXE_exid")).args(args).current_dir(base).spawn().unwrap();
+    let first = common::command().args(args).current_dir(base).spawn().unwrap();
     // Wait for the first to take the lock (its run.json appears after it).
     let started = std::time::Instant::now();
     while !base.join("run/run.json").is_file() {
         assert!(started.elapsed().as_secs() < 120, "the first training never started");
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
-    let second = Command::new(env!("CARGO_BIN_EXE_exid")).args(args).current_dir(base).output().unwrap();
+    let second = common::command().args(args).current_dir(base).output().unwrap();
     let first = first.wait_with_output().unwrap();
     assert!(first.status.success());
     assert_eq!(second.status.code(), Some(1), "{}", String::from_utf8_lossy(&second.stderr));

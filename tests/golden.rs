@@ -16,8 +16,9 @@
 //! and paste the printed values into the entry of this machine's kind, saying why in the commit.
 //! The other kind's entry is then stale until a machine of that kind prints its new values.
 
+mod common;
+
 use std::path::Path;
-use std::process::Command;
 
 use sha2::{Digest, Sha256};
 
@@ -46,10 +47,11 @@ const AVX512_XEON: Bits = Bits {
 
 const COLLECT: &[&str] = &["collect", "--env", "CartPole-v1", "--steps", "3000", "--kinds", "replay", "--seed", "7"];
 
+/// `exid ARGS` in `cwd` on its default (portable) numerical path, which must succeed; its stdout.
 fn exid(args: &[&str], cwd: &Path) -> String {
-    let output = Command::new(env!("CARGO_BIN_EXE_exid")).args(args).current_dir(cwd).env_remove("EXID_NUMERICS").output().unwrap();
-    assert!(output.status.success(), "exid {}: {}", args.join(" "), String::from_utf8_lossy(&output.stderr));
-    String::from_utf8_lossy(&output.stdout).into_owned()
+    let output = common::command().args(args).current_dir(cwd).env_remove("EXID_NUMERICS").output().unwrap();
+    assert!(output.status.success(), "exid {}: {}", args.join(" "), common::text(&output.stderr));
+    common::text(&output.stdout)
 }
 
 fn sha256(path: &Path) -> String {
@@ -63,7 +65,7 @@ fn has_avx512() -> bool {
 /// Collects the golden dataset natively with the portable controls plus `extra`, and says
 /// whether that gives the reference bits: the controls that do are where this machine escapes.
 fn collect_with(extra: &[(&str, &str)], cwd: &Path, name: &str) -> String {
-    let mut command = Command::new(env!("CARGO_BIN_EXE_exid"));
+    let mut command = common::command();
     command.args(COLLECT).args(["--out", name]).current_dir(cwd).env("EXID_NUMERICS", "native");
     command.envs(exid::numerics::PORTABLE.iter().copied());
     command.envs(extra.iter().copied());

@@ -1,6 +1,8 @@
 //! The rule language: shipped files check, broken files are refused at the right place, and the
 //! batched tensor evaluation equals the per-state interpreter.
 
+mod common;
+
 use std::path::Path;
 
 use exid::envs::{EnvSpec, Registry};
@@ -181,7 +183,7 @@ fn the_teacher_learns_the_rules_and_saves_and_loads() {
 #[test]
 fn rules_coverage_and_plot_from_the_cli() {
     let tmp = tempfile::tempdir().unwrap();
-    let exid = |args: &[&str]| std::process::Command::new(env!("CARGO_BIN_EXE_exid")).args(args).output().unwrap();
+    let exid = |args: &[&str]| common::command().args(args).output().unwrap();
     let data = tmp.path().join("data");
     let output = exid(&["-q", "collect", "--env", "MountainCar-v0", "--out", data.to_str().unwrap(), "--steps", "400", "--kinds", "random"]);
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));

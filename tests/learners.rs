@@ -3,7 +3,6 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use exid::algos::exid::Knowledge;
 use exid::algos::teacher::{Teacher, TeacherConfig};
@@ -405,9 +404,9 @@ fn a_run_killed_and_resumed_equals_an_uninterrupted_one() {
             .collect();
         args
     };
-    ok(Command::new(env!("CARGO_BIN_EXE_exid")).arg("-q").args(train("straight", "1")).output().unwrap());
+    ok(common::command().arg("-q").args(train("straight", "1")).output().unwrap());
 
-    let mut child = Command::new(env!("CARGO_BIN_EXE_exid")).arg("-q").args(train("killed", "1")).spawn().unwrap();
+    let mut child = common::command().arg("-q").args(train("killed", "1")).spawn().unwrap();
     let position = tmp.path().join("killed/checkpoint/position.json");
     let started = std::time::Instant::now();
     while !position.exists() && started.elapsed().as_secs() < 120 {
@@ -417,7 +416,7 @@ fn a_run_killed_and_resumed_equals_an_uninterrupted_one() {
     child.wait().unwrap();
     assert!(position.exists(), "no checkpoint appeared");
     assert!(!tmp.path().join("killed/final.json").exists(), "the run finished before it could be killed");
-    ok(Command::new(env!("CARGO_BIN_EXE_exid")).arg("-q").args(train("killed", "1")).output().unwrap());
+    ok(common::command().arg("-q").args(train("killed", "1")).output().unwrap());
 
     for file in ["metrics.csv", "evaluations.csv", "events.jsonl", "final.json"] {
         let (a, b) = (tmp.path().join("straight").join(file), tmp.path().join("killed").join(file));
@@ -433,10 +432,10 @@ fn a_run_killed_and_resumed_equals_an_uninterrupted_one() {
     assert!(straight.iter().all(|(k, t)| t.equal(&resumed[k])), "final weights differ after the resume");
 
     // Same seed, same metrics; another seed, other metrics.
-    ok(Command::new(env!("CARGO_BIN_EXE_exid")).arg("-q").args(train("seed2", "2")).output().unwrap());
+    ok(common::command().arg("-q").args(train("seed2", "2")).output().unwrap());
     assert_ne!(read(&tmp.path().join("straight/metrics.csv")), read(&tmp.path().join("seed2/metrics.csv")));
     // The same folder with other settings is refused, not overwritten.
-    let output = Command::new(env!("CARGO_BIN_EXE_exid")).args(train("straight", "3")).output().unwrap();
+    let output = common::command().args(train("straight", "3")).output().unwrap();
     assert_eq!(output.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&output.stderr).contains("holds a different run"));
 }

@@ -2,7 +2,6 @@
 //! with the same results as one run straight.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::Duration;
 
 use exid::envs::Registry;
@@ -118,7 +117,7 @@ fn cell_keys_change_with_every_setting_and_with_nothing_else() {
     assert_eq!(changed(&base, &scratch.keys(&SPEC.replace("with_rules = true", "with_rules = true\nconfig = { alpha = 0.2 }"))), vec!["cql 1".to_string(), "cql 2".to_string()]);
     // The libraries' own kernels (EXID_NUMERICS=native) give other bits: other cells, every one.
     assert_eq!(scratch.keys(SPEC), base);
-    let native = Command::new(env!("CARGO_BIN_EXE_exid")).args(["sweep", scratch.dir.path().join("sweep.toml").to_str().unwrap(), "--out", "/nonexistent/sweep", "--list"]).env("EXID_NUMERICS", "native").output().unwrap();
+    let native = common::command().args(["sweep", scratch.dir.path().join("sweep.toml").to_str().unwrap(), "--out", "/nonexistent/sweep", "--list"]).env("EXID_NUMERICS", "native").output().unwrap();
     let listed = String::from_utf8_lossy(&native.stdout);
     assert!(native.status.success() && listed.lines().count() == base.len(), "{listed}");
     assert!(base.values().all(|key| !listed.contains(key.as_str())), "{listed}");
@@ -239,7 +238,7 @@ fn a_sweep_stopped_and_killed_at_arbitrary_points_ends_as_one_run_straight() {
 
     let broken = scratch.path().join("broken");
     let start = || {
-        Command::new(env!("CARGO_BIN_EXE_exid"))
+        common::command()
             .args(["-q", "sweep", spec.to_str().unwrap(), "--out", broken.to_str().unwrap(), "--jobs", "2"])
             .env_remove("LD_LIBRARY_PATH")
             .stdout(std::process::Stdio::null())

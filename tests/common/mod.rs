@@ -4,14 +4,22 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
-/// `exid ARGS` as a user runs it (no LD_LIBRARY_PATH: the binary finds its libraries itself).
+/// The `exid` binary as a user starts it (no LD_LIBRARY_PATH: the binary finds its libraries
+/// itself), for a test to add arguments, environment and a working directory to.
+pub fn command() -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_exid"));
+    command.env_remove("LD_LIBRARY_PATH");
+    command
+}
+
+/// `exid ARGS` as a user runs it.
 pub fn exid(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_exid")).args(args).env_remove("LD_LIBRARY_PATH").output().unwrap()
+    command().args(args).output().unwrap()
 }
 
 /// `exid ARGS` in `cwd`, which must succeed; its stdout.
 pub fn exid_ok(args: &[&str], cwd: &Path) -> String {
-    let output = Command::new(env!("CARGO_BIN_EXE_exid")).args(args).current_dir(cwd).env_remove("LD_LIBRARY_PATH").output().unwrap();
+    let output = command().args(args).current_dir(cwd).output().unwrap();
     assert!(output.status.success(), "exid {}: {}", args.join(" "), text(&output.stderr));
     text(&output.stdout)
 }
