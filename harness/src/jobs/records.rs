@@ -1,9 +1,8 @@
 //! The JSON records exid writes beside its outputs and reads back (run.json, teacher.json,
 //! dynamics.json, a sweep's cell.json and behaviour evaluations), as serde structs shared by
-//! writer and reader. [`read`] names the file and
-//! the field when a record does not parse; a missing field is an error. Provenance is written
-//! typed and kept as JSON when read: it is shown, never computed on, and older records hold
-//! fewer of its fields.
+//! writer and reader. [`read`] names the file and the field when a record does not parse; a
+//! missing field is an error. Provenance is written typed and kept as JSON when read: it is
+//! shown, never computed on, and older records hold fewer of its fields.
 
 use std::path::{Path, PathBuf};
 

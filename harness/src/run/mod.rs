@@ -237,13 +237,19 @@ fn save_checkpoint(dir: &Path, learner: &dyn Learner, position: &Position) -> Re
     })
 }
 
-fn load_checkpoint(dir: &Path, learner: &mut dyn Learner) -> Result<Option<Position>> {
-    let checkpoint = dir.join("checkpoint");
-    if !checkpoint.join("position.json").is_file() {
+/// Where a run folder's checkpoint stands; None when it has none.
+fn read_position(dir: &Path) -> Result<Option<Position>> {
+    let file = dir.join("checkpoint/position.json");
+    if !file.is_file() {
         return Ok(None);
     }
-    let position: Position = serde_json::from_str(&std::fs::read_to_string(checkpoint.join("position.json"))?).context("reading the checkpoint's position.json")?;
-    let state: BTreeMap<String, Tensor> = Tensor::read_safetensors(checkpoint.join("state.safetensors"))?.into_iter().collect();
+    let position = serde_json::from_str(&std::fs::read_to_string(&file)?).context("reading the checkpoint's position.json")?;
+    Ok(Some(position))
+}
+
+fn load_checkpoint(dir: &Path, learner: &mut dyn Learner) -> Result<Option<Position>> {
+    let Some(position) = read_position(dir)? else { return Ok(None) };
+    let state: BTreeMap<String, Tensor> = Tensor::read_safetensors(dir.join("checkpoint/state.safetensors"))?.into_iter().collect();
     learner.load_state(&state).context("restoring the checkpoint")?;
     learner.load_streams(&position.learner)?;
     Ok(Some(position))
@@ -252,8 +258,7 @@ fn load_checkpoint(dir: &Path, learner: &mut dyn Learner) -> Result<Option<Posit
 /// The gradient step a run folder's checkpoint holds, if it holds a readable one (a sweep's
 /// progress display; resuming reads the whole checkpoint).
 pub fn checkpointed_step(dir: &Path) -> Option<u64> {
-    let text = std::fs::read_to_string(dir.join("checkpoint/position.json")).ok()?;
-    serde_json::from_str::<Position>(&text).ok().map(|position| position.step)
+    read_position(dir).ok().flatten().map(|position| position.step)
 }
 
 fn log_events(dir: &Path, learner: &mut dyn Learner) -> Result<u64> {
