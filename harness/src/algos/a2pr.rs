@@ -39,7 +39,7 @@ use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use super::action_vae::ActionVae;
-use super::td3bc::{self, Td3};
+use super::td3bc::{self, Td3, Td3Config};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::nets::adam::Adam;
@@ -79,23 +79,17 @@ pub fn actor_loss(q: &Tensor, policy: &Tensor, guided: &Tensor, weight: &Tensor,
     (-q.mean(Kind::Float) * lambda + &bc, bc)
 }
 
+/// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct A2prConfig {
-    /// Actor Adam learning rate. Default 3e-4 (Liu et al.).
-    pub actor_lr: f64,
-    /// Critic Adam learning rate. Default 3e-4 (Liu et al.).
-    pub critic_lr: f64,
+    /// TD3's settings (its actor-critic's), written flat; defaults Liu et al.'s, which are TD3's.
+    #[serde(flatten)]
+    pub td3: Td3Config,
     /// State-value Adam learning rate. Default 3e-4 (Liu et al.).
     pub value_lr: f64,
     /// VAE Adam learning rate. Default 1e-3 (the authors' code: torch's default).
     pub vae_lr: f64,
-    /// Discount γ. Default 0.99.
-    pub gamma: f64,
-    /// Polyak rate τ. Default 5e-3.
-    pub tau: f64,
-    /// Hidden widths of actor, critics and value. Default [256, 256, 256] (ExID's extension).
-    pub hidden: Vec<i64>,
     /// Hidden widths of the VAE's encoder and decoder. Default [750, 750] (Liu et al., as BCQ).
     pub vae_hidden: Vec<i64>,
     /// Q trade-off α (λ = α / mean|Q|). Default 2.5 (Liu et al., as TD3+BC).
@@ -104,32 +98,11 @@ pub struct A2prConfig {
     pub mask: f64,
     /// Weight w of the VAE's advantage-filtered reconstruction. Default 1.0 (Liu et al.).
     pub vae_weight: f64,
-    /// Target policy noise σ (in [−1, 1] units). Default 0.2.
-    pub policy_noise: f64,
-    /// Target noise clip c. Default 0.5.
-    pub noise_clip: f64,
-    /// Critic steps per actor step. Default 2.
-    pub policy_delay: u64,
 }
 
 impl Default for A2prConfig {
     fn default() -> Self {
-        A2prConfig {
-            actor_lr: 3e-4,
-            critic_lr: 3e-4,
-            value_lr: 3e-4,
-            vae_lr: 1e-3,
-            gamma: 0.99,
-            tau: 5e-3,
-            hidden: vec![256, 256, 256],
-            vae_hidden: vec![750, 750],
-            alpha: 2.5,
-            mask: 1.0,
-            vae_weight: 1.0,
-            policy_noise: 0.2,
-            noise_clip: 0.5,
-            policy_delay: 2,
-        }
+        A2prConfig { td3: Td3Config::default(), value_lr: 3e-4, vae_lr: 1e-3, vae_hidden: vec![750, 750], alpha: 2.5, mask: 1.0, vae_weight: 1.0 }
     }
 }
 
@@ -147,9 +120,9 @@ pub struct A2pr {
 impl A2pr {
     pub fn new(spec: &Spec, config: &A2prConfig) -> Result<A2pr> {
         let mut rng = crate::seed::rng(spec.seed, "actor-critic-init");
-        let td3 = Td3::new(spec, &config.hidden, config.actor_lr, config.critic_lr, config.tau, &mut rng)?;
+        let td3 = Td3::new(spec, &config.td3, &mut rng)?;
         let value_store = nn::VarStore::new(Device::Cpu);
-        let value = Mlp::with_activation(&(value_store.root() / "value"), spec.observation_dim, &config.hidden, 1, Activation::Relu, &mut rng);
+        let value = Mlp::with_activation(&(value_store.root() / "value"), spec.observation_dim, &config.td3.hidden, 1, Activation::Relu, &mut rng);
         let value_optimizer = Adam::new(&value_store, config.value_lr);
         let vae = ActionVae::new(spec, &config.vae_hidden, config.vae_lr, &mut rng);
         Ok(A2pr { td3, value_store, value, value_optimizer, vae, latent_noise: crate::seed::rng(spec.seed, "a2pr-vae-latent"), config: config.clone() })
@@ -161,8 +134,8 @@ impl Learner for A2pr {
         let c = &self.config;
         let td3 = &mut self.td3;
         let (states, next, actions) = td3.space.inputs(batch);
-        let continues = (1.0 - &batch.terminated) * c.gamma;
-        let next_actions = td3.smoothed_next_actions(&next, c.policy_noise, c.noise_clip);
+        let continues = (1.0 - &batch.terminated) * td3.settings.gamma;
+        let next_actions = td3.smoothed_next_actions(&next);
         let target = tch::no_grad(|| &batch.rewards + &continues * td3.critic.target_min(&next, &next_actions));
         let (q1, q2) = td3.critic.q(&states, &actions);
         let td = super::sac::twin_td_loss(&q1, &q2, &target);
@@ -190,7 +163,7 @@ impl Learner for A2pr {
             ("vae_loss", vae_loss.detach()),
             ("vae_kl", kl.detach()),
         ];
-        if td3.actor_due(c.policy_delay) {
+        if td3.actor_due() {
             let policy = td3.actor.squashed(&states);
             let q = td3.critic.q(&states, &policy).0;
             let (guided, took_generated, weight) = tch::no_grad(|| {
@@ -211,30 +184,19 @@ impl Learner for A2pr {
         stats
     }
 
-    fn action_scores(&self, states: &Tensor) -> Tensor {
-        self.td3.action_scores(states)
-    }
-
-    fn act(&self, states: &Tensor) -> Tensor {
-        self.td3.act(states)
-    }
+    super::acts_through!(td3);
 
     fn state(&self) -> Vec<(String, Tensor)> {
-        let mut state = self.td3.state();
-        state.extend(super::store_state("value", &self.value_store));
-        state.extend(super::optimizer_state("value.adam", &self.value_optimizer));
-        state.extend(super::store_state("vae", &self.vae.store));
-        state.extend(super::optimizer_state("vae.adam", &self.vae.optimizer));
-        state.push(("a2pr.updates".into(), Tensor::from(self.td3.updates as i64)));
+        let mut state = self.td3.state("a2pr.updates");
+        state.extend(super::trained_state("value", &self.value_store, &self.value_optimizer));
+        state.extend(super::trained_state("vae", &self.vae.store, &self.vae.optimizer));
         state
     }
 
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
         self.td3.load_state(state, "a2pr.updates")?;
-        super::load_store("value", &mut self.value_store, state)?;
-        super::load_optimizer("value.adam", &mut self.value_optimizer, state)?;
-        super::load_store("vae", &mut self.vae.store, state)?;
-        super::load_optimizer("vae.adam", &mut self.vae.optimizer, state)
+        super::load_trained("value", &mut self.value_store, &mut self.value_optimizer, state)?;
+        super::load_trained("vae", &mut self.vae.store, &mut self.vae.optimizer, state)
     }
 
     fn streams(&self) -> serde_json::Value {

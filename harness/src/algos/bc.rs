@@ -55,13 +55,10 @@ impl Learner for Bc {
     }
 
     fn state(&self) -> Vec<(String, Tensor)> {
-        let mut state = super::store_state("policy", &self.store);
-        state.extend(super::optimizer_state("policy.adam", &self.optimizer));
-        state
+        super::trained_state("policy", &self.store, &self.optimizer)
     }
 
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
-        super::load_store("policy", &mut self.store, state)?;
-        super::load_optimizer("policy.adam", &mut self.optimizer, state)
+        super::load_trained("policy", &mut self.store, &mut self.optimizer, state)
     }
 }

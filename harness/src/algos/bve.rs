@@ -21,9 +21,6 @@
 //! α = 0 is plain BVE; 3. the ranking term applies to every transition: the paper's wording
 //! ("favours actions in the dataset that lead to successful outcomes") is left to the SARSA values.
 
-use std::collections::BTreeMap;
-
-use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use tch::nn::Module;
 use tch::{Kind, Tensor};
@@ -124,13 +121,7 @@ impl Learner for Bve {
         self.critic.q(states)
     }
 
-    fn state(&self) -> Vec<(String, Tensor)> {
-        self.critic.state("critic")
-    }
-
-    fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
-        self.critic.load_state("critic", state)
-    }
+    super::checkpoint_is_the_critic!();
 }
 
 #[cfg(test)]

@@ -43,7 +43,7 @@ use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
-use super::td3bc::Td3;
+use super::td3bc::{Td3, Td3Config};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::nets::adam::Adam;
@@ -70,51 +70,27 @@ pub fn actor_loss(q: &Tensor, policy_log_density: &Tensor, threshold: f64, weigh
     (-q.mean(Kind::Float) + &gap * weight, gap)
 }
 
+/// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct CpedConfig {
-    /// Actor Adam learning rate. Default 1e-4 (the authors' example).
-    pub actor_lr: f64,
-    /// Critic Adam learning rate. Default 3e-4 (the authors' example).
-    pub critic_lr: f64,
+    /// TD3's settings, written flat; the authors' example sets the actor's lr to 1e-4, the
+    /// critic's 3e-4, the rest TD3's.
+    #[serde(flatten)]
+    pub td3: Td3Config,
     /// Flow Adam learning rate. Default 1e-4 (the authors' code).
     pub flow_lr: f64,
-    /// Discount γ. Default 0.99.
-    pub gamma: f64,
-    /// Polyak rate τ. Default 5e-3.
-    pub tau: f64,
-    /// Hidden widths of actor and critics. Default [256, 256, 256] (ExID's extension).
-    pub hidden: Vec<i64>,
     /// Hidden widths of each coupling layer's network. Default [256, 256].
     pub flow_hidden: Vec<i64>,
     /// Coupling layers. Default 4 (the authors' RealNVP).
     pub flow_layers: i64,
     /// Multiplier α of the density constraint. Default 50 (the authors' first value).
     pub density_weight: f64,
-    /// Target policy noise σ (in [−1, 1] units). Default 0.2.
-    pub policy_noise: f64,
-    /// Target noise clip c. Default 0.5.
-    pub noise_clip: f64,
-    /// Critic steps per actor step. Default 2.
-    pub policy_delay: u64,
 }
 
 impl Default for CpedConfig {
     fn default() -> Self {
-        CpedConfig {
-            actor_lr: 1e-4,
-            critic_lr: 3e-4,
-            flow_lr: 1e-4,
-            gamma: 0.99,
-            tau: 5e-3,
-            hidden: vec![256, 256, 256],
-            flow_hidden: vec![256, 256],
-            flow_layers: 4,
-            density_weight: 50.0,
-            policy_noise: 0.2,
-            noise_clip: 0.5,
-            policy_delay: 2,
-        }
+        CpedConfig { td3: Td3Config { actor_lr: 1e-4, ..Td3Config::default() }, flow_lr: 1e-4, flow_hidden: vec![256, 256], flow_layers: 4, density_weight: 50.0 }
     }
 }
 
@@ -166,7 +142,7 @@ pub struct Cped {
 impl Cped {
     pub fn new(spec: &Spec, config: &CpedConfig) -> Result<Cped> {
         let mut rng = crate::seed::rng(spec.seed, "actor-critic-init");
-        let td3 = Td3::new(spec, &config.hidden, config.actor_lr, config.critic_lr, config.tau, &mut rng)?;
+        let td3 = Td3::new(spec, &config.td3, &mut rng)?;
         let flow = Flow::new(spec.observation_dim + spec.actions, &config.flow_hidden, config.flow_layers.max(1), config.flow_lr, &mut crate::seed::rng(spec.seed, "cped-flow-init"));
         Ok(Cped { td3, flow, config: config.clone() })
     }
@@ -182,14 +158,14 @@ impl Learner for Cped {
         self.flow.optimizer.backward_step(&flow_loss);
         let threshold = f64::try_from(&flow_loss.detach()).unwrap_or(0.0);
 
-        let next_actions = td3.smoothed_next_actions(&next, c.policy_noise, c.noise_clip);
-        let target = td3.target(batch, &next, &next_actions, c.gamma);
+        let next_actions = td3.smoothed_next_actions(&next);
+        let target = td3.target(batch, &next, &next_actions);
         let (q1, q2) = td3.critic.q(&states, &actions);
         let td = super::sac::twin_td_loss(&q1, &q2, &target);
         td3.critic_step(&td);
 
         let mut stats = vec![("td_loss", td.detach()), ("q_mean", q1.mean(Kind::Float).detach()), ("flow_nll", flow_loss.detach())];
-        if td3.actor_due(c.policy_delay) {
+        if td3.actor_due() {
             let policy = td3.actor.squashed(&states);
             let (p1, p2) = td3.critic.q(&states, &policy);
             let (loss, gap) = actor_loss(&p1.minimum(&p2), &self.flow.log_density(&states, &policy), threshold, c.density_weight);
@@ -205,26 +181,17 @@ impl Learner for Cped {
         stats
     }
 
-    fn action_scores(&self, states: &Tensor) -> Tensor {
-        self.td3.action_scores(states)
-    }
-
-    fn act(&self, states: &Tensor) -> Tensor {
-        self.td3.act(states)
-    }
+    super::acts_through!(td3);
 
     fn state(&self) -> Vec<(String, Tensor)> {
-        let mut state = self.td3.state();
-        state.extend(super::store_state("flow", &self.flow.store));
-        state.extend(super::optimizer_state("flow.adam", &self.flow.optimizer));
-        state.push(("cped.updates".into(), Tensor::from(self.td3.updates as i64)));
+        let mut state = self.td3.state("cped.updates");
+        state.extend(super::trained_state("flow", &self.flow.store, &self.flow.optimizer));
         state
     }
 
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
         self.td3.load_state(state, "cped.updates")?;
-        super::load_store("flow", &mut self.flow.store, state)?;
-        super::load_optimizer("flow.adam", &mut self.flow.optimizer, state)
+        super::load_trained("flow", &mut self.flow.store, &mut self.flow.optimizer, state)
     }
 
     fn streams(&self) -> serde_json::Value {

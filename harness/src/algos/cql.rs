@@ -6,9 +6,6 @@
 //! Deviations: 1. the Huber TD loss and double-DQN target of ExID's critic (Kumar et al.'s Atari
 //! code uses QR-DQN); 2. α 0.1 (ExID) rather than the Atari 1.0–4.0.
 
-use std::collections::BTreeMap;
-
-use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
@@ -95,13 +92,7 @@ impl Learner for Cql {
         self.critic.q(states)
     }
 
-    fn state(&self) -> Vec<(String, Tensor)> {
-        self.critic.state("critic")
-    }
-
-    fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
-        self.critic.load_state("critic", state)
-    }
+    super::checkpoint_is_the_critic!();
 }
 
 #[cfg(test)]

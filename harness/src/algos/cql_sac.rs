@@ -28,23 +28,14 @@ pub fn conservative_penalty(weighted: &Tensor, data: &Tensor) -> Tensor {
     (weighted.logsumexp([1], false) - data).mean(Kind::Float)
 }
 
+/// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct CqlSacConfig {
-    /// Actor Adam learning rate. Default 3e-5 (ExID's continuous extension).
-    pub actor_lr: f64,
-    /// Critic Adam learning rate. Default 3e-4 (ExID's continuous extension).
-    pub critic_lr: f64,
-    /// Temperature learning rate. Default 3e-4.
-    pub alpha_lr: f64,
-    /// Discount γ. Default 0.99.
-    pub gamma: f64,
-    /// Polyak rate τ. Default 5e-3.
-    pub tau: f64,
-    /// Hidden widths. Default [256, 256, 256].
-    pub hidden: Vec<i64>,
-    /// Initial temperature. Default 1.0.
-    pub initial_alpha: f64,
+    /// SAC's settings, written flat beside CQL's; ExID's continuous extension sets the actor's
+    /// learning rate to 3e-5 (critic and temperature 3e-4, the rest SAC's).
+    #[serde(flatten)]
+    pub sac: SacConfig,
     /// Weight α_cql of the conservative penalty. Default 5.0 (Kumar et al., MuJoCo).
     pub cql_alpha: f64,
     /// Actions sampled per state from each proposal. Default 10 (Kumar et al.).
@@ -53,13 +44,7 @@ pub struct CqlSacConfig {
 
 impl Default for CqlSacConfig {
     fn default() -> Self {
-        CqlSacConfig { actor_lr: 3e-5, critic_lr: 3e-4, alpha_lr: 3e-4, gamma: 0.99, tau: 5e-3, hidden: vec![256, 256, 256], initial_alpha: 1.0, cql_alpha: 5.0, cql_samples: 10 }
-    }
-}
-
-impl CqlSacConfig {
-    fn sac(&self) -> SacConfig {
-        SacConfig { actor_lr: self.actor_lr, critic_lr: self.critic_lr, alpha_lr: self.alpha_lr, gamma: self.gamma, tau: self.tau, hidden: self.hidden.clone(), initial_alpha: self.initial_alpha }
+        CqlSacConfig { sac: SacConfig { actor_lr: 3e-5, ..SacConfig::default() }, cql_alpha: 5.0, cql_samples: 10 }
     }
 }
 
@@ -74,7 +59,7 @@ pub struct CqlSac {
 impl CqlSac {
     pub fn new(spec: &Spec, config: &CqlSacConfig) -> Result<CqlSac> {
         Ok(CqlSac {
-            sac: Sac::new(spec, &config.sac())?,
+            sac: Sac::new(spec, &config.sac)?,
             proposals: crate::seed::rng(spec.seed, "cql-uniform-actions"),
             alpha: config.cql_alpha,
             samples: config.cql_samples.max(1),
@@ -128,13 +113,7 @@ impl Learner for CqlSac {
         stats
     }
 
-    fn action_scores(&self, states: &Tensor) -> Tensor {
-        self.sac.value(states)
-    }
-
-    fn act(&self, states: &Tensor) -> Tensor {
-        self.sac.act(states)
-    }
+    super::acts_through!(sac);
 
     fn state(&self) -> Vec<(String, Tensor)> {
         self.sac.state()

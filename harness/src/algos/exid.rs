@@ -44,7 +44,7 @@ use serde::{Deserialize, Serialize};
 use tch::nn::Module;
 use tch::{Kind, Tensor};
 
-use super::gate;
+use super::gate::{self, GateConfig};
 use super::cql::{Cql, CqlConfig, CqlTerms};
 use super::teacher::Teacher;
 use super::{Learner, Progress, Spec, Stats};
@@ -86,39 +86,15 @@ pub struct ExidConfig {
     pub lambda: f64,
     /// The regulariser's form (see [`Form`]). Default `code` (the authors' code; stable where `paper` diverges).
     pub form: Form,
-    /// Units of unconditional regularisation. Default 30 (authors; CartPole replay 40).
-    pub warm_start: u64,
-    /// Every this many units, check uncertainty. Default 15 (authors; CartPole replay 30).
-    pub update_every: u64,
-    /// Gradient steps of a checked unit that run the check. Default 2 (authors).
-    pub checks_per_unit: u64,
-    /// MC-dropout rate p on the critic's last hidden layer. Default 0.5 (authors).
-    pub dropout: f64,
-    /// MC-dropout passes T. Default 10 (authors).
-    pub mc_passes: i64,
-    /// Teacher learning rate tlr. Default 1e-2 (authors, CartPole; environments set their own).
-    pub teacher_lr: f64,
-    /// Gradient-norm clip of teacher updates. Default 1.0 (authors).
-    pub teacher_clip: f64,
-    /// Keep L_r on when the critic prefers its own actions. Default false; authors: MountainCar.
-    pub regularize_when_critic_prefers_own: bool,
+    /// The gate's schedule, MC-dropout check and teacher refinement (`gate.rs`), written flat;
+    /// defaults the authors' (teacher lr 1e-2, CartPole; environments set their own).
+    #[serde(flatten)]
+    pub gate: GateConfig,
 }
 
 impl Default for ExidConfig {
     fn default() -> Self {
-        ExidConfig {
-            critic: CqlConfig::default(),
-            lambda: 0.5,
-            form: Form::Code,
-            warm_start: 30,
-            update_every: 15,
-            checks_per_unit: 2,
-            dropout: 0.5,
-            mc_passes: 10,
-            teacher_lr: 1e-2,
-            teacher_clip: 1.0,
-            regularize_when_critic_prefers_own: false,
-        }
+        ExidConfig { critic: CqlConfig::default(), lambda: 0.5, form: Form::Code, gate: GateConfig::authors() }
     }
 }
 
@@ -201,7 +177,7 @@ impl Exid {
             .take()
             .ok_or_else(|| crate::input_error!("exid needs domain knowledge: a teacher (--teacher DIR, made by `exid teacher`)"))?;
         let cql = Cql::new(&spec, &config.critic);
-        let teacher_optimizer = Adam::new(&teacher.store, config.teacher_lr);
+        let teacher_optimizer = Adam::new(&teacher.store, config.gate.teacher_lr);
         Ok(Exid {
             cql,
             rules,
@@ -237,18 +213,17 @@ impl Exid {
     /// Whether to apply L_r this step, and whether the teacher was updated instead.
     fn gate(&mut self, batch: &Batch, q: &Tensor, reg: &Regularizer, progress: Progress) -> bool {
         let c = &self.config;
-        let schedule = gate::Schedule { warm_start: c.warm_start, update_every: c.update_every, checks_per_unit: c.checks_per_unit, regularize_when_critic_prefers_own: c.regularize_when_critic_prefers_own };
         let mismatch_count = f64::try_from(&reg.mismatch_count).unwrap_or(0.0);
         let q = q.detach();
         let means = || (masked_mean(&nets::q_taken(&q, &reg.critic_actions), &reg.mismatch), masked_mean(&nets::q_taken(&q, &reg.teacher_actions), &reg.mismatch));
-        let (mu_critic, mu_teacher) = match gate::before_check(&schedule, progress, mismatch_count, means) {
+        let (mu_critic, mu_teacher) = match gate::before_check(&c.gate, progress, mismatch_count, means) {
             gate::Before::Decided(apply) => return apply,
             gate::Before::Check { mu_critic, mu_teacher } => (mu_critic, mu_teacher),
         };
         self.mc_checks += 1;
-        let passes = tch::no_grad(|| self.cql.critic.net.mc_dropout(&batch.observations, c.dropout, c.mc_passes, &mut self.dropout_masks));
+        let passes = tch::no_grad(|| self.cql.critic.net.mc_dropout(&batch.observations, c.gate.dropout, c.gate.mc_passes, &mut self.dropout_masks));
         let variance = |actions: &Tensor| {
-            let chosen = passes.gather(2, &actions.view([1, -1, 1]).expand([c.mc_passes, -1, 1], false), false).squeeze_dim(2);
+            let chosen = passes.gather(2, &actions.view([1, -1, 1]).expand([c.gate.mc_passes, -1, 1], false), false).squeeze_dim(2);
             masked_mean(&chosen.var_dim([0].as_slice(), true, false), &reg.mismatch)
         };
         let (var_critic, var_teacher) = (variance(&reg.critic_actions), variance(&reg.teacher_actions));
@@ -262,7 +237,7 @@ impl Exid {
         let loss = (per_state * &reg.mismatch).sum(Kind::Float) / reg.mismatch.sum(Kind::Float).clamp_min(1.0);
         self.teacher_optimizer.zero_grad();
         loss.backward();
-        self.teacher_optimizer.clip_grad_norm(c.teacher_clip);
+        self.teacher_optimizer.clip_grad_norm(c.gate.teacher_clip);
         self.teacher_optimizer.step();
         self.teacher_updates += 1;
         self.rows = None; // the teacher's actions changed
@@ -312,27 +287,20 @@ impl Learner for Exid {
 
     fn state(&self) -> Vec<(String, Tensor)> {
         let mut state = self.cql.critic.state("critic");
-        state.extend(super::store_state("teacher", &self.teacher.store));
-        state.extend(super::optimizer_state("teacher.adam", &self.teacher_optimizer));
-        state.push(("exid.teacher_updates".into(), Tensor::from(self.teacher_updates as i64)));
-        state.push(("exid.regularized_steps".into(), Tensor::from(self.regularized_steps as i64)));
-        state.push(("exid.mc_checks".into(), Tensor::from(self.mc_checks as i64)));
+        state.extend(super::trained_state("teacher", &self.teacher.store, &self.teacher_optimizer));
+        for (name, count) in self.counters() {
+            state.push(super::count_state(&format!("exid.{name}"), count));
+        }
         state
     }
 
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
         self.rows = None; // the teacher's weights are replaced
         self.cql.critic.load_state("critic", state)?;
-        super::load_store("teacher", &mut self.teacher.store, state)?;
-        super::load_optimizer("teacher.adam", &mut self.teacher_optimizer, state)?;
-        let count = state.get("exid.teacher_updates").ok_or_else(|| anyhow::anyhow!("the checkpoint lacks exid.teacher_updates"))?;
-        self.teacher_updates = i64::try_from(count)? as u64;
-        let counter = |name: &str| -> Result<u64> {
-            let saved = state.get(name).ok_or_else(|| anyhow::anyhow!("the checkpoint lacks {name}"))?;
-            Ok(i64::try_from(saved)? as u64)
-        };
-        self.regularized_steps = counter("exid.regularized_steps")?;
-        self.mc_checks = counter("exid.mc_checks")?;
+        super::load_trained("teacher", &mut self.teacher.store, &mut self.teacher_optimizer, state)?;
+        self.teacher_updates = super::load_count("exid.teacher_updates", state)?;
+        self.regularized_steps = super::load_count("exid.regularized_steps", state)?;
+        self.mc_checks = super::load_count("exid.mc_checks", state)?;
         Ok(())
     }
 

@@ -23,7 +23,7 @@ use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-use super::gate;
+use super::gate::{self, GateConfig};
 use super::cql_sac::{CqlSac, CqlSacConfig};
 use super::exid::masked_mean;
 use super::teacher::Teacher;
@@ -32,35 +32,26 @@ use crate::data::batch::Batch;
 use crate::knowledge::Program;
 use crate::nets::adam::Adam;
 
+/// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct ExidSacConfig {
     /// The CQL-SAC base (its defaults).
     pub base: CqlSacConfig,
     /// Regulariser weight λ. Default 0.5 (the discrete classic-control setting).
     pub lambda: f64,
-    /// Treat Q(s, a_t) as a stop-gradient target. Default true (as the discrete default).
+    /// Treat Q(s, a_t) as a stop-gradient target. Default true (the form the authors' rebuttal
+    /// states; the discrete learner's default is now their code's form, see `exid.rs`).
     pub detach_teacher_q: bool,
     /// c in L_r. Default 1.
     pub regularizer_factor: f64,
     /// Disagreement (in [−1, 1] units, per dimension) that puts a covered state in M. Default 0.1
     /// (5% of the action range, the teacher-agreement tolerance of `exid teacher`).
     pub tolerance: f64,
-    /// Units of unconditional regularisation. Default 30.
-    pub warm_start: u64,
-    /// Apply L_r, outside the check steps, when the critic prefers its own actions (the gate's
-    /// step 3, `gate.rs`). Default false, as the discrete learner's (authors: MountainCar only).
-    pub regularize_when_critic_prefers_own: bool,
-    /// Every this many units, check uncertainty. Default 15.
-    pub update_every: u64,
-    /// Steps of a checked unit that run the check. Default 2.
-    pub checks_per_unit: u64,
-    /// MC-dropout rate and passes. Default 0.5 and 10.
-    pub dropout: f64,
-    pub mc_passes: i64,
-    /// Teacher learning rate and gradient clip. Default 1e-4 and 1.0.
-    pub teacher_lr: f64,
-    pub teacher_clip: f64,
+    /// The gate's schedule, MC-dropout check and teacher refinement (`gate.rs`), written flat;
+    /// defaults the authors' discrete ones but the teacher's learning rate, 1e-4.
+    #[serde(flatten)]
+    pub gate: GateConfig,
 }
 
 impl Default for ExidSacConfig {
@@ -71,14 +62,7 @@ impl Default for ExidSacConfig {
             detach_teacher_q: true,
             regularizer_factor: 1.0,
             tolerance: 0.1,
-            warm_start: 30,
-            regularize_when_critic_prefers_own: false,
-            update_every: 15,
-            checks_per_unit: 2,
-            dropout: 0.5,
-            mc_passes: 10,
-            teacher_lr: 1e-4,
-            teacher_clip: 1.0,
+            gate: GateConfig { teacher_lr: 1e-4, ..GateConfig::authors() },
         }
     }
 }
@@ -98,7 +82,7 @@ impl ExidSac {
     pub fn new(mut spec: Spec, config: &ExidSacConfig) -> Result<ExidSac> {
         let knowledge = spec.knowledge.take().ok_or_else(|| crate::input_error!("exid-sac needs domain knowledge: a teacher (--teacher DIR, made by `exid teacher` from continuous rules)"))?;
         let cql = CqlSac::new(&spec, &config.base)?;
-        let teacher_optimizer = Adam::new(&knowledge.teacher.store, config.teacher_lr);
+        let teacher_optimizer = Adam::new(&knowledge.teacher.store, config.gate.teacher_lr);
         Ok(ExidSac {
             cql,
             rules: knowledge.rules,
@@ -121,16 +105,15 @@ impl ExidSac {
     /// forwards, detached.
     fn gate(&mut self, batch: &Batch, states: &Tensor, (policy, q_policy): (&Tensor, &Tensor), (taught, q_teacher): (&Tensor, &Tensor), mismatch: &Tensor, progress: Progress) -> bool {
         let c = &self.config;
-        let schedule = gate::Schedule { warm_start: c.warm_start, update_every: c.update_every, checks_per_unit: c.checks_per_unit, regularize_when_critic_prefers_own: c.regularize_when_critic_prefers_own };
         let count = f64::try_from(mismatch.sum(Kind::Float)).unwrap_or(0.0);
         let means = || (masked_mean(q_policy, mismatch), masked_mean(q_teacher, mismatch));
-        let (mu_critic, mu_teacher) = match gate::before_check(&schedule, progress, count, means) {
+        let (mu_critic, mu_teacher) = match gate::before_check(&c.gate, progress, count, means) {
             gate::Before::Decided(apply) => return apply,
             gate::Before::Check { mu_critic, mu_teacher } => (mu_critic, mu_teacher),
         };
         let variance = |actions: &Tensor, rng: &mut rand_pcg::Pcg64, critic: &super::sac::TwinCritic| {
             let input = Tensor::cat(&[states, actions], 1);
-            let passes = tch::no_grad(|| critic.q1.mc_dropout(&input, c.dropout, c.mc_passes, rng)).squeeze_dim(2);
+            let passes = tch::no_grad(|| critic.q1.mc_dropout(&input, c.gate.dropout, c.gate.mc_passes, rng)).squeeze_dim(2);
             masked_mean(&passes.var_dim([0].as_slice(), true, false), mismatch)
         };
         let var_critic = variance(policy, &mut self.dropout_masks, &self.cql.sac.critic);
@@ -144,7 +127,7 @@ impl ExidSac {
         let loss = (per_state * mismatch).sum(Kind::Float) / count.max(1.0);
         self.teacher_optimizer.zero_grad();
         loss.backward();
-        self.teacher_optimizer.clip_grad_norm(c.teacher_clip);
+        self.teacher_optimizer.clip_grad_norm(c.gate.teacher_clip);
         self.teacher_optimizer.step();
         self.teacher_updates += 1;
         self.events.push(serde_json::json!({
@@ -196,28 +179,19 @@ impl Learner for ExidSac {
         stats
     }
 
-    fn action_scores(&self, states: &Tensor) -> Tensor {
-        self.cql.sac.value(states)
-    }
-
-    fn act(&self, states: &Tensor) -> Tensor {
-        self.cql.sac.act(states)
-    }
+    super::acts_through!(cql.sac);
 
     fn state(&self) -> Vec<(String, Tensor)> {
         let mut state = self.cql.sac.state();
-        state.extend(super::store_state("teacher", &self.teacher.store));
-        state.extend(super::optimizer_state("teacher.adam", &self.teacher_optimizer));
-        state.push(("exid.teacher_updates".into(), Tensor::from(self.teacher_updates as i64)));
+        state.extend(super::trained_state("teacher", &self.teacher.store, &self.teacher_optimizer));
+        state.push(super::count_state("exid.teacher_updates", self.teacher_updates));
         state
     }
 
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
         self.cql.sac.load_state(state)?;
-        super::load_store("teacher", &mut self.teacher.store, state)?;
-        super::load_optimizer("teacher.adam", &mut self.teacher_optimizer, state)?;
-        let count = state.get("exid.teacher_updates").ok_or_else(|| anyhow::anyhow!("the checkpoint lacks exid.teacher_updates"))?;
-        self.teacher_updates = i64::try_from(count)? as u64;
+        super::load_trained("teacher", &mut self.teacher.store, &mut self.teacher_optimizer, state)?;
+        self.teacher_updates = super::load_count("exid.teacher_updates", state)?;
         Ok(())
     }
 

@@ -14,15 +14,38 @@
 //! 4. At a check step: σ²_critic ≥ σ²_teacher (the critic is not more certain): apply L_r; else the
 //!    critic is better and confident, and the teacher is moved toward it instead.
 
+use serde::{Deserialize, Serialize};
+
 use super::Progress;
 
-/// The gate's schedule, from the learner's config.
-#[derive(Debug, Clone, Copy)]
-pub struct Schedule {
+/// The gate's settings, written flat in ExID's and ExID-SAC's configs; each learner states its
+/// own defaults (they differ in the teacher's learning rate).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct GateConfig {
+    /// Units of unconditional regularisation (step 1). Authors: 30 (CartPole replay 40).
     pub warm_start: u64,
+    /// Every this many units after the warm start, check uncertainty. Authors: 15 (CartPole replay 30).
     pub update_every: u64,
+    /// Gradient steps of a checked unit that run the check. Authors: 2.
     pub checks_per_unit: u64,
+    /// Keep L_r on when the critic prefers its own actions (step 3). Authors: MountainCar only.
     pub regularize_when_critic_prefers_own: bool,
+    /// MC-dropout rate p on the critic's last hidden layer (step 4). Authors: 0.5.
+    pub dropout: f64,
+    /// MC-dropout passes T. Authors: 10.
+    pub mc_passes: i64,
+    /// Learning rate of the teacher's refinement (step 4's else-branch). Authors: 1e-2 (CartPole).
+    pub teacher_lr: f64,
+    /// Gradient-norm clip of teacher updates. Authors: 1.0.
+    pub teacher_clip: f64,
+}
+
+impl GateConfig {
+    /// The authors' settings (CartPole's teacher learning rate; environments set their own).
+    pub fn authors() -> GateConfig {
+        GateConfig { warm_start: 30, update_every: 15, checks_per_unit: 2, regularize_when_critic_prefers_own: false, dropout: 0.5, mc_passes: 10, teacher_lr: 1e-2, teacher_clip: 1.0 }
+    }
 }
 
 /// What the gate decided before any MC-dropout pass.
@@ -37,7 +60,7 @@ pub enum Before {
 
 /// Steps 1–3 of the gate, from |M| and `means`, the mean Q values over M of the critic's and the
 /// teacher's actions, (μ_critic, μ_teacher): read only after step 1, which needs no Q.
-pub fn before_check(schedule: &Schedule, progress: Progress, mismatch_count: f64, means: impl FnOnce() -> (f64, f64)) -> Before {
+pub fn before_check(schedule: &GateConfig, progress: Progress, mismatch_count: f64, means: impl FnOnce() -> (f64, f64)) -> Before {
     if progress.unit < schedule.warm_start || mismatch_count == 0.0 {
         return Before::Decided(true);
     }
@@ -62,25 +85,25 @@ mod tests {
         Progress { step: unit * 100 + step_in_unit, unit, step_in_unit }
     }
 
-    const SCHEDULE: Schedule = Schedule { warm_start: 30, update_every: 15, checks_per_unit: 2, regularize_when_critic_prefers_own: false };
 
     #[test]
     fn the_gate_follows_the_authors_steps() {
+        let schedule = GateConfig::authors();
         // 1. Warm start and an empty M, decided without reading Q.
-        assert_eq!(before_check(&SCHEDULE, at(29, 50), 5.0, || unreachable!("no Q is read in the warm start")), Before::Decided(true));
-        assert_eq!(before_check(&SCHEDULE, at(29, 50), 5.0, || (2.0, 1.0)), Before::Decided(true));
-        assert_eq!(before_check(&SCHEDULE, at(31, 0), 0.0, || (2.0, 1.0)), Before::Decided(true));
+        assert_eq!(before_check(&schedule, at(29, 50), 5.0, || unreachable!("no Q is read in the warm start")), Before::Decided(true));
+        assert_eq!(before_check(&schedule, at(29, 50), 5.0, || (2.0, 1.0)), Before::Decided(true));
+        assert_eq!(before_check(&schedule, at(31, 0), 0.0, || (2.0, 1.0)), Before::Decided(true));
         // 2. The teacher's actions look at least as good.
-        assert_eq!(before_check(&SCHEDULE, at(31, 0), 5.0, || (1.0, 1.0)), Before::Decided(true));
+        assert_eq!(before_check(&schedule, at(31, 0), 5.0, || (1.0, 1.0)), Before::Decided(true));
         // 3. The critic prefers its own, no check due: the switch decides.
-        assert_eq!(before_check(&SCHEDULE, at(31, 0), 5.0, || (2.0, 1.0)), Before::Decided(false));
-        let mountaincar = Schedule { regularize_when_critic_prefers_own: true, ..SCHEDULE };
+        assert_eq!(before_check(&schedule, at(31, 0), 5.0, || (2.0, 1.0)), Before::Decided(false));
+        let mountaincar = GateConfig { regularize_when_critic_prefers_own: true, ..schedule.clone() };
         assert_eq!(before_check(&mountaincar, at(31, 0), 5.0, || (2.0, 1.0)), Before::Decided(true));
         // Check steps: the first two steps of units 30, 45, 60, …
-        assert_eq!(before_check(&SCHEDULE, at(30, 0), 5.0, || (2.0, 1.0)), Before::Check { mu_critic: 2.0, mu_teacher: 1.0 });
-        assert_eq!(before_check(&SCHEDULE, at(45, 1), 5.0, || (2.0, 1.0)), Before::Check { mu_critic: 2.0, mu_teacher: 1.0 });
-        assert_eq!(before_check(&SCHEDULE, at(45, 2), 5.0, || (2.0, 1.0)), Before::Decided(false));
-        assert_eq!(before_check(&SCHEDULE, at(46, 0), 5.0, || (2.0, 1.0)), Before::Decided(false));
+        assert_eq!(before_check(&schedule, at(30, 0), 5.0, || (2.0, 1.0)), Before::Check { mu_critic: 2.0, mu_teacher: 1.0 });
+        assert_eq!(before_check(&schedule, at(45, 1), 5.0, || (2.0, 1.0)), Before::Check { mu_critic: 2.0, mu_teacher: 1.0 });
+        assert_eq!(before_check(&schedule, at(45, 2), 5.0, || (2.0, 1.0)), Before::Decided(false));
+        assert_eq!(before_check(&schedule, at(46, 0), 5.0, || (2.0, 1.0)), Before::Decided(false));
         // 4. After the check.
         assert!(after_check(0.5, 0.5) && after_check(0.6, 0.5));
         assert!(!after_check(0.4, 0.5), "a more certain critic refines the teacher instead");

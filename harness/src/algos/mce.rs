@@ -12,9 +12,6 @@
 //! Checked against kschweig/OfflineRL 05715d2, source/agents/mce.py (Huber loss on the
 //! remaining reward, greedy acting). Deviation: 1. exid's 3×256 SELU critic (the ExID networks).
 
-use std::collections::BTreeMap;
-
-use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
@@ -76,13 +73,7 @@ impl Learner for Mce {
         self.critic.q(states)
     }
 
-    fn state(&self) -> Vec<(String, Tensor)> {
-        self.critic.state("critic")
-    }
-
-    fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
-        self.critic.load_state("critic", state)
-    }
+    super::checkpoint_is_the_critic!();
 }
 
 #[cfg(test)]

@@ -118,6 +118,61 @@ pub fn load_optimizer(prefix: &str, adam: &mut crate::nets::adam::Adam, state: &
     adam.load_state(&own).with_context(|| format!("restoring optimizer {prefix}"))
 }
 
+/// A trained network's checkpoint: its variables under `prefix.`, its Adam moments under
+/// `prefix.adam.`.
+pub fn trained_state(prefix: &str, store: &nn::VarStore, adam: &crate::nets::adam::Adam) -> Vec<(String, Tensor)> {
+    let mut state = store_state(prefix, store);
+    state.extend(optimizer_state(&format!("{prefix}.adam"), adam));
+    state
+}
+
+/// Restore what [`trained_state`] saved.
+pub fn load_trained(prefix: &str, store: &mut nn::VarStore, adam: &mut crate::nets::adam::Adam, state: &BTreeMap<String, Tensor>) -> Result<()> {
+    load_store(prefix, store, state)?;
+    load_optimizer(&format!("{prefix}.adam"), adam, state)
+}
+
+/// A counter as a checkpoint entry.
+pub fn count_state(name: &str, count: u64) -> (String, Tensor) {
+    (name.to_string(), Tensor::from(count as i64))
+}
+
+/// The counter saved under `name`.
+pub fn load_count(name: &str, state: &BTreeMap<String, Tensor>) -> Result<u64> {
+    let saved = state.get(name).with_context(|| format!("the checkpoint lacks {name}"))?;
+    Ok(i64::try_from(saved)? as u64)
+}
+
+/// `Learner::state` and `load_state` of a learner whose whole checkpoint is the
+/// [`dqn::QCritic`] in `self.critic`, saved under `critic.` (DQN, CQL, BVE, MCE, QR-DQN, REM).
+macro_rules! checkpoint_is_the_critic {
+    () => {
+        fn state(&self) -> Vec<(String, tch::Tensor)> {
+            self.critic.state("critic")
+        }
+
+        fn load_state(&mut self, state: &std::collections::BTreeMap<String, tch::Tensor>) -> anyhow::Result<()> {
+            self.critic.load_state("critic", state)
+        }
+    };
+}
+pub(crate) use checkpoint_is_the_critic;
+
+/// `Learner::action_scores` and `act` of a continuous learner that acts as the actor-critic it is
+/// built on, at `self.PATH` (TD3's for TD3+BC, A2PR and CPED; SAC's for CQL-SAC, SCQ and ExID-SAC).
+macro_rules! acts_through {
+    ($($part:ident).+) => {
+        fn action_scores(&self, states: &tch::Tensor) -> tch::Tensor {
+            self.$($part).+.action_scores(states)
+        }
+
+        fn act(&self, states: &tch::Tensor) -> tch::Tensor {
+            self.$($part).+.act(states)
+        }
+    };
+}
+pub(crate) use acts_through;
+
 /// The algorithms `exid train --algo` knows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -226,13 +281,29 @@ pub struct ContinuousSpace {
 }
 
 /// Parse `table` as config `C`, naming the algorithm and the field on error; values out of their
-/// range (see [`check_values`]) are refused too.
-pub fn parse_config<C: serde::de::DeserializeOwned + Serialize>(algo: Algo, table: &toml::Table) -> Result<C> {
+/// range (see [`check_values`]) are refused too. The table is laid over `C::default()` written
+/// out, so a base config nested flat (`#[serde(flatten)]`, CQL-SAC's SAC) takes the defaults of
+/// the config that embeds it, not its own.
+pub fn parse_config<C: serde::de::DeserializeOwned + Serialize + Default>(algo: Algo, table: &toml::Table) -> Result<C> {
     let at = format!("[algo.{}]", algo.name());
     check_values(table, &at)?;
-    let config = C::deserialize(toml::Value::Table(table.clone())).map_err(|e| input_error!("{at}: {}", e.to_string().trim_end()))?;
+    let mut full = toml::Table::try_from(C::default())?;
+    lay_over(&mut full, table);
+    let config = C::deserialize(toml::Value::Table(full)).map_err(|e| input_error!("{at}: {}", e.to_string().trim_end()))?;
     refuse_unknown(table, &serde_json::to_value(&config)?, &at)?;
     Ok(config)
+}
+
+/// `table`'s values in place of `base`'s, nested tables merged key by key.
+fn lay_over(base: &mut toml::Table, table: &toml::Table) {
+    for (key, value) in table {
+        match (base.get_mut(key), value) {
+            (Some(toml::Value::Table(inner)), toml::Value::Table(nested)) => lay_over(inner, nested),
+            _ => {
+                base.insert(key.clone(), value.clone());
+            }
+        }
+    }
 }
 
 /// Refuse a key of `table` that the parsed config does not write back: a config that embeds
@@ -263,7 +334,7 @@ impl Algo {
 /// Check `table` as `algo`'s settings without building a learner: unknown fields, wrong types
 /// and values out of range are refused. Returns the whole config, defaults filled in.
 pub fn check_config(algo: Algo, table: &toml::Table) -> Result<serde_json::Value> {
-    fn typed<C: serde::de::DeserializeOwned + Serialize>(algo: Algo, table: &toml::Table) -> Result<serde_json::Value> {
+    fn typed<C: serde::de::DeserializeOwned + Serialize + Default>(algo: Algo, table: &toml::Table) -> Result<serde_json::Value> {
         Ok(serde_json::to_value(parse_config::<C>(algo, table)?)?)
     }
     match algo {

@@ -4,9 +4,6 @@
 //! the loss is the quantile Huber loss (κ = 1), summed over i and averaged over j and the batch.
 //! N = 50 as in the ExID port. The greedy action maximises the mean of the quantiles.
 
-use std::collections::BTreeMap;
-
-use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use tch::nn::Module;
 use tch::{Device, Kind, Tensor};
@@ -99,13 +96,7 @@ impl Learner for QrDqn {
         self.quantiles(&self.critic.net, states).mean_dim([2].as_slice(), false, Kind::Float)
     }
 
-    fn state(&self) -> Vec<(String, Tensor)> {
-        self.critic.state("critic")
-    }
-
-    fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
-        self.critic.load_state("critic", state)
-    }
+    super::checkpoint_is_the_critic!();
 }
 
 #[cfg(test)]

@@ -4,8 +4,6 @@
 //! L = Huber(Σₖ αₖ Qₖ(s,a), r + γ(1 − terminated)·maxₐ' Σₖ αₖ Q'ₖ(s',a')).
 //! K = 200 as in the ExID port. The greedy action maximises the mean over heads.
 
-use std::collections::BTreeMap;
-
 use anyhow::Result;
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
@@ -84,13 +82,7 @@ impl Learner for Rem {
         self.heads(&self.critic.net, states).mean_dim([1].as_slice(), false, Kind::Float)
     }
 
-    fn state(&self) -> Vec<(String, Tensor)> {
-        self.critic.state("critic")
-    }
-
-    fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
-        self.critic.load_state("critic", state)
-    }
+    super::checkpoint_is_the_critic!();
 
     fn streams(&self) -> serde_json::Value {
         serde_json::json!({ "mixtures": super::stream_json(&self.mixtures) })

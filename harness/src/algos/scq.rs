@@ -65,51 +65,25 @@ pub fn ood_penalty(q1: &Tensor, q2: &Tensor, ood: &Tensor, weight: f64) -> Tenso
     ((ood * q1).mean(Kind::Float) + (ood * q2).mean(Kind::Float)) * weight
 }
 
+/// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct ScqConfig {
-    /// Actor Adam learning rate. Default 3e-4 (Shimizu et al.).
-    pub actor_lr: f64,
-    /// Critic Adam learning rate. Default 3e-4 (Shimizu et al.).
-    pub critic_lr: f64,
-    /// Temperature learning rate. Default 3e-4 (the authors' code: the actor's).
-    pub alpha_lr: f64,
+    /// SAC's settings, written flat; Shimizu et al.'s are SAC's (lr 3e-4 for actor, critics and,
+    /// in their code, the temperature; initial temperature 1, log α = 0).
+    #[serde(flatten)]
+    pub sac: SacConfig,
     /// VAE Adam learning rate. Default 1e-3 (Shimizu et al.).
     pub vae_lr: f64,
-    /// Discount γ. Default 0.99.
-    pub gamma: f64,
-    /// Polyak rate τ. Default 5e-3.
-    pub tau: f64,
-    /// Hidden widths of actor and critics. Default [256, 256, 256] (ExID's extension).
-    pub hidden: Vec<i64>,
     /// Hidden widths of the VAE's encoder and decoder. Default [750, 750] (Shimizu et al.).
     pub vae_hidden: Vec<i64>,
-    /// Initial temperature. Default 1.0 (the authors' code: log α = 0).
-    pub initial_alpha: f64,
     /// Weight λ of the penalty on out-of-distribution actions' values. Default 1.0 (see header).
     pub ood_penalty: f64,
 }
 
 impl Default for ScqConfig {
     fn default() -> Self {
-        ScqConfig {
-            actor_lr: 3e-4,
-            critic_lr: 3e-4,
-            alpha_lr: 3e-4,
-            vae_lr: 1e-3,
-            gamma: 0.99,
-            tau: 5e-3,
-            hidden: vec![256, 256, 256],
-            vae_hidden: vec![750, 750],
-            initial_alpha: 1.0,
-            ood_penalty: 1.0,
-        }
-    }
-}
-
-impl ScqConfig {
-    fn sac(&self) -> SacConfig {
-        SacConfig { actor_lr: self.actor_lr, critic_lr: self.critic_lr, alpha_lr: self.alpha_lr, gamma: self.gamma, tau: self.tau, hidden: self.hidden.clone(), initial_alpha: self.initial_alpha }
+        ScqConfig { sac: SacConfig::default(), vae_lr: 1e-3, vae_hidden: vec![750, 750], ood_penalty: 1.0 }
     }
 }
 
@@ -123,7 +97,7 @@ pub struct Scq {
 
 impl Scq {
     pub fn new(spec: &Spec, config: &ScqConfig) -> Result<Scq> {
-        let sac = Sac::new(spec, &config.sac())?;
+        let sac = Sac::new(spec, &config.sac)?;
         let vae = ActionVae::new(spec, &config.vae_hidden, config.vae_lr, &mut crate::seed::rng(spec.seed, "scq-vae-init"));
         Ok(Scq { sac, vae, latent_noise: crate::seed::rng(spec.seed, "scq-vae-latent"), config: config.clone() })
     }
@@ -145,7 +119,7 @@ impl Learner for Scq {
             let both_states = Tensor::cat(&[&states, &next], 0);
             let both_actions = Tensor::cat(&[&here_actions, &next_actions], 0);
             let ood = out_of_distribution(&self.vae.reconstruction_distance(&both_states, &both_actions, &mut self.latent_noise), &threshold);
-            let target = td_target(&batch.rewards, &batch.terminated, &self.sac.critic.target_min(&next, &next_actions), c.gamma);
+            let target = td_target(&batch.rewards, &batch.terminated, &self.sac.critic.target_min(&next, &next_actions), c.sac.gamma);
             (target, both_states, both_actions, ood)
         });
         let (q1, q2) = self.sac.critic.q(&states, &actions);
@@ -173,25 +147,17 @@ impl Learner for Scq {
         ]
     }
 
-    fn action_scores(&self, states: &Tensor) -> Tensor {
-        self.sac.value(states)
-    }
-
-    fn act(&self, states: &Tensor) -> Tensor {
-        self.sac.act(states)
-    }
+    super::acts_through!(sac);
 
     fn state(&self) -> Vec<(String, Tensor)> {
         let mut state = self.sac.state();
-        state.extend(super::store_state("vae", &self.vae.store));
-        state.extend(super::optimizer_state("vae.adam", &self.vae.optimizer));
+        state.extend(super::trained_state("vae", &self.vae.store, &self.vae.optimizer));
         state
     }
 
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
         self.sac.load_state(state)?;
-        super::load_store("vae", &mut self.vae.store, state)?;
-        super::load_optimizer("vae.adam", &mut self.vae.optimizer, state)
+        super::load_trained("vae", &mut self.vae.store, &mut self.vae.optimizer, state)
     }
 
     fn streams(&self) -> serde_json::Value {

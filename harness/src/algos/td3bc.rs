@@ -36,9 +36,11 @@ pub fn actor_loss(q: &Tensor, policy: &Tensor, actions: &Tensor, alpha: f64) -> 
     (-q.mean(Kind::Float) * lambda + &bc, bc)
 }
 
+/// TD3's settings, shared by the learners built on [`Td3`]; each of them nests these flat (keys
+/// `actor_lr`, `gamma`, … beside its own) with its own paper's defaults.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
-pub struct Td3BcConfig {
+pub struct Td3Config {
     /// Actor Adam learning rate. Default 3e-4 (Fujimoto & Gu).
     pub actor_lr: f64,
     /// Critic Adam learning rate. Default 3e-4 (Fujimoto & Gu).
@@ -47,10 +49,8 @@ pub struct Td3BcConfig {
     pub gamma: f64,
     /// Polyak rate τ. Default 5e-3.
     pub tau: f64,
-    /// Hidden widths. Default [256, 256, 256].
+    /// Hidden widths of actor and critics. Default [256, 256, 256] (ExID's extension).
     pub hidden: Vec<i64>,
-    /// BC trade-off α. Default 2.5 (Fujimoto & Gu).
-    pub alpha: f64,
     /// Target policy noise σ (in [−1, 1] units). Default 0.2.
     pub policy_noise: f64,
     /// Target noise clip c. Default 0.5.
@@ -59,9 +59,26 @@ pub struct Td3BcConfig {
     pub policy_delay: u64,
 }
 
+impl Default for Td3Config {
+    fn default() -> Self {
+        Td3Config { actor_lr: 3e-4, critic_lr: 3e-4, gamma: 0.99, tau: 5e-3, hidden: vec![256, 256, 256], policy_noise: 0.2, noise_clip: 0.5, policy_delay: 2 }
+    }
+}
+
+/// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default)]
+pub struct Td3BcConfig {
+    /// TD3's settings, with the paper's defaults.
+    #[serde(flatten)]
+    pub td3: Td3Config,
+    /// BC trade-off α. Default 2.5 (Fujimoto & Gu).
+    pub alpha: f64,
+}
+
 impl Default for Td3BcConfig {
     fn default() -> Self {
-        Td3BcConfig { actor_lr: 3e-4, critic_lr: 3e-4, gamma: 0.99, tau: 5e-3, hidden: vec![256, 256, 256], alpha: 2.5, policy_noise: 0.2, noise_clip: 0.5, policy_delay: 2 }
+        Td3BcConfig { td3: Td3Config::default(), alpha: 2.5 }
     }
 }
 
@@ -76,7 +93,7 @@ pub struct Td3 {
     pub critic: TwinCritic,
     /// Target policy smoothing noise.
     noise: rand_pcg::Pcg64,
-    tau: f64,
+    pub settings: Td3Config,
     /// Critic steps taken (the actor's delay counts them).
     pub updates: u64,
 }
@@ -84,25 +101,27 @@ pub struct Td3 {
 impl Td3 {
     /// Actor, target actor and critics drawn from `rng` in that order (a learner may draw more
     /// networks from it after).
-    pub fn new(spec: &Spec, hidden: &[i64], actor_lr: f64, critic_lr: f64, tau: f64, rng: &mut impl rand::Rng) -> Result<Td3> {
-        let actor = Actor::new(spec, hidden, actor_lr, 1, rng);
+    pub fn new(spec: &Spec, settings: &Td3Config, rng: &mut impl rand::Rng) -> Result<Td3> {
+        let hidden = &settings.hidden;
+        let actor = Actor::new(spec, hidden, settings.actor_lr, 1, rng);
         let mut target_store = nn::VarStore::new(Device::Cpu);
         let target_actor = Mlp::with_activation(&(target_store.root() / "actor"), spec.observation_dim, hidden, spec.actions, Activation::Relu, rng);
         nets::hard_update(&mut target_store, &actor.store);
         Ok(Td3 {
             space: Space::new(spec)?,
-            critic: TwinCritic::new(spec, hidden, critic_lr, tau, rng),
+            critic: TwinCritic::new(spec, hidden, settings.critic_lr, settings.tau, rng),
             actor,
             target_store,
             target_actor,
             noise: crate::seed::rng(spec.seed, "td3-target-noise"),
-            tau,
+            settings: settings.clone(),
             updates: 0,
         })
     }
 
     /// a′ = clip(π′(s′) + clip(ε, −c, c), −1, 1), ε ~ N(0, σ²) (no gradient).
-    pub fn smoothed_next_actions(&mut self, next: &Tensor, sigma: f64, clip: f64) -> Tensor {
+    pub fn smoothed_next_actions(&mut self, next: &Tensor) -> Tensor {
+        let (sigma, clip) = (self.settings.policy_noise, self.settings.noise_clip);
         tch::no_grad(|| {
             let policy = self.target_actor.forward(next).tanh();
             let smoothing = nets::normal(&mut self.noise, &policy.size(), sigma).clamp(-clip, clip);
@@ -111,8 +130,8 @@ impl Td3 {
     }
 
     /// y = r + γ(1 − terminated)·min_k Q′_k(s′, a′) (no gradient).
-    pub fn target(&self, batch: &Batch, next: &Tensor, next_actions: &Tensor, gamma: f64) -> Tensor {
-        tch::no_grad(|| &batch.rewards + (1.0 - &batch.terminated) * self.critic.target_min(next, next_actions) * gamma)
+    pub fn target(&self, batch: &Batch, next: &Tensor, next_actions: &Tensor) -> Tensor {
+        tch::no_grad(|| &batch.rewards + (1.0 - &batch.terminated) * self.critic.target_min(next, next_actions) * self.settings.gamma)
     }
 
     /// One critic step on `loss`.
@@ -121,15 +140,15 @@ impl Td3 {
         self.updates += 1;
     }
 
-    /// Whether this critic step is followed by an actor step (every `delay`-th).
-    pub fn actor_due(&self, delay: u64) -> bool {
-        self.updates % delay.max(1) == 0
+    /// Whether this critic step is followed by an actor step (every `policy_delay`-th).
+    pub fn actor_due(&self) -> bool {
+        self.updates % self.settings.policy_delay.max(1) == 0
     }
 
     /// Polyak updates of the target critics and the target actor.
     pub fn update_targets(&mut self) {
         self.critic.update_targets();
-        nets::soft_update(&mut self.target_store, &self.actor.store, self.tau);
+        nets::soft_update(&mut self.target_store, &self.actor.store, self.settings.tau);
     }
 
     /// Q_1(s, π(s)) of raw states, [B, 1].
@@ -143,13 +162,14 @@ impl Td3 {
         self.space.from_unit(&self.actor.squashed(&self.space.standardise(states)))
     }
 
-    /// Critics, actor, target actor and the actor's optimizer (a learner appends its own parts and
-    /// its step counter).
-    pub fn state(&self) -> Vec<(String, Tensor)> {
+    /// Critics, actor, target actor, the actor's optimizer and the step counter, saved under
+    /// `counter` (a learner appends its own parts).
+    pub fn state(&self, counter: &str) -> Vec<(String, Tensor)> {
         let mut state = self.critic.state("critic");
         state.extend(super::store_state("actor", &self.actor.store));
         state.extend(super::store_state("actor.target", &self.target_store));
         state.extend(super::optimizer_state("actor.adam", &self.actor.optimizer));
+        state.push(super::count_state(counter, self.updates));
         state
     }
 
@@ -159,8 +179,7 @@ impl Td3 {
         super::load_store("actor", &mut self.actor.store, state)?;
         super::load_store("actor.target", &mut self.target_store, state)?;
         super::load_optimizer("actor.adam", &mut self.actor.optimizer, state)?;
-        let updates = state.get(counter).ok_or_else(|| anyhow::anyhow!("the checkpoint lacks {counter}"))?;
-        self.updates = i64::try_from(updates)? as u64;
+        self.updates = super::load_count(counter, state)?;
         Ok(())
     }
 
@@ -182,7 +201,7 @@ pub struct Td3Bc {
 impl Td3Bc {
     pub fn new(spec: &Spec, config: &Td3BcConfig) -> Result<Td3Bc> {
         let mut rng = crate::seed::rng(spec.seed, "actor-critic-init");
-        Ok(Td3Bc { td3: Td3::new(spec, &config.hidden, config.actor_lr, config.critic_lr, config.tau, &mut rng)?, config: config.clone() })
+        Ok(Td3Bc { td3: Td3::new(spec, &config.td3, &mut rng)?, config: config.clone() })
     }
 }
 
@@ -191,13 +210,13 @@ impl Learner for Td3Bc {
         let c = &self.config;
         let td3 = &mut self.td3;
         let (states, next, actions) = td3.space.inputs(batch);
-        let next_actions = td3.smoothed_next_actions(&next, c.policy_noise, c.noise_clip);
-        let target = td3.target(batch, &next, &next_actions, c.gamma);
+        let next_actions = td3.smoothed_next_actions(&next);
+        let target = td3.target(batch, &next, &next_actions);
         let (q1, q2) = td3.critic.q(&states, &actions);
         let td = super::sac::twin_td_loss(&q1, &q2, &target);
         td3.critic_step(&td);
         let mut stats = vec![("td_loss", td.detach()), ("q_mean", q1.mean(Kind::Float).detach())];
-        if td3.actor_due(c.policy_delay) {
+        if td3.actor_due() {
             let policy = td3.actor.squashed(&states);
             let q = td3.critic.q(&states, &policy).0;
             let (loss, bc) = actor_loss(&q, &policy, &actions, c.alpha);
@@ -211,18 +230,10 @@ impl Learner for Td3Bc {
         stats
     }
 
-    fn action_scores(&self, states: &Tensor) -> Tensor {
-        self.td3.action_scores(states)
-    }
-
-    fn act(&self, states: &Tensor) -> Tensor {
-        self.td3.act(states)
-    }
+    super::acts_through!(td3);
 
     fn state(&self) -> Vec<(String, Tensor)> {
-        let mut state = self.td3.state();
-        state.push(("td3.updates".into(), Tensor::from(self.td3.updates as i64)));
-        state
+        self.td3.state("td3.updates")
     }
 
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
