@@ -52,6 +52,31 @@ fn the_dynamics_ensemble_fits_a_known_linear_system() {
     }
 }
 
+/// Sales Promotion's expert always offers the same discount: an action input constant in the
+/// data. Other values of it (which a policy will try) must stay inputs the model can read, not
+/// values a million spreads out whose predicted rewards run away (they reached 10⁵ and MOPO NaN).
+#[test]
+fn an_input_constant_in_the_data_keeps_the_model_bounded_elsewhere() {
+    let mut rng = exid::seed::rng(5, "constant-action");
+    let mut t = Transitions::empty(2, Some(2));
+    for _ in 0..2000 {
+        let s = [rng.random::<f32>() * 2.0 - 1.0, rng.random::<f32>() * 2.0 - 1.0];
+        let a = rng.random::<f32>() * 2.0 - 1.0;
+        t.push(&s, &Action::Continuous(vec![a, -1.0]), (s[0] + a) as f64, &[0.9 * s[0], 0.8 * s[1] + 0.5 * a], false, false, true);
+    }
+    let data = TensorDataset::new(&t);
+    let mut model = Ensemble::new(2, ActionInput::Continuous(2), &small_model(), 0);
+    model.fit(&data, &data.actions, 0).unwrap();
+    for other in [0.0f32, 1.0] {
+        let actions = data.actions.narrow(0, 0, 200).shallow_clone();
+        let actions = Tensor::cat(&[actions.narrow(1, 0, 1), Tensor::full([200, 1], other as f64, (tch::Kind::Float, tch::Device::Cpu))], 1);
+        let p = model.predict(&data.observations.narrow(0, 0, 200), &actions);
+        let largest = f64::try_from(p.reward_mean.abs().max()).unwrap();
+        // Rewards in the data lie in [−2, 2]; a model that reads the input ±1 spread off stays near.
+        assert!(largest < 20.0, "discount {other}: predicted |r| up to {largest}");
+    }
+}
+
 /// One-step discrete data: state x, two actions, reward 1 for action (x > 0).
 fn discrete_data(rows: usize) -> Transitions {
     let mut rng = exid::seed::rng(3, "discrete");

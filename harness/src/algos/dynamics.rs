@@ -27,6 +27,10 @@ use tch::{Device, Kind, Tensor};
 use crate::data::batch::TensorDataset;
 use crate::nets::{self, adam::Adam};
 
+/// The model's version, part of a sweep's dynamics identity: a change to how a model is fitted
+/// (2: constant features keep scale 1) gives new model folders instead of reusing old ones.
+pub const MODEL_VERSION: u32 = 2;
+
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct DynamicsConfig {
@@ -185,7 +189,14 @@ impl Ensemble {
         };
         let (train_states, train_actions, train_target, train_done) = select(&train);
         let raw_inputs = Tensor::cat(&[train_states.shallow_clone(), self.action.encode(&train_actions)], 1);
-        let std_of = |t: &Tensor| t.std_dim([0].as_slice(), false, false).clamp_min(1e-6);
+        // A feature (nearly) constant in the data keeps scale 1, as mbpo's scaler and `sac::Space`
+        // do: dividing by its ~0 spread put any other value millions of units out (Sales
+        // Promotion's expert always offers the same discount; the policy's other discounts made
+        // the model's rewards run to 10⁵ and MOPO's critic to NaN).
+        let std_of = |t: &Tensor| {
+            let spread = t.std_dim([0].as_slice(), false, false);
+            spread.where_self(&spread.gt(1e-6), &spread.ones_like())
+        };
         self.stats.insert("input_mean", raw_inputs.mean_dim([0].as_slice(), false, Kind::Float));
         self.stats.insert("input_std", std_of(&raw_inputs));
         self.stats.insert("target_mean", train_target.mean_dim([0].as_slice(), false, Kind::Float));

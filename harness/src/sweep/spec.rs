@@ -6,7 +6,7 @@
 //! description = "what the sweep is for"
 //! seeds = [1, 42, 76]
 //! [data]      seed = 242, steps = 30000 (behaviour run; default: the registry's steps)
-//! [teacher]   epochs = 30, lr, batch, seed, kind = "random" (whose states the teacher learns on)
+//! [teacher]   epochs, lr, batch (defaults `TeacherConfig`'s), seed, kind = "random" (whose states it learns on)
 //! [protocol.fair]     labels = "covered", train = { steps = 5000 }     (overrides of [train])
 //! [[env]]     id, coverage (rules), teacher (rules), settings = { fair = "…-fair.toml", … },
 //!             datasets = [{ kind = "replay", omission = "…toml", fraction = 0.1, label = "…" }]
@@ -480,7 +480,7 @@ impl<'a> Resolver<'a> {
                 dataset: dataset.clone(),
                 config: self.dynamics_config.clone(),
                 seed: raw.dynamics.seed,
-                identity: serde_json::json!({ "dataset": dataset.identity, "config": self.dynamics_config, "seed": raw.dynamics.seed }),
+                identity: serde_json::json!({ "dataset": dataset.identity, "config": self.dynamics_config, "seed": raw.dynamics.seed, "model": crate::algos::dynamics::MODEL_VERSION }),
             });
             for &seed in raw.seeds.get_ref() {
                 let mut key_material = serde_json::json!({
