@@ -15,7 +15,7 @@ use exid::knowledge::RuleSet;
 use tch::Tensor;
 
 mod common;
-use common::{leaves, perturb};
+use common::tester::{self, Subject};
 
 const CONTINUOUS: [Algo; 7] = [Algo::Sac, Algo::CqlSac, Algo::Td3Bc, Algo::A2pr, Algo::Scq, Algo::Cped, Algo::ExidSac];
 
@@ -161,33 +161,15 @@ fn continuous_exid_with_lambda_zero_is_cql_sac_bit_for_bit() {
     assert_eq!(exid.take_events().len() as i64, updates, "every teacher update is an event");
 }
 
+/// Every continuous learner through the shared tester (`tests/common/tester.rs`), on the chained
+/// bandit with γ = 0.9: with γ = 0 the targets ignore the next actions, and a learner that forgot
+/// to save its target-noise stream would pass.
 #[test]
 fn saved_state_and_streams_continue_exactly_and_seeds_matter() {
-    let data = TensorDataset::new(&bandit(500, 3));
+    let data = TensorDataset::new(&bandit_chain(500, 3, true));
     for algo in CONTINUOUS {
-        let config = config(algo);
-        let mut learner = build(algo, &config, 5);
-        train(learner.as_mut(), &data, 40, 1);
-        let saved: BTreeMap<String, Tensor> = learner.state().into_iter().map(|(n, t)| (n, t.copy())).collect();
-        let streams = learner.streams();
-        let straight = train(learner.as_mut(), &data, 40, 2);
-
-        let mut restored = build(algo, &config, 99);
-        restored.load_state(&saved).unwrap();
-        restored.load_streams(&streams).unwrap();
-        let resumed = train(restored.as_mut(), &data, 40, 2);
-        assert_eq!(straight, resumed, "{}: a restored learner continues bit for bit", algo.name());
-        for (name, tensor) in learner.state() {
-            let other = restored.state().into_iter().find(|(n, _)| *n == name).unwrap().1;
-            assert!(tensor.equal(&other), "{}: {name} differs after the resumed steps", algo.name());
-        }
-
-        let again = train(build(algo, &config, 5).as_mut(), &data, 20, 1);
-        let same = train(build(algo, &config, 5).as_mut(), &data, 20, 1);
-        let other = train(build(algo, &config, 6).as_mut(), &data, 20, 1);
-        assert_eq!(again, same, "{}: same seed, same statistics", algo.name());
-        assert_ne!(again, other, "{}: another seed changes the run", algo.name());
-        assert!(again.iter().all(|v| v.is_finite()), "{}: finite statistics", algo.name());
+        let subject = Subject { algo, build: &|config, seed| build_with(algo, config, seed), train: &|learner, steps, seed| train(learner, &data, steps, seed) };
+        tester::resumes_exactly_and_seeds_matter(&subject, &config(algo).replace("gamma = 0.0", "gamma = 0.9"));
     }
 }
 
@@ -208,21 +190,7 @@ fn every_config_field_changes_behaviour() {
     ];
     let data = TensorDataset::new(&bandit_chain(500, 4, true));
     for (algo, base) in bases {
-        let run = |config: toml::Table| {
-            let mut learner = build_with(algo, config, 5).0;
-            train(learner.as_mut(), &data, 150, 4);
-            learner.state().into_iter().map(|(_, t)| t).collect::<Vec<Tensor>>()
-        };
-        let (_, resolved) = build_with(algo, toml::from_str(&base).unwrap(), 5);
-        let reference = run(toml::from_str(&base).unwrap());
-        for (pointer, value) in leaves(&resolved, "") {
-            let field = pointer.rsplit('/').next().unwrap();
-            let mut changed = resolved.clone();
-            *changed.pointer_mut(&pointer).unwrap() = perturb(field, &value);
-            let result = run(toml::Table::try_from(&changed).unwrap());
-            let same = result.len() == reference.len() && result.iter().zip(&reference).all(|(a, b)| a.size() == b.size() && a.equal(b));
-            assert!(!same, "{}: changing `{pointer}` from {value} to {} changed nothing", algo.name(), changed.pointer(&pointer).unwrap());
-        }
+        let subject = Subject { algo, build: &|config, seed| build_with(algo, config, seed), train: &|learner, steps, seed| train(learner, &data, steps, seed) };
+        tester::every_config_field_matters(&subject, &base, 150, &|_| false);
     }
 }
-

@@ -13,7 +13,8 @@ use exid::envs::{Action, ActionType, CollectDefaults, EnvSpec};
 use exid::knowledge::RuleSet;
 
 mod common;
-use common::{exid, perturb, read};
+use common::tester::{self, Subject};
+use common::{exid, read};
 use tch::Tensor;
 
 const STATES: usize = 5;
@@ -109,13 +110,18 @@ fn chain_knowledge(seed: u64) -> Knowledge {
 }
 
 fn build(algo: Algo, config: &str, seed: u64) -> Box<dyn Learner> {
+    build_with(algo, table(config), seed).0
+}
+
+/// The learner and its whole config (defaults filled in).
+fn build_with(algo: Algo, config: toml::Table, seed: u64) -> (Box<dyn Learner>, serde_json::Value) {
     // One libtorch thread, as every exid learner process runs: a second one spins against any other
     // process on a 2-core machine (here 15x slower with a sweep beside it).
     tch::set_num_threads(1);
     let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(seed));
     let behaviour = algo.needs_behaviour().then(|| exid::data::behaviour::BehaviourEpisodes::of_episodes(&data_for(algo)).unwrap());
-    let spec = Spec { observation_dim: STATES as i64, actions: 2, seed, config: table(config), knowledge, continuous: None, dynamics: None, behaviour };
-    algos::build(algo, spec).unwrap().0
+    let spec = Spec { observation_dim: STATES as i64, actions: 2, seed, config, knowledge, continuous: None, dynamics: None, behaviour };
+    algos::build(algo, spec).unwrap()
 }
 
 /// `steps` updates; per step, its first statistic. Every step reports the same statistics by
@@ -282,8 +288,9 @@ fn each_regularizer_form_matches_a_hand_computation() {
     assert_eq!(empty.value.double_value(&[]), 0.0, "an empty mismatch set gives 0");
 }
 
-/// Every algorithm: finite statistics, parameters that move, an exact save/load round trip, the
-/// same seed giving the same result, another seed another one, and every config field mattering.
+/// Every algorithm through the shared tester (`tests/common/tester.rs`): finite statistics,
+/// parameters that move, an exact save/load round trip, the same seed giving the same result,
+/// another seed another one.
 #[test]
 fn every_algorithm_passes_the_shared_tester() {
     let base = "hidden = [16, 16]\n";
@@ -295,31 +302,8 @@ fn every_algorithm_passes_the_shared_tester() {
             Algo::Exid => format!("{base}warm_start = 1\nupdate_every = 1\nchecks_per_unit = 10\n"),
             _ => base.to_string(),
         };
-        let mut learner = build(algo, &config, 11);
-        let before: BTreeMap<String, Tensor> = learner.state().into_iter().map(|(n, t)| (n, t.copy())).collect();
-        let stats = train(learner.as_mut(), &data, 40, 2);
-        assert!(stats.iter().all(|v| v.is_finite()), "{algo:?}: non-finite statistics");
-        let after: BTreeMap<String, Tensor> = learner.state().into_iter().map(|(n, t)| (n, t.copy())).collect();
-        assert!(after.iter().any(|(n, t)| t.is_floating_point() && !t.equal(&before[n])), "{algo:?}: parameters did not change");
-
-        let mut restored = build(algo, &config, 99);
-        restored.load_state(&after).unwrap();
-        restored.load_streams(&learner.streams()).unwrap();
-        let scores = |l: &dyn Learner| tch::no_grad(|| l.action_scores(&states()));
-        assert!(scores(restored.as_ref()).equal(&scores(learner.as_ref())), "{algo:?}: load_state is not exact");
-        // Continuing both for a few steps keeps them identical (optimizer moments and streams too).
-        train(learner.as_mut(), &data, 5, 3);
-        train(restored.as_mut(), &data, 5, 3);
-        assert!(scores(restored.as_ref()).equal(&scores(learner.as_ref())), "{algo:?}: the restored learner diverges");
-
-        let mut same = build(algo, &config, 11);
-        train(same.as_mut(), &data, 40, 2);
-        train(same.as_mut(), &data, 5, 3);
-        assert!(scores(same.as_ref()).equal(&scores(learner.as_ref())), "{algo:?}: same seed, different result");
-        let mut other = build(algo, &config, 12);
-        train(other.as_mut(), &data, 40, 2);
-        train(other.as_mut(), &data, 5, 3);
-        assert!(!scores(other.as_ref()).equal(&scores(learner.as_ref())), "{algo:?}: another seed, same result");
+        let subject = Subject { algo, build: &|config, seed| build_with(algo, config, seed), train: &|learner, steps, seed| train(learner, &data, steps, seed) };
+        tester::resumes_exactly_and_seeds_matter(&subject, &config);
     }
 }
 
@@ -343,29 +327,10 @@ fn every_config_field_changes_behaviour() {
     ];
     for (algo, base) in bases {
         let data = TensorDataset::new(&data_for(algo));
-        let behaviour = || algo.needs_behaviour().then(|| exid::data::behaviour::BehaviourEpisodes::of_episodes(&data_for(algo)).unwrap());
-        let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(5));
-        let (_, resolved) = algos::build(algo, Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: table(base), knowledge, continuous: None, dynamics: None, behaviour: behaviour() }).unwrap();
-        let run = |config: &toml::Table| {
-            let knowledge = (algo == Algo::Exid).then(|| chain_knowledge(5));
-            let spec = Spec { observation_dim: STATES as i64, actions: 2, seed: 5, config: config.clone(), knowledge, continuous: None, dynamics: None, behaviour: behaviour() };
-            let mut learner = algos::build(algo, spec).unwrap().0;
-            train(learner.as_mut(), &data, 150, 4);
-            let state: Vec<Tensor> = learner.state().into_iter().map(|(_, t)| t).collect();
-            state
-        };
-        let reference = run(&table(base));
-        for (field, value) in resolved.as_object().unwrap() {
-            let mut changed = resolved.clone();
-            changed[field] = perturb(field, value);
-            let config: toml::Table = toml::Table::try_from(&changed).unwrap();
-            let result = run(&config);
-            let same = result.len() == reference.len() && result.iter().zip(&reference).all(|(a, b)| a.size() == b.size() && a.equal(b));
-            assert!(!same, "{algo:?}: changing `{field}` from {value} to {} changed nothing", changed[field]);
-        }
+        let subject = Subject { algo, build: &|config, seed| build_with(algo, config, seed), train: &|learner, steps, seed| train(learner, &data, steps, seed) };
+        tester::every_config_field_matters(&subject, base, 150, &|_| false);
     }
 }
-
 
 #[test]
 fn a_run_killed_and_resumed_equals_an_uninterrupted_one() {

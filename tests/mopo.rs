@@ -13,7 +13,7 @@ use rand::RngExt;
 use tch::Tensor;
 
 mod common;
-use common::{leaves, perturb};
+use common::tester::{self, Subject};
 
 /// s' = A s + B a, r = c·s, never terminating; s ∈ [−1, 1]², a ∈ [−1, 1].
 fn linear_system(rows: usize, seed: u64) -> Transitions {
@@ -152,22 +152,19 @@ fn mopo_with_horizon_zero_is_its_base_learner_bit_for_bit() {
     }
 }
 
+/// MOPO, with each base learner, through the shared tester (`tests/common/tester.rs`): its
+/// model buffer and rollout streams are part of what continues exactly.
 #[test]
 fn mopo_with_rollouts_resumes_exactly() {
     for continuous in [false, true] {
         let data = TensorDataset::new(&if continuous { linear_system(400, 5) } else { discrete_data(400) });
         let table = if continuous { "sac" } else { "dqn" };
         let config = format!("horizon = 3\nrollout_every = 20\nrollout_starts = 50\n[{table}]\nhidden = [32, 32]\n");
-        let mut learner = build(Algo::Mopo, &config, continuous, 9, &data);
-        train(learner.as_mut(), &data, 50, 1);
-        let saved: BTreeMap<String, Tensor> = learner.state().into_iter().map(|(n, t)| (n, t.copy())).collect();
-        assert!(saved.contains_key("mopo.buffer.observations"), "the model buffer is part of the state");
-        let streams = learner.streams();
-        let straight = train(learner.as_mut(), &data, 50, 2);
-        let mut restored = build(Algo::Mopo, &config, continuous, 99, &data);
-        restored.load_state(&saved).unwrap();
-        restored.load_streams(&streams).unwrap();
-        assert_eq!(straight, train(restored.as_mut(), &data, 50, 2), "continuous {continuous}: resumed MOPO continues bit for bit");
+        let subject = Subject { algo: Algo::Mopo, build: &|config, seed| build_with(Algo::Mopo, config, continuous, seed, &data), train: &|learner, steps, seed| train(learner, &data, steps, seed) };
+        tester::resumes_exactly_and_seeds_matter(&subject, &config);
+        let mut rolled = build(Algo::Mopo, &config, continuous, 9, &data);
+        train(rolled.as_mut(), &data, 50, 1);
+        assert!(rolled.state().iter().any(|(name, _)| name == "mopo.buffer.observations"), "the model buffer is part of the state");
     }
 }
 
@@ -179,28 +176,11 @@ fn every_config_field_changes_behaviour() {
         let data = TensorDataset::new(&if continuous { linear_system(400, 6) } else { discrete_data(400) });
         let (own, other) = if continuous { ("sac", "dqn") } else { ("dqn", "sac") };
         let config = format!("{base}[{own}]\nhidden = [16, 16]\n");
-        let run = |table: toml::Table| {
-            let mut learner = build_with(Algo::Mopo, table, continuous, 5, &data).0;
-            train(learner.as_mut(), &data, 80, 4);
-            learner.state().into_iter().map(|(_, t)| t).collect::<Vec<Tensor>>()
-        };
-        let (_, resolved) = build_with(Algo::Mopo, toml::from_str(&config).unwrap(), continuous, 5, &data);
-        let reference = run(toml::from_str(&config).unwrap());
-        let mut checked = 0;
-        for (pointer, value) in leaves(&resolved, "") {
-            // The other kind's base learner, and the discrete rollout policy's ε with continuous
-            // actions, are not used: their fields cannot matter here.
-            if pointer.starts_with(&format!("/{other}/")) || (continuous && pointer == "/epsilon") {
-                continue;
-            }
-            let field = pointer.rsplit('/').next().unwrap();
-            let mut changed = resolved.clone();
-            *changed.pointer_mut(&pointer).unwrap() = perturb(field, &value);
-            let result = run(toml::Table::try_from(&changed).unwrap());
-            let same = result.len() == reference.len() && result.iter().zip(&reference).all(|(a, b)| a.size() == b.size() && a.equal(b));
-            assert!(!same, "mopo ({own}): changing `{pointer}` from {value} to {} changed nothing", changed.pointer(&pointer).unwrap());
-            checked += 1;
-        }
+        let subject = Subject { algo: Algo::Mopo, build: &|config, seed| build_with(Algo::Mopo, config, continuous, seed, &data), train: &|learner, steps, seed| train(learner, &data, steps, seed) };
+        // The other kind's base learner, and the discrete rollout policy's ε with continuous
+        // actions, are not used: their fields cannot matter here.
+        let unused = |pointer: &str| pointer.starts_with(&format!("/{other}/")) || (continuous && pointer == "/epsilon");
+        let checked = tester::every_config_field_matters(&subject, &config, 80, &unused);
         // MOPO's own 6 or 7 fields and its base learner's.
         assert!(checked >= 12, "mopo ({own}): only {checked} fields checked");
     }

@@ -2,6 +2,8 @@
 //! learner tester's config perturbations.
 #![allow(dead_code)] // each test file uses its own share of them
 
+pub mod tester;
+
 use std::path::Path;
 use std::process::{Command, Output};
 

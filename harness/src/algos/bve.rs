@@ -117,11 +117,7 @@ impl Learner for Bve {
         ]
     }
 
-    fn action_scores(&self, states: &Tensor) -> Tensor {
-        self.critic.q(states)
-    }
-
-    super::checkpoint_is_the_critic!();
+    super::checkpoint_is_the_critic!(scores);
 }
 
 #[cfg(test)]

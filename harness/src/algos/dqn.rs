@@ -140,11 +140,7 @@ impl Learner for Dqn {
         vec![("td_loss", td.detach()), ("q_mean", q_data.mean(tch::Kind::Float).detach())]
     }
 
-    fn action_scores(&self, states: &Tensor) -> Tensor {
-        self.critic.q(states)
-    }
-
-    super::checkpoint_is_the_critic!();
+    super::checkpoint_is_the_critic!(scores);
 }
 
 #[cfg(test)]

@@ -144,8 +144,16 @@ pub fn load_count(name: &str, state: &BTreeMap<String, Tensor>) -> Result<u64> {
 }
 
 /// `Learner::state` and `load_state` of a learner whose whole checkpoint is the
-/// [`dqn::QCritic`] in `self.critic`, saved under `critic.` (DQN, CQL, BVE, MCE, QR-DQN, REM).
+/// [`dqn::QCritic`] in `self.critic`, saved under `critic.` (DQN, CQL, BVE, MCE, QR-DQN, REM);
+/// with `scores`, also `action_scores`: the critic's Q-values (all of those but QR-DQN and REM).
 macro_rules! checkpoint_is_the_critic {
+    (scores) => {
+        fn action_scores(&self, states: &tch::Tensor) -> tch::Tensor {
+            self.critic.q(states)
+        }
+
+        $crate::algos::checkpoint_is_the_critic!();
+    };
     () => {
         fn state(&self) -> Vec<(String, tch::Tensor)> {
             self.critic.state("critic")
