@@ -17,9 +17,12 @@ fn fmt(value: f64) -> String {
     if value.is_finite() { format!("{value:.1}") } else { "–".to_string() }
 }
 
-pub(super) fn markdown(report: &Report, dir: &Path, contrast_section: &str, scores: &BTreeMap<String, crate::envs::Score>) -> String {
+pub(super) fn markdown(report: &Report, dir: &Path, scope: &str, contrast_section: &str, scores: &BTreeMap<String, crate::envs::Score>) -> String {
     let mut md = String::new();
     md.push_str(&format!("# Sweep report: `{}`\n\n", crate::paths::shown(dir)));
+    if !scope.is_empty() {
+        md.push_str(&format!("{scope} "));
+    }
     md.push_str(&format!("{} of {} cells finished and reported.\n\n", report.cells_finished, report.cells_found));
     md.push_str(
         "Per group: *final* is the last frozen-policy evaluation (fair protocol) or the average of the last 10 episodes \

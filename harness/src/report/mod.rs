@@ -158,8 +158,9 @@ fn protocol_caption(mode: Protocol) -> &'static str {
     }
 }
 /// Report the sweep folder `dir` into `out` (report.md, report.csv, report.json, figures/);
-/// with `keys`, only those cells (one spec's, when the folder holds several).
-pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<String>>, extra_markdown: &str, printer: &Printer) -> Result<Report> {
+/// with `keys`, only those cells (one spec's, when the folder holds several), which `scope` says
+/// in words under the title.
+pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<String>>, scope: &str, extra_markdown: &str, printer: &Printer) -> Result<Report> {
     let (found, finished, runs) = load_runs(dir, keys)?;
     if runs.is_empty() {
         return Err(crate::input_error!("{}: no finished cell to report ({found} cells found)", dir.display()));
@@ -179,7 +180,7 @@ pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<St
     let contrast_section = contrast::markdown(&contrasts, &grouped);
     let report = Report { cells_found: found, cells_finished: finished, aggregate: aggregate(&tasks, &diverged_normalised(&runs)), improvement: improvements(&groups), contrasts, unnormalised: unnormalised_tasks(&runs), groups, figures };
     let provenance = crate::provenance::Provenance::collect();
-    let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, dir, &contrast_section, &scores), provenance.markdown());
+    let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, dir, scope, &contrast_section, &scores), provenance.markdown());
     crate::fsio::write_atomic(&out.join("report.md"), md.as_bytes())?;
     crate::fsio::write_atomic(&out.join("report.csv"), csv(&report).as_bytes())?;
     let json = serde_json::json!({ "report": report, "provenance": provenance });
