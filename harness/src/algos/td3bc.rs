@@ -84,7 +84,7 @@ impl Default for Td3BcConfig {
 
 /// TD3's actor-critic (Fujimoto, van Hoof & Meger 2018), the part TD3+BC, A2PR and CPED share: a
 /// deterministic tanh actor with its Polyak target, twin critics, and target policy smoothing.
-/// Each learner keeps its own settings and adds its own actor loss.
+/// It keeps TD3's settings; each learner adds its own, and its actor loss.
 pub struct Td3 {
     pub space: Space,
     pub actor: Actor,
