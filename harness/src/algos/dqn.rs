@@ -107,7 +107,7 @@ impl QCritic {
         let mut state = super::store_state(&format!("{prefix}.online"), &self.store);
         state.extend(super::store_state(&format!("{prefix}.target"), &self.target_store));
         state.extend(super::optimizer_state(&format!("{prefix}.adam"), &self.optimizer));
-        state.push((format!("{prefix}.updates"), Tensor::from(self.updates as i64)));
+        state.push(super::count_state(&format!("{prefix}.updates"), self.updates));
         state
     }
 
@@ -115,8 +115,7 @@ impl QCritic {
         super::load_store(&format!("{prefix}.online"), &mut self.store, state)?;
         super::load_store(&format!("{prefix}.target"), &mut self.target_store, state)?;
         super::load_optimizer(&format!("{prefix}.adam"), &mut self.optimizer, state)?;
-        let updates = state.get(&format!("{prefix}.updates")).ok_or_else(|| anyhow::anyhow!("the checkpoint lacks {prefix}.updates"))?;
-        self.updates = i64::try_from(updates)? as u64;
+        self.updates = super::load_count(&format!("{prefix}.updates"), state)?;
         Ok(())
     }
 }

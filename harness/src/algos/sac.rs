@@ -327,19 +327,15 @@ impl Sac {
 
     pub fn state(&self) -> Vec<(String, Tensor)> {
         let mut state = self.critic.state("critic");
-        state.extend(super::store_state("actor", &self.actor.store));
-        state.extend(super::optimizer_state("actor.adam", &self.actor.optimizer));
-        state.extend(super::store_state("temperature", &self.temperature.store));
-        state.extend(super::optimizer_state("temperature.adam", &self.temperature.optimizer));
+        state.extend(super::trained_state("actor", &self.actor.store, &self.actor.optimizer));
+        state.extend(super::trained_state("temperature", &self.temperature.store, &self.temperature.optimizer));
         state
     }
 
     pub fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
         self.critic.load_state("critic", state)?;
-        super::load_store("actor", &mut self.actor.store, state)?;
-        super::load_optimizer("actor.adam", &mut self.actor.optimizer, state)?;
-        super::load_store("temperature", &mut self.temperature.store, state)?;
-        super::load_optimizer("temperature.adam", &mut self.temperature.optimizer, state)
+        super::load_trained("actor", &mut self.actor.store, &mut self.actor.optimizer, state)?;
+        super::load_trained("temperature", &mut self.temperature.store, &mut self.temperature.optimizer, state)
     }
 
     /// The deterministic action in environment units, [B, d].

@@ -166,9 +166,8 @@ impl Td3 {
     /// `counter` (a learner appends its own parts).
     pub fn state(&self, counter: &str) -> Vec<(String, Tensor)> {
         let mut state = self.critic.state("critic");
-        state.extend(super::store_state("actor", &self.actor.store));
+        state.extend(super::trained_state("actor", &self.actor.store, &self.actor.optimizer));
         state.extend(super::store_state("actor.target", &self.target_store));
-        state.extend(super::optimizer_state("actor.adam", &self.actor.optimizer));
         state.push(super::count_state(counter, self.updates));
         state
     }
@@ -176,9 +175,8 @@ impl Td3 {
     /// Restore [`Td3::state`]'s parts and the step counter saved under `counter`.
     pub fn load_state(&mut self, state: &BTreeMap<String, Tensor>, counter: &str) -> Result<()> {
         self.critic.load_state("critic", state)?;
-        super::load_store("actor", &mut self.actor.store, state)?;
+        super::load_trained("actor", &mut self.actor.store, &mut self.actor.optimizer, state)?;
         super::load_store("actor.target", &mut self.target_store, state)?;
-        super::load_optimizer("actor.adam", &mut self.actor.optimizer, state)?;
         self.updates = super::load_count(counter, state)?;
         Ok(())
     }
