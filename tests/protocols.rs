@@ -56,13 +56,43 @@ fn a_run_whose_values_leave_the_data_bound_is_flagged_and_marked_in_the_runs_tab
     assert!(!row("collected/replay").contains('†'), "{table}");
 }
 
-/// A sweep folder of two ExID seeds, one diverged, as `exid sweep` leaves it (the files the
-/// report reads): the report counts and marks the diverged seed.
+#[test]
+fn a_run_whose_values_become_non_finite_stops_there_without_a_return_and_is_marked() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = tmp.path();
+    collect(base);
+    // A learning rate this large is valid but overflows CQL's weights at once: the first logged
+    // statistics or the first checkpoint find them non-finite.
+    std::fs::write(base.join("s.toml"), "[train]\nsteps = 300\nlog_every = 50\neval_every = 100\neval_episodes = 2\ncheckpoint_every = 100\n[algo.cql]\nlr = 1e30\n").unwrap();
+    let printed = exid(&["train", "--algo", "cql", "--dataset", "collected/replay", "--config", "s.toml", "--seed", "1", "--out", "runs/broken"], base);
+    assert!(printed.contains("broke down at step 50"), "{printed}");
+    let summary = json(&base.join("runs/broken/final.json"));
+    assert_eq!(summary["broke_down"]["step"], 50, "{summary}");
+    assert_eq!(summary["steps"], 50, "training stopped at the breakdown: {summary}");
+    assert!(summary["final_return"].is_null() && summary["final_std"].is_null(), "no return: {summary}");
+    assert!(!base.join("runs/broken/evaluations.csv").exists(), "a policy of non-finite weights is never evaluated");
+    assert!(!base.join("runs/broken/checkpoint").exists(), "a checkpoint holds finite state only");
+    // Run again, it trains again from scratch to the same breakdown.
+    let metrics = std::fs::read_to_string(base.join("runs/broken/metrics.csv")).ok();
+    exid(&["train", "--algo", "cql", "--dataset", "collected/replay", "--config", "s.toml", "--seed", "1", "--out", "runs/broken"], base);
+    assert_eq!(json(&base.join("runs/broken/final.json")), summary);
+    assert_eq!(std::fs::read_to_string(base.join("runs/broken/metrics.csv")).ok(), metrics);
+    // There is no policy to evaluate, and the runs table counts the run apart.
+    let refused = common::command().args(["eval", "--run", "runs/broken", "--episodes", "2", "--out", "eval.json"]).current_dir(base).output().unwrap();
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(common::text(&refused.stderr).contains("broke down at step 50"), "{}", common::text(&refused.stderr));
+    let table = exid(&["runs", "table", "runs", "--out", "table.md"], base);
+    assert!(table.contains("cql † | 1 | **1 of 1** (1 broke down) | – |"), "{table}");
+}
+
+/// A sweep folder of three ExID seeds, one diverged and one broken down, as `exid sweep` leaves
+/// it (the files the report reads): the report counts and marks the diverged seed, and lists the
+/// broken-down one apart from every figure.
 #[test]
 fn the_report_counts_diverged_seeds_in_groups_and_aggregates() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("sweep");
-    for (seed, diverged) in [(1u64, true), (2, false)] {
+    for (seed, diverged) in [(1u64, true), (2, false), (3, false)] {
         let cell = dir.join(format!("cells/cell{seed}"));
         std::fs::create_dir_all(cell.join("run")).unwrap();
         let record = serde_json::json!({
@@ -78,6 +108,15 @@ fn the_report_counts_diverged_seeds_in_groups_and_aggregates() {
             "diverged": if diverged { serde_json::json!({ "step": 500, "statistic": "q_mean", "value": -5e8, "limit": 1000.0 }) } else { serde_json::Value::Null },
             "seconds": null,
         });
+        if seed == 3 {
+            let broken = serde_json::json!({
+                "protocol": "fair", "steps": 700, "final_return": null, "final_std": null, "best": [500, 150.0],
+                "teacher_updates": 2, "counters": {}, "diverged": null,
+                "broke_down": { "step": 700, "what": "q_mean", "value": "NaN" }, "seconds": null,
+            });
+            std::fs::write(cell.join("run/final.json"), broken.to_string()).unwrap();
+            continue;
+        }
         std::fs::write(cell.join("run/final.json"), summary.to_string()).unwrap();
         std::fs::write(cell.join("run/evaluations.csv"), format!("step,mean_return,std_return,returns\n1000,{},0,x\n", summary["final_return"])).unwrap();
     }
@@ -85,10 +124,16 @@ fn the_report_counts_diverged_seeds_in_groups_and_aggregates() {
     exid(&["report", dir.to_str().unwrap(), "--out", out.to_str().unwrap()], tmp.path());
     let report = json(&out.join("report.json"))["report"].clone();
     assert_eq!(report["groups"][0]["diverged"], 1);
+    assert_eq!(report["groups"][0]["broke_down"], 1);
+    assert_eq!(report["groups"][0]["final_returns"], serde_json::json!([9.0, 180.0]), "the broken-down seed has no return to average");
+    assert_eq!(report["broke_down"][0]["seed"], 3);
     assert_eq!(report["groups"][0]["regularized_share"], serde_json::json!([0.35, 0.35]));
     assert_eq!(report["aggregate"][0]["diverged_runs"], 1);
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-    assert!(md.contains("| exid † | 2 | **1 of 2** |"), "{md}");
+    assert!(md.contains("3 of 3 cells finished and reported. **1 of them broke down**"), "{md}");
+    assert!(md.contains("| exid † | 2 | **2 of 3** (1 broke down) |"), "{md}");
+    assert!(md.contains("## Runs that broke down") && md.contains("| fair | CartPole-v1 | reduced-replay | exid | 3 | 700 | `q_mean` | NaN |"), "{md}");
+    assert!(read(&out.join("report.csv")).lines().nth(1).unwrap().starts_with("fair,fair,CartPole-v1,reduced-replay,exid,2,1,1,"), "{}", read(&out.join("report.csv")));
     assert!(md.contains("35.0%, 35.0%") && md.contains("| 4, 4 |"), "the gate's share and checks per seed: {md}");
     assert!(md.contains("| exid | 1 | 2 | 1 |"), "the aggregate says it includes one diverged run: {md}");
 }

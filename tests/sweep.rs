@@ -279,6 +279,8 @@ fn a_sweep_stopped_and_killed_at_arbitrary_points_ends_as_one_run_straight() {
     assert!(sigterm_seen, "the first round should have stopped the sweep gracefully (exit 75)");
 }
 
+/// A cell that fails is reported with its log and the others finish; a cell whose learner breaks
+/// down (non-finite values) is not a failure: it is done, without a return, and the report lists it.
 #[test]
 fn a_failing_cell_is_reported_with_its_log_and_the_others_finish() {
     let scratch = Scratch::new();
@@ -290,15 +292,28 @@ fn a_failing_cell_is_reported_with_its_log_and_the_others_finish() {
     let refused = exid(&["sweep", path.to_str().unwrap(), "--out", out.to_str().unwrap(), "--list"]);
     assert_eq!(refused.status.code(), Some(2), "{}", text(&refused.stderr));
     assert!(text(&refused.stderr).contains("sweep.toml:") && text(&refused.stderr).contains("alpah"), "{}", text(&refused.stderr));
-    // A learning rate this large is valid but makes CQL's values overflow: its cell fails while it trains.
+    // A learning rate this large is valid but makes CQL's values overflow: its learner breaks down.
     std::fs::write(&path, spec.replace("with_rules = true", "config = { lr = 1e30 }")).unwrap();
+    // A teacher damaged after the sweep prepared it (a full disk, say) fails ExID's cell while it loads.
+    let prepared = exid(&["sweep", path.to_str().unwrap(), "--out", out.to_str().unwrap(), "--prepare", "CartPole-v1"]);
+    assert!(prepared.status.success(), "{}", text(&prepared.stderr));
+    let teachers: Vec<PathBuf> = std::fs::read_dir(out.join("teachers/CartPole-v1")).unwrap().map(|e| e.unwrap().path().join("teacher.safetensors")).collect();
+    assert_eq!(teachers.len(), 1);
+    std::fs::write(&teachers[0], b"not a safetensors file").unwrap();
     let output = exid(&["sweep", path.to_str().unwrap(), "--out", out.to_str().unwrap(), "--jobs", "2"]);
     let stdout = text(&output.stdout);
     assert_eq!(output.status.code(), Some(1), "{stdout}{}", text(&output.stderr));
     assert!(stdout.contains("2 of 3 cells done") && stdout.contains("1 failed"), "{stdout}");
+    let progress = text(&output.stderr);
+    assert!(progress.lines().any(|l| l.starts_with("done ") && l.contains("cql fair seed 1") && l.contains("broke down at step")), "the broken-down cell is done and says so: {progress}");
     let log = stdout.lines().find_map(|l| l.strip_prefix("failed: ")).and_then(|l| l.rsplit(": ").next()).unwrap().to_string();
     let logged = std::fs::read_to_string(&log).unwrap();
-    assert!(logged.contains("training diverged"), "the log says why: {logged}");
+    assert!(logged.contains("teacher"), "the log says why: {logged}");
+    let report = out.join("report");
+    let reported = exid(&["report", out.to_str().unwrap(), "--spec", path.to_str().unwrap(), "--out", report.to_str().unwrap()]);
+    assert!(reported.status.success(), "{}", text(&reported.stderr));
+    let md = std::fs::read_to_string(report.join("report.md")).unwrap();
+    assert!(md.contains("## Runs that broke down") && md.contains("| cql | 1 |"), "{md}");
     let status = text(&exid(&["sweep", path.to_str().unwrap(), "--out", out.to_str().unwrap(), "--status"]).stdout);
     assert!(status.contains("3 cells: 2 done, 0 running, 1 failed") && status.contains(&log), "{status}");
 }

@@ -30,6 +30,8 @@ struct Group {
     bests: Vec<f64>,
     teacher_updates: Vec<u64>,
     diverged: usize,
+    /// Seeds whose learner broke down (non-finite values): no return, in `seeds` but not `finals`.
+    broke_down: usize,
     steps: Vec<u64>,
     /// The environment's in-range measure at the final evaluation (simglucose: time in range).
     in_range: Vec<f64>,
@@ -78,16 +80,17 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
         let seed = identity.seed;
         // The suite: the first folder under the runs root (e.g. fair, fair-authors-regularizer).
         let suite = dir.strip_prefix(&runs).ok().and_then(|p| p.components().next()).map(|c| c.as_os_str().to_string_lossy().into_owned()).unwrap_or_default();
-        let mut add = |algo: String, final_return: f64, best: Option<f64>, updates: u64| {
+        let mut add = |algo: String, final_return: Option<f64>, best: Option<f64>, updates: u64| {
             let algo_is_dk = algo.ends_with("+DK");
             let group = groups.entry((suite.clone(), protocol.clone(), env.clone(), dataset.clone(), algo)).or_default();
             group.seeds.push(seed);
-            group.finals.push(final_return);
+            group.finals.extend(final_return);
+            group.broke_down += (!algo_is_dk && summary.broke_down.is_some()) as usize;
             if let Some(best) = best {
                 group.bests.push(best);
             }
             group.teacher_updates.push(updates);
-            group.diverged += (!algo_is_dk && summary.diverged.is_some()) as usize;
+            group.diverged += (!algo_is_dk && (summary.diverged.is_some() || summary.broke_down.is_some())) as usize;
             group.steps.push(summary.steps);
             if let Some(share) = summary.final_in_range.filter(|_| !algo_is_dk) {
                 group.in_range.push(100.0 * share);
@@ -97,7 +100,7 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
         let with_rules = dir.join("with-rules.json");
         if with_rules.is_file() {
             let evaluation: EvalFile = records::read(&with_rules, "evaluation file (exid eval --out)")?;
-            add(format!("{algo}+DK"), evaluation.report.mean_return, None, 0);
+            add(format!("{algo}+DK"), Some(evaluation.report.mean_return), None, 0);
         }
     }
     let ms = |values: &[f64]| {
@@ -120,7 +123,8 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
          under the fair protocol with the authors' regulariser: no stop-gradient on Q(s, a_t), factor 2), \
          *interleaved* (the authors' protocol and regulariser). *diverged*: runs whose value estimates left the \
          data's bound, 10·max|r|/(1−γ) (final.json's `diverged`), marked †: their returns are not a working \
-         learner's.\n\n",
+         learner's; *broke down*: of those, runs whose values became non-finite (NaN or ±inf; final.json's \
+         `broke_down`): they stopped there and have no return, so the group's returns are over its other seeds.\n\n",
     );
     if with_in_range {
         text.push_str("*in range*: the environment's in-range measure at the final evaluation, in % of steps (simglucose: time in range, CGM 70–180 mg/dL).\n\n");
@@ -132,7 +136,8 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
         let updates = if crate::algos::Algo::named(algo).is_some_and(crate::algos::Algo::needs_teacher) { g.teacher_updates.iter().map(|u| u.to_string()).collect::<Vec<_>>().join(", ") } else { "–".into() };
         let steps = if algo.ends_with("+DK") { "–".into() } else { format!("{:.0}", g.steps.iter().sum::<u64>() as f64 / g.steps.len().max(1) as f64) };
         let in_range = if with_in_range { format!(" {} |", ms(&g.in_range)) } else { String::new() };
-        let (mark, diverged) = if g.diverged > 0 { (" †", format!("**{} of {}**", g.diverged, g.seeds.len())) } else { ("", "0".to_string()) };
+        let broke_down = if g.broke_down > 0 { format!(" ({} broke down)", g.broke_down) } else { String::new() };
+        let (mark, diverged) = if g.diverged > 0 { (" †", format!("**{} of {}**{broke_down}", g.diverged, g.seeds.len())) } else { ("", "0".to_string()) };
         text.push_str(&format!("| {suite} | {protocol} | {env} | `{dataset}` | {algo}{mark} | {} | {diverged} | {} | {} |{in_range} {steps} | {updates} |\n", g.seeds.len(), ms(&g.finals), ms(&g.bests)));
     }
     if !unfinished.is_empty() {

@@ -90,7 +90,7 @@ pub fn run(args: SweepArgs, printer: &Printer) -> Result<()> {
         crate::interrupt::install();
         let cell = sweep.cell(key)?;
         let summary = sweep::run_cell(&layout, cell, &registry, printer)?;
-        printer.result(format!("{} ({}): final return {:.2} ± {:.2}", cell.label(), cell.key, summary.final_return, summary.final_std));
+        printer.result(format!("{} ({}): {}", cell.label(), cell.key, summary.outcome()));
         return Ok(());
     }
     if let Some(env) = &args.prepare {

@@ -91,13 +91,12 @@ pub fn run(args: TrainArgs, printer: &Printer) -> Result<()> {
     };
     let summary = execute(&job, printer)?;
     printer.result(format!(
-        "{} on {} ({:?} protocol, seed {}): final return {:.2} ± {:.2}{}{}{} after {} gradient steps ({:.0} s); run in {}",
+        "{} on {} ({:?} protocol, seed {}): {}{}{}{} after {} gradient steps ({:.0} s); run in {}",
         job.algo.name(),
         crate::paths::shown(&job.dataset),
         summary.protocol,
         job.seed,
-        summary.final_return,
-        summary.final_std,
+        summary.outcome(),
         summary.best.map(|(at, best)| format!(", best {best:.2} at {at}")).unwrap_or_default(),
         summary.with_rules.as_ref().map(|r| format!(", with rules {:.2} ± {:.2}", r.final_return, r.final_std)).unwrap_or_default(),
         if job.algo == Algo::Exid { format!(", {} teacher updates", summary.teacher_updates) } else { String::new() },

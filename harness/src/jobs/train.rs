@@ -240,6 +240,15 @@ pub fn load_dynamics(dir: &Path, dataset_key: &str, spec: &EnvSpec) -> Result<(a
 /// Rebuild a run's learner from its run.json and checkpoint (for `exid eval --run`).
 pub fn restore(run: &Path) -> Result<(Box<dyn Learner>, EnvSpec)> {
     let record: RunRecord = records::read(&run.join("run.json"), "run record")?;
+    let summary = run.join("final.json");
+    if summary.is_file()
+        && let Some(breakdown) = records::read::<crate::run::Summary>(&summary, "run summary")?.broke_down
+    {
+        return Err(input_error!(
+            "{}: the run broke down at step {} ({} = {}); its checkpoint is an earlier step's, not the run's result, so there is no policy to evaluate",
+            run.display(), breakdown.step, breakdown.what, breakdown.value
+        ));
+    }
     let identity = record.identity;
     let registry = Registry::load_default()?;
     let spec = registry.get(&identity.env)?.clone();

@@ -39,6 +39,7 @@ pub(super) fn summarise(key: &GroupKey, runs: &[&Run]) -> Group {
         best_std,
         teacher_updates: runs[0].exid.then(|| runs.iter().filter_map(|r| r.teacher_updates).collect()),
         diverged: runs.iter().filter(|r| r.diverged).count(),
+        broke_down: 0,
         regularized_share: runs.iter().map(|r| r.regularized_share).collect::<Option<Vec<f64>>>(),
         mc_checks: runs.iter().map(|r| r.mc_checks).collect::<Option<Vec<u64>>>(),
         frozen_final: runs.iter().map(|r| r.frozen_final).collect::<Option<Vec<f64>>>().map(|v| crate::eval::mean_std(&v)),

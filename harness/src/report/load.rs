@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
-use super::{BEHAVIOUR, Run};
+use super::{BEHAVIOUR, BrokenRun, Run};
 use crate::run::settings::Protocol;
 
 /// cell.json as the report reads it: the sweep's record with the part of its cell the report uses.
@@ -50,7 +50,9 @@ fn csv_column(path: &Path, name: &str) -> Result<Vec<(f64, f64)>> {
         .collect()
 }
 
-pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> Result<(usize, usize, Vec<Run>)> {
+/// The finished cells under `dir` (of `keys`, if given): how many cells were found, how many
+/// finished, their runs, and those of them whose learner broke down (no return to report).
+pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> Result<(usize, usize, Vec<Run>, Vec<BrokenRun>)> {
     let cells_dir = dir.join("cells");
     let entries = std::fs::read_dir(&cells_dir).map_err(|e| crate::input_error!("{}: not a sweep folder ({e}); `exid sweep SPEC --out DIR` makes one", dir.display()))?;
     let mut cell_dirs: Vec<PathBuf> = entries
@@ -61,6 +63,7 @@ pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<Str
         .collect();
     cell_dirs.sort();
     let mut runs = Vec::new();
+    let mut broke_down = Vec::new();
     let mut behaviour: BTreeMap<(String, String, String), Run> = BTreeMap::new();
     let found = cell_dirs.len();
     let mut finished = 0;
@@ -74,6 +77,14 @@ pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<Str
         let summary: crate::run::Summary = crate::jobs::records::read(&final_file, "run summary")?;
         let cell = &record.cell;
         let mode = cell.settings.protocol;
+        let final_return = match (&summary.broke_down, summary.final_return) {
+            (Some(breakdown), _) => {
+                broke_down.push(BrokenRun { protocol: cell.protocol.clone(), env: cell.env.clone(), dataset: cell.dataset.label.clone(), algo: cell.algo.clone(), seed: cell.seed, breakdown: breakdown.clone() });
+                continue;
+            }
+            (None, Some(final_return)) => final_return,
+            (None, None) => return Err(crate::input_error!("{}: a run summary without a final return must say where it broke down (`broke_down`)", final_file.display())),
+        };
         let reference = record.reference.map(|r| (r.random, r.expert)).filter(|(random, expert)| expert != random);
         let exid = cell.learner.needs_teacher();
         let run = cell_dir.join("run");
@@ -90,7 +101,7 @@ pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<Str
             algo: cell.algo.clone(),
             exid,
             seed: cell.seed,
-            final_return: summary.final_return,
+            final_return,
             best: summary.best.map(|(_, best)| best),
             teacher_updates: exid.then_some(summary.teacher_updates),
             in_range: summary.final_in_range,
@@ -154,5 +165,5 @@ pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<Str
             }
         }
     }
-    Ok((found, finished, runs))
+    Ok((found, finished, runs, broke_down))
 }

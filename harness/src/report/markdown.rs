@@ -23,7 +23,14 @@ pub(super) fn markdown(report: &Report, dir: &Path, scope: &str, contrast_sectio
     if !scope.is_empty() {
         md.push_str(&format!("{scope} "));
     }
-    md.push_str(&format!("{} of {} cells finished and reported.\n\n", report.cells_finished, report.cells_found));
+    md.push_str(&format!("{} of {} cells finished and reported.", report.cells_finished, report.cells_found));
+    if !report.broke_down.is_empty() {
+        md.push_str(&format!(
+            " **{} of them broke down** (their values became non-finite; [listed below](#runs-that-broke-down)): they have no return, and no figure includes them.",
+            report.broke_down.len()
+        ));
+    }
+    md.push_str("\n\n");
     md.push_str(
         "Per group: *final* is the last frozen-policy evaluation (fair protocol) or the average of the last 10 episodes \
          (interleaved); *best* the best such figure during training (reported, never used to stop); mean ± std over seeds; \
@@ -73,6 +80,9 @@ pub(super) fn markdown(report: &Report, dir: &Path, scope: &str, contrast_sectio
         if of_protocol.iter().any(|g| g.diverged > 0) {
             md.push_str("*diverged*: seeds whose value estimates left the data's bound, 10·max|r|/(1−γ) (final.json's `diverged`); their returns are included in every figure of the group, which is marked †. A diverged run's return is not the skill of a working learner.\n\n");
         }
+        if of_protocol.iter().any(|g| g.broke_down > 0) {
+            md.push_str("*broke down*: seeds whose values became non-finite (NaN or ±inf); training stopped there and they have no return, so the group's *seeds* and every figure of its row leave them out. They are counted among its diverged seeds.\n\n");
+        }
         let mut header = vec!["env", "dataset", "algorithm", "seeds", "diverged", "final return", "final IQM [95% CI]", "best"];
         if with_frozen {
             header.push("frozen final");
@@ -94,9 +104,13 @@ pub(super) fn markdown(report: &Report, dir: &Path, scope: &str, contrast_sectio
             let mut row = vec![
                 g.env.clone(),
                 g.dataset.clone(),
-                if g.diverged > 0 { format!("{} †", g.algo) } else { g.algo.clone() },
+                if g.diverged + g.broke_down > 0 { format!("{} †", g.algo) } else { g.algo.clone() },
                 g.seeds.len().to_string(),
-                if g.diverged > 0 { format!("**{} of {}**", g.diverged, g.seeds.len()) } else { "0".to_string() },
+                match (g.diverged + g.broke_down, g.broke_down) {
+                    (0, _) => "0".to_string(),
+                    (diverged, 0) => format!("**{diverged} of {}**", g.seeds.len()),
+                    (diverged, broke_down) => format!("**{diverged} of {}** ({broke_down} broke down)", g.seeds.len() + broke_down),
+                },
                 format!("{} ± {}", fmt(g.final_mean), fmt(g.final_std)),
                 format!("{} [{}, {}]", fmt(g.final_iqm), fmt(g.final_iqm_ci.0), fmt(g.final_iqm_ci.1)),
                 pm(g.best_mean.zip(g.best_std)),
@@ -155,6 +169,17 @@ pub(super) fn markdown(report: &Report, dir: &Path, scope: &str, contrast_sectio
         md.push('\n');
     }
     md.push_str(contrast_section);
+    if !report.broke_down.is_empty() {
+        md.push_str(
+            "## Runs that broke down\n\nFinished cells whose learner's values became non-finite: training stopped at the step named (a logged \
+             statistic, the mean over its interval, or a tensor of the learner's state), so they have no return. No figure above includes \
+             them, and a group whose every seed broke down has no row.\n\n| protocol | env | dataset | algorithm | seed | step | non-finite | value |\n|---|---|---|---|---|---|---|---|\n",
+        );
+        for b in &report.broke_down {
+            md.push_str(&format!("| {} | {} | {} | {} | {} | {} | `{}` | {} |\n", b.protocol, b.env, b.dataset, b.algo, b.seed, b.breakdown.step, b.breakdown.what, b.breakdown.value));
+        }
+        md.push('\n');
+    }
     if !report.figures.is_empty() {
         md.push_str("## Figures\n\nEach figure is also written as SVG beside the PNG (coverage maps: PNG only).\n\n");
         for figure in &report.figures {
@@ -166,11 +191,11 @@ pub(super) fn markdown(report: &Report, dir: &Path, scope: &str, contrast_sectio
 }
 
 pub(super) fn csv(report: &Report) -> String {
-    let mut out = String::from("protocol,mode,env,dataset,algo,seeds,diverged,final_mean,final_std,final_iqm,final_iqm_low,final_iqm_high,best_mean,best_std,frozen_final_mean,frozen_final_std,teacher_updates,regularized_share,mc_checks,score_mean,score_std\n");
+    let mut out = String::from("protocol,mode,env,dataset,algo,seeds,diverged,broke_down,final_mean,final_std,final_iqm,final_iqm_low,final_iqm_high,best_mean,best_std,frozen_final_mean,frozen_final_std,teacher_updates,regularized_share,mc_checks,score_mean,score_std\n");
     for g in &report.groups {
         let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
         out.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             g.protocol,
             serde_json::to_value(g.mode).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default(),
             g.env,
@@ -178,6 +203,7 @@ pub(super) fn csv(report: &Report) -> String {
             g.algo,
             g.seeds.len(),
             g.diverged,
+            g.broke_down,
             g.final_mean,
             g.final_std,
             g.final_iqm,

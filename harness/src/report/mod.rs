@@ -78,6 +78,10 @@ pub struct Group {
     /// Seeds whose run diverged (value estimates beyond 10·max|r|/(1−γ)); their returns are in
     /// the figures above, counted here and marked wherever the group appears.
     pub diverged: usize,
+    /// Seeds whose learner broke down (non-finite values, [`BrokenRun`]): not in `seeds` or any
+    /// figure of the group, which has none of their returns.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub broke_down: usize,
     /// ExID, per seed: the share of gradient steps that applied L_r, and the MC-dropout checks.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub regularized_share: Option<Vec<f64>>,
@@ -95,6 +99,22 @@ pub struct Group {
     /// where the environment defines one (Sales Promotion: NeoRL-2's normalised score).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub score: Option<(f64, f64)>,
+}
+
+fn is_zero(count: &usize) -> bool {
+    *count == 0
+}
+
+/// A finished cell whose learner broke down (final.json's `broke_down`): training stopped where
+/// its values became non-finite, and it has no return to average.
+#[derive(Debug, Clone, Serialize)]
+pub struct BrokenRun {
+    pub protocol: String,
+    pub env: String,
+    pub dataset: String,
+    pub algo: String,
+    pub seed: u64,
+    pub breakdown: crate::run::Breakdown,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -128,6 +148,8 @@ pub struct Report {
     pub cells_found: usize,
     pub cells_finished: usize,
     pub groups: Vec<Group>,
+    /// Finished cells that broke down, apart from every group's figures.
+    pub broke_down: Vec<BrokenRun>,
     pub aggregate: Vec<Aggregate>,
     pub improvement: Vec<Improvement>,
     /// ExID's variants minus CQL, per protocol, task and measure (`contrast`).
@@ -161,12 +183,17 @@ fn protocol_caption(mode: Protocol) -> &'static str {
 /// with `keys`, only those cells (one spec's, when the folder holds several), which `scope` says
 /// in words under the title.
 pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<String>>, scope: &str, extra_markdown: &str, printer: &Printer) -> Result<Report> {
-    let (found, finished, runs) = load_runs(dir, keys)?;
-    if runs.is_empty() {
+    let (found, finished, runs, broke_down) = load_runs(dir, keys)?;
+    if runs.is_empty() && broke_down.is_empty() {
         return Err(crate::input_error!("{}: no finished cell to report ({found} cells found)", dir.display()));
     }
     let grouped = group(&runs);
     let mut groups: Vec<Group> = grouped.iter().map(|(key, runs)| summarise(key, runs)).collect();
+    for broken in &broke_down {
+        if let Some(g) = groups.iter_mut().find(|g| (&g.protocol, &g.env, &g.dataset, &g.algo) == (&broken.protocol, &broken.env, &broken.dataset, &broken.algo)) {
+            g.broke_down += 1;
+        }
+    }
     let scores = published_scores();
     for g in &mut groups {
         if let Some(score) = scores.get(&g.env) {
@@ -178,7 +205,7 @@ pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<St
     let figures = figures(&runs, &groups, &tasks, out)?;
     let contrasts = contrast::contrasts(&grouped);
     let contrast_section = contrast::markdown(&contrasts, &grouped);
-    let report = Report { cells_found: found, cells_finished: finished, aggregate: aggregate(&tasks, &diverged_normalised(&runs)), improvement: improvements(&groups), contrasts, unnormalised: unnormalised_tasks(&runs), groups, figures };
+    let report = Report { cells_found: found, cells_finished: finished, broke_down, aggregate: aggregate(&tasks, &diverged_normalised(&runs)), improvement: improvements(&groups), contrasts, unnormalised: unnormalised_tasks(&runs), groups, figures };
     let provenance = crate::provenance::Provenance::collect();
     let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, dir, scope, &contrast_section, &scores), provenance.markdown());
     crate::fsio::write_atomic(&out.join("report.md"), md.as_bytes())?;

@@ -10,7 +10,8 @@
 //! RUN/events.jsonl  ExID's teacher updates, one JSON object per line
 //! RUN/checkpoint/   networks, targets, optimizer moments, every random stream, the position
 //! RUN/final.json    the summary, once the run is complete (with `diverged` when the value
-//!                   estimates left the data's bound, see [`ValueBound`])
+//!                   estimates left the data's bound, see [`ValueBound`]; with `broke_down`
+//!                   and no final return when they became non-finite, see [`Breakdown`])
 //!
 //! Running the same command on an existing RUN resumes from its checkpoint; the rows logged after
 //! the checkpoint are dropped and recomputed, so a resumed run ends bit-identical to one that was
@@ -59,6 +60,9 @@ struct Position {
     /// The first logged step whose value estimates left the data's bound.
     #[serde(default)]
     diverged: Option<Divergence>,
+    /// Where the learner broke down (never checkpointed: a checkpoint holds finite state only).
+    #[serde(skip)]
+    broke_down: Option<Breakdown>,
 }
 
 /// The largest value a critic can honestly hold, from the data: no discounted return exceeds
@@ -98,6 +102,23 @@ pub struct Divergence {
     pub limit: f64,
 }
 
+/// Where a run's learner broke down: a logged statistic or a tensor of its state (weights,
+/// optimizer moments) became NaN or infinite. Nothing trained after that means anything, so the
+/// run stops there, complete but without a final return (`final.json`'s `broke_down`); reports
+/// count it apart from the seeds whose returns they average. Resuming from its last checkpoint
+/// reaches the same breakdown at the same step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Breakdown {
+    /// The logged step (fair) or gradient step at the episode's end (interleaved).
+    pub step: u64,
+    /// What was found non-finite: a statistic (`q_mean`, the interval's mean) or a state tensor
+    /// (`critic.adam.v.0`).
+    pub what: String,
+    /// Its value as text (`NaN`, `inf`, `-inf`; JSON has no number for them), or `non-finite
+    /// entries` for a tensor.
+    pub value: String,
+}
+
 /// The statistics checked against the bound: the mean Q of the data's actions, and the batch's
 /// largest |Q| (their interval means).
 const VALUE_STATISTICS: [&str; 2] = ["q_mean", "q_abs_max"];
@@ -117,8 +138,10 @@ fn check_bound(means: &[(&'static str, f64)], bound: Option<ValueBound>, step: u
 pub struct Summary {
     pub protocol: Protocol,
     pub steps: u64,
-    pub final_return: f64,
-    pub final_std: f64,
+    /// The last evaluation's mean and std over its episodes (fair), or the last 10 episodes'
+    /// (interleaved); none when the learner broke down.
+    pub final_return: Option<f64>,
+    pub final_std: Option<f64>,
     /// (step or episode, mean return) of the best evaluation.
     pub best: Option<(u64, f64)>,
     pub teacher_updates: u64,
@@ -129,6 +152,9 @@ pub struct Summary {
     /// Set when the value estimates left the data's bound ([`ValueBound`]): the run diverged.
     #[serde(default)]
     pub diverged: Option<Divergence>,
+    /// Set when the learner's values became non-finite: training stopped at that step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub broke_down: Option<Breakdown>,
     /// Interleaved protocol: the final policy evaluated frozen on the fair protocol's episode
     /// seeds (`eval_seed`, `eval_episodes`), so both protocols are compared on one measure.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -143,6 +169,17 @@ pub struct Summary {
     /// Wall time, printed; final.json holds null (it varies from run to run), read back as NaN.
     #[serde(deserialize_with = "nan_when_null")]
     pub seconds: f64,
+}
+
+impl Summary {
+    /// The run's result in words: its final return, or where it broke down.
+    pub fn outcome(&self) -> String {
+        match (&self.broke_down, self.final_return, self.final_std) {
+            (Some(b), _, _) => format!("broke down at step {}: {} = {}, no return", b.step, b.what, b.value),
+            (None, Some(mean), Some(std)) => format!("final return {mean:.2} ± {std:.2}"),
+            _ => "no final return".to_string(),
+        }
+    }
 }
 
 fn nan_when_null<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<f64, D::Error> {
@@ -252,13 +289,21 @@ fn truncate_events(path: &Path, upto: u64) -> Result<()> {
     crate::fsio::write_atomic(path, body.as_bytes())
 }
 
+/// The first tensor of the learner's state that holds a NaN or an infinity.
+fn non_finite_tensor(state: &[(String, Tensor)]) -> Result<Option<String>> {
+    for (name, tensor) in state {
+        if tensor.is_floating_point() && !bool::try_from(tensor.isfinite().all())? {
+            return Ok(Some(name.clone()));
+        }
+    }
+    Ok(None)
+}
+
 fn save_checkpoint(dir: &Path, learner: &dyn Learner, position: &Position) -> Result<()> {
     crate::fsio::publish_dir(&dir.join("checkpoint"), crate::fsio::CHECKPOINT, |staging| {
         let state = learner.state();
-        for (name, tensor) in &state {
-            if tensor.is_floating_point() && !bool::try_from(tensor.isfinite().all())? {
-                bail!("refusing to checkpoint: {name} holds non-finite values");
-            }
+        if let Some(name) = non_finite_tensor(&state)? {
+            bail!("refusing to checkpoint: {name} holds non-finite values");
         }
         Tensor::write_safetensors(&state, staging.join("state.safetensors")).with_context(|| format!("writing the checkpoint of {}", dir.display()))?;
         std::fs::write(staging.join("position.json"), serde_json::to_string_pretty(position)?)?;
@@ -299,19 +344,29 @@ fn log_events(dir: &Path, learner: &mut dyn Learner) -> Result<u64> {
     Ok(events.len() as u64)
 }
 
-fn non_finite(name: &str, value: f64, step: u64, checkpoint: Option<u64>) -> anyhow::Error {
-    let kept = checkpoint.map_or("no checkpoint was written yet".to_string(), |s| format!("the last good checkpoint (step {s}) is kept in checkpoint/"));
-    anyhow::anyhow!("training diverged: {name} = {value} (mean over the interval ending at step {step}); {kept}")
+fn broke_down(what: &str, value: f64, step: u64) -> Breakdown {
+    Breakdown { step, what: what.to_string(), value: value.to_string() }
 }
 
 fn teacher_updates(events_file: &Path) -> u64 {
     std::fs::read_to_string(events_file).map_or(0, |text| text.lines().filter(|l| l.contains("\"teacher_update\"")).count() as u64)
 }
 
-fn checkpoint_now(dir: &Path, learner: &dyn Learner, sampler: &rand_pcg::Pcg64, position: &mut Position) -> Result<()> {
+/// Where the learner's state holds a NaN or an infinity at `step`: a breakdown.
+fn state_breakdown(learner: &dyn Learner, step: u64) -> Result<Option<Breakdown>> {
+    Ok(non_finite_tensor(&learner.state())?.map(|name| Breakdown { step, what: name, value: "non-finite entries".to_string() }))
+}
+
+/// Checkpoint the run, unless the learner's state is no longer finite: then it broke down at
+/// `step` (returned), and the last good checkpoint stays.
+fn checkpoint_now(dir: &Path, learner: &dyn Learner, sampler: &rand_pcg::Pcg64, position: &mut Position, step: u64) -> Result<Option<Breakdown>> {
+    if let Some(breakdown) = state_breakdown(learner, step)? {
+        return Ok(Some(breakdown));
+    }
     position.sampler = crate::algos::stream_json(sampler);
     position.learner = learner.streams();
-    save_checkpoint(dir, learner, position)
+    save_checkpoint(dir, learner, position)?;
+    Ok(None)
 }
 
 fn interrupted(dir: &Path, position: &Position) -> anyhow::Error {
@@ -378,6 +433,7 @@ pub fn train(training: Training, settings: &TrainSettings, seed: u64, watch: &Wa
             rules_best: None,
             rules_last: None,
             diverged: None,
+            broke_down: None,
         },
     };
     let mark = match settings.protocol {
@@ -402,6 +458,7 @@ pub fn train(training: Training, settings: &TrainSettings, seed: u64, watch: &Wa
     // The interleaved run's final policy on the fair protocol's fixed episodes: greedy and
     // frozen, so recomputing it on a resumed run gives the same figures.
     let frozen_final = match settings.protocol {
+        _ if position.broke_down.is_some() => None,
         Protocol::Fair => None,
         Protocol::Interleaved => {
             let report = evaluate(env, &mut Greedy { learner: &*learner }, &eval)?;
@@ -416,12 +473,24 @@ pub fn train(training: Training, settings: &TrainSettings, seed: u64, watch: &Wa
             dir.display(), divergence.statistic, divergence.value, divergence.step, divergence.limit
         ));
     }
+    if let Some(breakdown) = &position.broke_down {
+        let kept = checkpointed_step(dir).map_or(String::new(), |step| format!("; its last good checkpoint, of step {step}, stays in checkpoint/"));
+        printer.note(format!(
+            "{}: broke down: {} = {} at step {}; training stopped there, and the run has no final return (reports count it apart){kept}",
+            dir.display(), breakdown.what, breakdown.value, breakdown.step
+        ));
+    }
     // The fair loop always evaluates at its last step; that evaluation is the final one.
     let (final_return, final_std) = match settings.protocol {
-        Protocol::Fair => position.last.context("the fair loop evaluates at its last step")?,
+        _ if position.broke_down.is_some() => (None, None),
+        Protocol::Fair => {
+            let (mean, std) = position.last.context("the fair loop evaluates at its last step")?;
+            (Some(mean), Some(std))
+        }
         Protocol::Interleaved => {
             let tail: Vec<f64> = position.returns.iter().rev().take(10).copied().collect();
-            crate::eval::mean_std(&tail)
+            let (mean, std) = crate::eval::mean_std(&tail);
+            (Some(mean), Some(std))
         }
     };
     let summary = Summary {
@@ -433,10 +502,11 @@ pub fn train(training: Training, settings: &TrainSettings, seed: u64, watch: &Wa
         teacher_updates: teacher_updates(&dir.join("events.jsonl")),
         counters: learner.counters().into_iter().map(|(name, count)| (name.to_string(), count)).collect(),
         diverged: position.diverged.clone(),
+        broke_down: position.broke_down.clone(),
         frozen_final,
         final_in_range: last_in_range(&dir.join("in-range.csv")),
         with_rules: match (rules, position.rules_last) {
-            (Some(_), Some((final_return, final_std))) => Some(RulesSummary { final_return, final_std, best: position.rules_best }),
+            (Some(_), Some((final_return, final_std))) if position.broke_down.is_none() => Some(RulesSummary { final_return, final_std, best: position.rules_best }),
             _ => None,
         },
         seconds: started.elapsed().as_secs_f64(),
@@ -476,7 +546,6 @@ fn train_fair(training: &mut Training, plan: &Plan, cursor: &mut Cursor) -> Resu
     let bar = printer.progress(settings.steps, "training");
     bar.set_position(position.step);
     let mut accumulator = Accumulator::default();
-    let mut last_checkpoint = (position.step > 0).then_some(position.step);
     while position.step < settings.steps {
         let batch = data.sample(sampler, settings.batch);
         let progress = Progress { step: position.step, unit: position.step / settings.unit_steps, step_in_unit: position.step % settings.unit_steps };
@@ -486,12 +555,23 @@ fn train_fair(training: &mut Training, plan: &Plan, cursor: &mut Cursor) -> Resu
         bar.inc(1);
         let step = position.step;
         if step % settings.log_every == 0 || step == settings.steps {
-            let means = accumulator.take().map_err(|(name, value)| non_finite(name, value, step, last_checkpoint))?;
+            let means = match accumulator.take() {
+                Ok(means) => means,
+                Err((name, value)) => {
+                    position.broke_down = Some(broke_down(name, value, step));
+                    break;
+                }
+            };
             check_bound(&means.measured(), watch.value_bound, step, &mut position.diverged);
             let (header, row) = means.csv("step", step);
             append(&dir.join("metrics.csv"), &header, &row)?;
         }
         if step % settings.eval_every == 0 || step == settings.steps {
+            // A policy of non-finite weights acts on nothing: it is never evaluated.
+            if let Some(breakdown) = state_breakdown(learner, step)? {
+                position.broke_down = Some(breakdown);
+                break;
+            }
             let report = evaluate(env, &mut Greedy { learner: &*learner }, eval)?;
             append(&dir.join("evaluations.csv"), "step,mean_return,std_return,returns", &format!("{step},{},{},{}", report.mean_return, report.std_return, episode_returns(&report)))?;
             if let Some(share) = report.mean_in_range {
@@ -513,9 +593,11 @@ fn train_fair(training: &mut Training, plan: &Plan, cursor: &mut Cursor) -> Resu
             }
         }
         let stop = crate::interrupt::requested() && step % settings.log_every == 0 && step < settings.steps;
-        if step % settings.checkpoint_every == 0 || step == settings.steps || stop {
-            checkpoint_now(dir, learner, sampler, position)?;
-            last_checkpoint = Some(step);
+        if (step % settings.checkpoint_every == 0 || step == settings.steps || stop)
+            && let Some(breakdown) = checkpoint_now(dir, learner, sampler, position, step)?
+        {
+            position.broke_down = Some(breakdown);
+            break;
         }
         if stop {
             bar.finish_and_clear();
@@ -575,16 +657,29 @@ fn train_interleaved(training: &mut Training, plan: &Plan, cursor: &mut Cursor) 
         }
         append(&dir.join("evaluations.csv"), "episode,return,average10,gradient_steps,trained_steps", &format!("{done},{total},{avg},{},{trained}", position.step))?;
         if trained > 0 {
-            let means = accumulator.take().map_err(|(name, value)| non_finite(name, value, position.step, None))?;
+            let means = match accumulator.take() {
+                Ok(means) => means,
+                Err((name, value)) => {
+                    position.broke_down = Some(broke_down(name, value, position.step));
+                    break;
+                }
+            };
             check_bound(&means.measured(), watch.value_bound, position.step, &mut position.diverged);
             let (header, row) = means.csv("episode", done);
             append(&dir.join("metrics.csv"), &header, &row)?;
+            if let Some(breakdown) = state_breakdown(learner, position.step)? {
+                position.broke_down = Some(breakdown);
+                break;
+            }
         }
         bar.inc(1);
         bar.set_message(format!("average10 {avg:.1}"));
         let stop = crate::interrupt::requested() && done < settings.episodes;
-        if done % settings.checkpoint_every == 0 || done == settings.episodes || stop {
-            checkpoint_now(dir, learner, sampler, position)?;
+        if (done % settings.checkpoint_every == 0 || done == settings.episodes || stop)
+            && let Some(breakdown) = checkpoint_now(dir, learner, sampler, position, position.step)?
+        {
+            position.broke_down = Some(breakdown);
+            break;
         }
         if stop {
             bar.finish_and_clear();

@@ -161,7 +161,10 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, print
                         total.inc(1);
                         // The cell's own process wrote and checked it; this only shows it.
                         let summary = crate::jobs::records::read::<crate::run::Summary>(&layout.cell_dir(&cell.key).join("run/final.json"), "run summary")
-                            .map(|s| format!(": final return {:.2}", s.final_return))
+                            .map(|s| match s.final_return {
+                                Some(mean) => format!(": final return {mean:.2}"),
+                                None => format!(": {}", s.outcome()),
+                            })
                             .unwrap_or_default();
                         say(format!("done {} ({}){summary}", cell.label(), cell.key));
                     } else if code == Some(crate::interrupt::EXIT_INTERRUPTED) || (stopping && code.is_none()) {
