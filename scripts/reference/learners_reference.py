@@ -7,7 +7,9 @@ at least `min_seconds` have passed, one torch thread):
 - "pytorch": exid's updates written in PyTorch from Python for this benchmark, operation for
   operation as exid computes them (double-DQN target, Huber TD, CQL(H), discrete BCQ, QR-DQN's
   fused quantile Huber loss, REM, ExID's regulariser on the mismatch set with the teacher's Q
-  detached, its coverage and teacher actions kept per dataset row), starting from the weights
+  detached, its coverage and teacher actions kept per dataset row; CRR's filtered cloning and
+  expected TD target, R-BVE's SARSA and ranking terms, MCE's return regression, the last two on
+  the behaviour columns exid writes), starting from the weights
   exid wrote, so `check` can compare their statistics step by step with exid's, and the ratio
   measures the implementations, not different algorithms;
 - "authors": the structure of the ExID authors' CQL and ExID `learn` (sony/EXID, agent.py, class
@@ -308,7 +310,104 @@ class Rem:
         return {"td_loss": loss.detach(), "q_mean": q_data.mean().detach()}
 
 
-PYTORCH = {"dqn": Dqn, "cql": Cql, "bcq": Bcq, "qr-dqn": QrDqn, "rem": Rem, "exid": Exid}
+class Crr:
+    """Discrete CRR as exid's algos/crr.rs: the policy's weighted cloning step (binary filter on
+    the advantage against m = 4 actions sampled from π by inverse CDF), then the critic's TD step
+    on the expectation of Q' under π' at s'; both targets copied on the critic's 100th steps."""
+
+    def __init__(self, state, actions, samples=4, uniforms=None, **_):
+        self.critic = QCritic(state, double=False)
+        self.policy = mlp_from(state, "policy.online.policy")
+        self.target_policy = mlp_from(state, "policy.target.policy")
+        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=1e-3)
+        self.actions, self.samples = actions, samples
+        self.uniforms = uniforms  # exid's draws (check), else torch's
+        self.generator = torch.Generator().manual_seed(0)
+        self.steps = 0
+
+    def update(self, b):
+        rows = b.actions.shape[0]
+        if self.uniforms is not None:
+            uniforms = torch.from_numpy(self.uniforms[self.steps])
+        else:
+            uniforms = torch.rand((self.samples, rows), generator=self.generator)
+        self.steps += 1
+        logits = self.policy(b.observations)
+        with torch.no_grad():
+            q = self.critic.net(b.observations)
+            cumulative = logits.softmax(1).cumsum(1).unsqueeze(0)
+            sampled = (uniforms.unsqueeze(-1) >= cumulative).sum(-1).clamp_max(self.actions - 1)
+            baseline = q.unsqueeze(0).expand(self.samples, -1, -1).gather(2, sampled.unsqueeze(-1)).squeeze(-1).mean(0)
+            weights = (q_taken(q, b.actions) - baseline).gt(0.0).float()
+        policy_loss = -(q_taken(logits.log_softmax(1), b.actions) * weights).mean()
+        self.optimizer.zero_grad()
+        policy_loss.backward()
+        self.optimizer.step()
+        with torch.no_grad():
+            next_policy = self.target_policy(b.next_observations).softmax(1)
+            value = (next_policy * self.critic.target(b.next_observations)).sum(1)
+            target = b.rewards + (1.0 - b.terminated) * value * self.critic.gamma
+        q = self.critic.net(b.observations)
+        q_data = q_taken(q, b.actions)
+        td = huber(q_data, target)
+        self.critic.step(td)
+        if self.critic.updates % self.critic.target_every == 0:
+            self.target_policy.load_state_dict(self.policy.state_dict())
+        return {"td_loss": td.detach(), "policy_loss": policy_loss.detach(), "filter_share": weights.mean(), "q_mean": q_data.mean().detach()}
+
+
+class BehaviourColumns:
+    """The behaviour's next action, whether it is known, and the return-to-go, per dataset row
+    (exid computes them from the parent episodes and writes them for both sides)."""
+
+    def __init__(self, path):
+        arrays = np.load(path)
+        self.next_action = torch.from_numpy(arrays["next_action"].astype(np.int64))
+        self.has_next = torch.from_numpy(arrays["has_next"].astype(np.float32))
+        self.return_to_go = torch.from_numpy(arrays["return_to_go"].astype(np.float32))
+
+
+class Bve:
+    """R-BVE as exid's algos/bve.rs: SARSA on the behaviour's next action from the target network,
+    the Huber TD over the rows with a known target, plus α = 0.05 times the ranking penalty with
+    margin ν = 0.05."""
+
+    def __init__(self, state, columns, ranking=0.05, margin=0.05, **_):
+        self.critic = QCritic(state, double=False)
+        self.columns, self.ranking, self.margin = columns, ranking, margin
+
+    def update(self, b):
+        next_actions = self.columns.next_action.index_select(0, b.index)
+        has_target = self.columns.has_next.index_select(0, b.index).maximum(b.terminated)
+        with torch.no_grad():
+            target = b.rewards + (1.0 - b.terminated) * q_taken(self.critic.target(b.next_observations), next_actions) * self.critic.gamma
+        q = self.critic.net(b.observations)
+        q_data = q_taken(q, b.actions)
+        td = (F.smooth_l1_loss(q_data, target, reduction="none", beta=1.0) * has_target).sum() / has_target.sum().clamp_min(1.0)
+        others = 1.0 - F.one_hot(b.actions, q.shape[1]).float()
+        gaps = (q - q_data.unsqueeze(1) + self.margin).relu()
+        ranking = (gaps.square() * others).sum(1).mean()
+        self.critic.step(td + ranking * self.ranking)
+        return {"td_loss": td.detach(), "ranking_penalty": ranking.detach(), "q_mean": q_data.mean().detach()}
+
+
+class Mce:
+    """MCE as exid's algos/mce.rs: Q(s, a) regressed by Huber on the behaviour's return-to-go."""
+
+    def __init__(self, state, columns, **_):
+        self.critic = QCritic(state, double=False, target_every=2**63)
+        self.columns = columns
+
+    def update(self, b):
+        returns = self.columns.return_to_go.index_select(0, b.index)
+        q = self.critic.net(b.observations)
+        q_data = q_taken(q, b.actions)
+        loss = huber(q_data, returns)
+        self.critic.step(loss)
+        return {"mc_loss": loss.detach(), "q_mean": q_data.mean().detach()}
+
+
+PYTORCH = {"dqn": Dqn, "cql": Cql, "bcq": Bcq, "qr-dqn": QrDqn, "rem": Rem, "exid": Exid, "crr": Crr, "bve": Bve, "mce": Mce}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -485,6 +584,11 @@ def build(kind, algo, state, actions, data, extra):
     return table[algo](state, actions=actions, data=data, **extra)
 
 
+def columns_of(command):
+    path = command.get("columns")
+    return {"columns": BehaviourColumns(path)} if path and os.path.exists(path) else {}
+
+
 def handle(command, data, cache):
     op = command["op"]
     if op == "versions":
@@ -500,14 +604,17 @@ def handle(command, data, cache):
             step = cache[key]
         else:
             state = dict(np.load(command["state"]))
-            learner = build(kind, algo, state, command["actions"], data, {})
+            learner = build(kind, algo, state, command["actions"], data, columns_of(command))
             generator = torch.Generator().manual_seed(command["seed"])
             step = lambda: learner.update(data.sample(generator, batch))
         return timed(step, command["min_seconds"], command["warmup"])
     if op == "check":
         state = dict(np.load(command["state"]))
         check = np.load(command["check"])
-        extra = {"mixtures": check["mixtures"]} if "mixtures" in check else {}
+        extra = columns_of(command)
+        for name in ("mixtures", "uniforms"):
+            if name in check:
+                extra[name] = check[name]
         learner = build("pytorch", command["algo"], state, command["actions"], data, extra)
         rows = []
         for index in check["indices"]:

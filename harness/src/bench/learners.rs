@@ -1,6 +1,7 @@
 //! `exid bench learners`: gradient updates per second of exid's learners, side by side with
 //!
-//! - the same updates written in PyTorch from Python ("pytorch", `scripts/reference/learners_reference.py`),
+//! - the same updates written in PyTorch from Python ("pytorch", `scripts/reference/learners_reference.py`;
+//!   the discrete learners but BC),
 //!   started from the weights exid wrote and checked to give the same statistics step by step;
 //! - the authors' per-sample structure of CQL and ExID ("authors", re-written there);
 //! - d3rlpy's DiscreteCQL and DiscreteBCQ ("d3rlpy") on the same data and network size.
@@ -145,7 +146,7 @@ pub struct LearnersBench {
 }
 
 /// The algorithms with a PyTorch reference (and an update shape for the matmul bound).
-const BENCHMARKED: [Algo; 6] = [Algo::Dqn, Algo::Cql, Algo::Bcq, Algo::QrDqn, Algo::Rem, Algo::Exid];
+const BENCHMARKED: [Algo; 9] = [Algo::Dqn, Algo::Cql, Algo::Bcq, Algo::QrDqn, Algo::Rem, Algo::Exid, Algo::Crr, Algo::Bve, Algo::Mce];
 
 /// The tolerance of the agreement check: both sides run libtorch 2.13.0 on the same weights and
 /// batches; only the order of float reductions may differ.
@@ -174,13 +175,28 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
     let versions = worker.ask(serde_json::json!({ "op": "versions" }))?;
     let scratch = tempfile::tempdir()?;
     let actions = spec.actions.len() as i64;
+    // BVE's next actions and MCE's returns-to-go per dataset row, from the behaviour's episodes
+    // (the reduced data's parents), for both sides: γ 0.99 is both learners' default.
+    let behaviour = settings.algos.iter().any(|a| a.needs_behaviour()).then(|| crate::data::behaviour::BehaviourEpisodes::of(&data)).transpose()?;
+    let columns_path = scratch.path().join("behaviour-columns.npz");
+    if let Some(episodes) = &behaviour {
+        let columns = episodes.columns(0.99);
+        let known: Vec<f32> = columns.has_next.iter().map(|&k| if k { 1.0 } else { 0.0 }).collect();
+        let named = [
+            ("next_action".to_string(), Tensor::from_slice(&columns.next_action)),
+            ("has_next".to_string(), Tensor::from_slice(&known)),
+            ("return_to_go".to_string(), Tensor::from_slice(&columns.return_to_go)),
+        ];
+        Tensor::write_npz(&named, &columns_path).with_context(|| format!("writing {}", columns_path.display()))?;
+    }
     let make = |algo: Algo, seed: u64| -> Result<Box<dyn Learner>> {
         let knowledge = if algo == Algo::Exid {
             Some(crate::jobs::train::load_knowledge(&inputs.teacher, inputs.rules.as_deref(), spec)?.0)
         } else {
             None
         };
-        let learner_spec = Spec { observation_dim: spec.features.len() as i64, actions, seed, config: toml::Table::new(), knowledge, continuous: None, dynamics: None, behaviour: None };
+        let behaviour = behaviour.clone().filter(|_| algo.needs_behaviour());
+        let learner_spec = Spec { observation_dim: spec.features.len() as i64, actions, seed, config: toml::Table::new(), knowledge, continuous: None, dynamics: None, behaviour };
         Ok(algos::build(algo, learner_spec)?.0)
     };
 
@@ -193,7 +209,7 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
         let named: Vec<(String, Tensor)> = learner.state();
         Tensor::write_npz(&named, &path).with_context(|| format!("writing {}", path.display()))?;
         states.insert(algo, path);
-        let check = check_agreement(algo, learner, &tensors, settings, &states[&algo], scratch.path(), actions, &mut worker)?;
+        let check = check_agreement(algo, learner, &tensors, settings, (&states[&algo], &columns_path), scratch.path(), actions, &mut worker)?;
         printer.note(format!(
             "{}: exid and PyTorch agree to {:.1e} over {} steps ({})",
             check.algo, check.max_relative_difference, check.steps, check.worst_statistic
@@ -212,7 +228,7 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
                 for side in Side::references(algo) {
                     let answer = worker.ask(serde_json::json!({
                         "op": "time", "impl": side.name(), "algo": algo.name(), "batch": batch, "seed": seed,
-                        "state": states[&algo], "actions": actions, "min_seconds": settings.min_seconds, "warmup": settings.warmup,
+                        "state": states[&algo], "columns": columns_path, "actions": actions, "min_seconds": settings.min_seconds, "warmup": settings.warmup,
                     }))?;
                     let rate = answer["updates_per_second"].as_f64().context("the reference answered no updates_per_second")?;
                     measured.entry((algo, batch, side)).or_default().push(rate);
@@ -316,14 +332,14 @@ fn shares(mut learner: Box<dyn Learner>, data: &TensorDataset, batch: i64, seed:
 }
 
 /// `check_steps` updates on the same batches by exid and by the PyTorch reference, from the
-/// same weights; every statistic compared at every step.
+/// same weights (and the same behaviour columns); every statistic compared at every step.
 #[allow(clippy::too_many_arguments)]
 fn check_agreement(
     algo: Algo,
     mut learner: Box<dyn Learner>,
     data: &TensorDataset,
     settings: &Settings,
-    state: &Path,
+    (state, columns): (&Path, &Path),
     scratch: &Path,
     actions: i64,
     worker: &mut Worker,
@@ -339,6 +355,13 @@ fn check_agreement(
         let draws: Vec<f32> = (0..settings.check_steps as i64 * heads).map(|_| rand::RngExt::random::<f32>(&mut mixtures)).collect();
         check.push(("mixtures".into(), Tensor::from_slice(&draws).view([settings.check_steps as i64, heads])));
     }
+    if algo == Algo::Crr {
+        // CRR's baseline actions come from uniforms of its own stream: replay them too.
+        let mut uniforms = algos::stream_from(&learner.streams(), "baseline_actions")?;
+        let samples = algos::crr::CrrConfig::default().samples as i64;
+        let draws: Vec<f32> = (0..settings.check_steps as i64 * samples * batch).map(|_| rand::RngExt::random::<f32>(&mut uniforms)).collect();
+        check.push(("uniforms".into(), Tensor::from_slice(&draws).view([settings.check_steps as i64, samples, batch])));
+    }
     let check_path = scratch.join(format!("check-{}.npz", algo.name()));
     Tensor::write_npz(&check, &check_path)?;
     let mut own: Vec<BTreeMap<String, f64>> = Vec::new();
@@ -346,7 +369,7 @@ fn check_agreement(
         let stats = learner.update(&data.rows(index), progress(step as u64));
         own.push(stats.iter().filter(|(_, value)| value.numel() > 0).map(|(name, value)| (name.to_string(), value.double_value(&[]))).collect());
     }
-    let answer = worker.ask(serde_json::json!({ "op": "check", "algo": algo.name(), "state": state, "check": check_path, "actions": actions }))?;
+    let answer = worker.ask(serde_json::json!({ "op": "check", "algo": algo.name(), "state": state, "columns": columns, "check": check_path, "actions": actions }))?;
     let theirs = answer["stats"].as_array().context("the reference's check answered no stats")?;
     let (mut worst, mut worst_name) = (0.0f64, String::from("-"));
     for (step, (mine, reference)) in own.iter().zip(theirs).enumerate() {
@@ -379,6 +402,9 @@ impl UpdateShape {
             Algo::Bcq => (actions, 3, 2),                // Q, imitation, target at s'; Q, imitation at s
             Algo::QrDqn => (actions * crate::algos::qrdqn::QrDqnConfig::default().quantiles, 1, 1), // target at s'
             Algo::Rem => (actions * crate::algos::rem::RemConfig::default().heads, 1, 1),           // target at s'
+            Algo::Crr => (actions, 3, 2),   // Q at s for the advantage, π' and Q' at s'; π and Q at s
+            Algo::Bve => (actions, 1, 1),   // target at s'; online at s
+            Algo::Mce => (actions, 0, 1),   // online at s (no bootstrap)
             other => unreachable!("{} is refused before the benchmark starts", other.name()),
         };
         UpdateShape { layers: vec![(inputs, 256), (256, 256), (256, 256)], outputs, forward_only, with_backward }
@@ -563,7 +589,8 @@ pub fn markdown(bench: &LearnersBench, settings: &Settings) -> String {
     }
     text.push_str(&format!(
         "### Same math\n\nexid and the PyTorch reference start from the same weights and take {} updates on the \
-         same batches (batch {}; REM's mixture weights replayed from exid's stream); every statistic the \
+         same batches (batch {}; REM's mixture weights and CRR's sampling uniforms replayed from exid's streams, BVE's next \
+         actions and MCE's returns-to-go from the same behaviour columns); every statistic the \
          update reports is compared at every step (tolerance {AGREEMENT_TOLERANCE:.0e}, relative).\n\n\
          | algorithm | largest relative difference | where | verdict |\n|---|---|---|---|\n",
         settings.check_steps, settings.batches[0]

@@ -65,7 +65,7 @@ pub enum BenchCommand {
         #[arg(long)]
         rules: Option<PathBuf>,
         /// Algorithms to time.
-        #[arg(long, value_enum, value_delimiter = ',', default_value = "dqn,cql,bcq,qr-dqn,rem,exid")]
+        #[arg(long, value_enum, value_delimiter = ',', default_value = "dqn,cql,bcq,qr-dqn,rem,exid,crr,bve,mce")]
         algos: Vec<Algo>,
         /// Batch sizes.
         #[arg(long, value_delimiter = ',', default_value = "32,256")]
