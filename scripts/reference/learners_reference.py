@@ -6,8 +6,9 @@ at least `min_seconds` have passed, one torch thread):
 
 - "pytorch": exid's updates written in PyTorch from Python for this benchmark, operation for
   operation as exid computes them (double-DQN target, Huber TD, CQL(H), discrete BCQ, QR-DQN's
-  fused quantile Huber loss, REM, ExID's regulariser on the mismatch set with the teacher's Q
-  detached, its coverage and teacher actions kept per dataset row; CRR's filtered cloning and
+  fused quantile Huber loss, REM, ExID's regulariser on the mismatch set in exid's default form
+  (the released code's: Q(s, a_t) keeps its gradient, factor 2), its coverage and teacher actions
+  kept per dataset row; CRR's filtered cloning and
   expected TD target, R-BVE's SARSA and ranking terms, MCE's return regression, the last two on
   the behaviour columns exid writes), starting from the weights
   exid wrote, so `check` can compare their statistics step by step with exid's, and the ratio
@@ -196,10 +197,13 @@ class Exid(Cql):
     coverage and the teacher's action are computed once per dataset row (the teacher does not
     change in the warm start) and gathered per batch."""
 
-    def __init__(self, state, data, lam=0.5, factor=1.0, **_):
+    def __init__(self, state, data, lam=0.5, form="code", **_):
         super().__init__(state)
         self.teacher = mlp_from(state, "teacher.teacher")
-        self.lam, self.factor = lam, factor
+        # exid's `form`s: "code" (its default, the released code's: Q(s, a_t) keeps its gradient,
+        # factor 2) and "paper" (the rebuttal's stop-gradient, factor 1).
+        self.lam, self.form = lam, form
+        self.factor = {"code": 2.0, "paper": 1.0}[form]
         self.covered = cartpole_coverage(data.observations)
         with torch.no_grad():
             self.teacher_actions = self.teacher(data.observations).argmax(1)
@@ -212,7 +216,9 @@ class Exid(Cql):
         mismatch = covered.logical_and(critic_actions.ne(teacher_actions)).float()
         count = mismatch.sum()
         q_critic = q_taken(q, critic_actions)
-        q_teacher = q_taken(q, teacher_actions).detach()
+        q_teacher = q_taken(q, teacher_actions)
+        if self.form == "paper":
+            q_teacher = q_teacher.detach()
         regularizer = ((q_critic - q_teacher).square() * mismatch).sum() / count.clamp_min(1.0) * self.factor
         self.critic.step(td + penalty * self.alpha + regularizer * self.lam)
         stats = self.stats(q, td, penalty, b)
