@@ -25,7 +25,7 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::Path;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
@@ -299,13 +299,10 @@ fn non_finite_tensor(state: &[(String, Tensor)]) -> Result<Option<String>> {
     Ok(None)
 }
 
-fn save_checkpoint(dir: &Path, learner: &dyn Learner, position: &Position) -> Result<()> {
+/// Write `state` (checked finite by the caller) and `position` as the run's checkpoint.
+fn save_checkpoint(dir: &Path, state: &[(String, Tensor)], position: &Position) -> Result<()> {
     crate::fsio::publish_dir(&dir.join("checkpoint"), crate::fsio::CHECKPOINT, |staging| {
-        let state = learner.state();
-        if let Some(name) = non_finite_tensor(&state)? {
-            bail!("refusing to checkpoint: {name} holds non-finite values");
-        }
-        Tensor::write_safetensors(&state, staging.join("state.safetensors")).with_context(|| format!("writing the checkpoint of {}", dir.display()))?;
+        Tensor::write_safetensors(state, staging.join("state.safetensors")).with_context(|| format!("writing the checkpoint of {}", dir.display()))?;
         std::fs::write(staging.join("position.json"), serde_json::to_string_pretty(position)?)?;
         Ok(())
     })
@@ -352,20 +349,21 @@ fn teacher_updates(events_file: &Path) -> u64 {
     std::fs::read_to_string(events_file).map_or(0, |text| text.lines().filter(|l| l.contains("\"teacher_update\"")).count() as u64)
 }
 
-/// Where the learner's state holds a NaN or an infinity at `step`: a breakdown.
-fn state_breakdown(learner: &dyn Learner, step: u64) -> Result<Option<Breakdown>> {
-    Ok(non_finite_tensor(&learner.state())?.map(|name| Breakdown { step, what: name, value: "non-finite entries".to_string() }))
+/// Where `state` holds a NaN or an infinity at `step`: a breakdown.
+fn state_breakdown(state: &[(String, Tensor)], step: u64) -> Result<Option<Breakdown>> {
+    Ok(non_finite_tensor(state)?.map(|name| Breakdown { step, what: name, value: "non-finite entries".to_string() }))
 }
 
 /// Checkpoint the run, unless the learner's state is no longer finite: then it broke down at
 /// `step` (returned), and the last good checkpoint stays.
 fn checkpoint_now(dir: &Path, learner: &dyn Learner, sampler: &rand_pcg::Pcg64, position: &mut Position, step: u64) -> Result<Option<Breakdown>> {
-    if let Some(breakdown) = state_breakdown(learner, step)? {
+    let state = learner.state();
+    if let Some(breakdown) = state_breakdown(&state, step)? {
         return Ok(Some(breakdown));
     }
     position.sampler = crate::algos::stream_json(sampler);
     position.learner = learner.streams();
-    save_checkpoint(dir, learner, position)?;
+    save_checkpoint(dir, &state, position)?;
     Ok(None)
 }
 
@@ -568,7 +566,7 @@ fn train_fair(training: &mut Training, plan: &Plan, cursor: &mut Cursor) -> Resu
         }
         if step % settings.eval_every == 0 || step == settings.steps {
             // A policy of non-finite weights acts on nothing: it is never evaluated.
-            if let Some(breakdown) = state_breakdown(learner, step)? {
+            if let Some(breakdown) = state_breakdown(&learner.state(), step)? {
                 position.broke_down = Some(breakdown);
                 break;
             }
@@ -667,7 +665,7 @@ fn train_interleaved(training: &mut Training, plan: &Plan, cursor: &mut Cursor) 
             check_bound(&means.measured(), watch.value_bound, position.step, &mut position.diverged);
             let (header, row) = means.csv("episode", done);
             append(&dir.join("metrics.csv"), &header, &row)?;
-            if let Some(breakdown) = state_breakdown(learner, position.step)? {
+            if let Some(breakdown) = state_breakdown(&learner.state(), position.step)? {
                 position.broke_down = Some(breakdown);
                 break;
             }
