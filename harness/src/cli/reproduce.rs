@@ -27,6 +27,9 @@ pub enum Suite {
     /// ExID's loss forms × protocols × pause with CQL on every discrete environment, and λ ×
     /// warm start on CartPole and LunarLander; 5 seeds, 530 cells (days on 2 cores: use --only).
     Ablation,
+    /// Do the discrete learners learn? DQN, BC, BCQ, CQL (α 0.1 and 1), CRR, BVE and MCE on
+    /// full CartPole data of two behaviour runs, replay and expert; 3 seeds (96 cells).
+    Learners,
 }
 
 impl Suite {
@@ -36,6 +39,7 @@ impl Suite {
             Suite::Paper => "paper",
             Suite::Continuous => "continuous",
             Suite::Ablation => "ablation",
+            Suite::Learners => "learners",
         }
     }
 }

@@ -78,7 +78,7 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
         let dataset = crate::paths::shown(&identity.dataset.dir);
         let algo = identity.algo.name().to_string();
         let seed = identity.seed;
-        // The suite: the first folder under the runs root (e.g. fair, fair-authors-regularizer).
+        // The suite: the first folder under the runs root (e.g. fair, interleaved).
         let suite = dir.strip_prefix(&runs).ok().and_then(|p| p.components().next()).map(|c| c.as_os_str().to_string_lossy().into_owned()).unwrap_or_default();
         let mut add = |algo: String, final_return: Option<f64>, best: Option<f64>, updates: u64| {
             let algo_is_dk = algo.ends_with("+DK");
@@ -116,12 +116,8 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
          to stop). **interleaved**: the ExID authors' protocol, one gradient step before every step of a greedy \
          evaluation episode (online information leaks into training; ExID alone pauses above a return \
          threshold); *final* is the average of the last 10 episodes, *best* the best such average. \"+DK\": the \
-         agent acting by the rules wherever they fire. Teacher updates are per seed. The suite is the folder of \
-         `scripts/learners` that holds the runs: *full* (unreduced CartPole data of behaviour runs 3 and 2, \
-         envs/classic/settings/cartpole-full-fair.toml), *full-authors-settings* (run 3 with the reduced-data \
-         settings: lr 1e-3, batch 32, 30,000 steps), *fair*, *fair-authors-regularizer* (ExID \
-         under the fair protocol with the authors' regulariser: no stop-gradient on Q(s, a_t), factor 2), \
-         *interleaved* (the authors' protocol and regulariser). *diverged*: runs whose value estimates left the \
+         agent acting by the rules wherever they fire. Teacher updates are per seed. *suite*: the first folder \
+         below the table's root that holds the run. *diverged*: runs whose value estimates left the \
          data's bound, 10·max|r|/(1−γ) (final.json's `diverged`), marked †: their returns are not a working \
          learner's; *broke down*: of those, runs whose values became non-finite (NaN or ±inf; final.json's \
          `broke_down`): they stopped there and have no return, so the group's returns are over its other seeds.\n\n",

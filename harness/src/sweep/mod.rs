@@ -114,10 +114,10 @@ pub fn prepare(layout: &Layout, cells: &[&Cell], registry: &Registry, printer: &
         lock.lock().with_context(|| format!("locking the data of {env}"))?;
         let mut kinds: BTreeMap<(u64, usize), Vec<collect::Kind>> = BTreeMap::new();
         for cell in &cells {
-            let entry = kinds.entry((cell.dataset.behaviour_seed, cell.dataset.behaviour_steps)).or_default();
-            entry.push(cell.dataset.kind);
+            kinds.entry((cell.dataset.behaviour_seed, cell.dataset.behaviour_steps)).or_default().push(cell.dataset.kind);
             if let Some(teacher) = &cell.teacher {
-                entry.push(teacher.config.kind);
+                // The teacher learns on the sweep's own run, which a dataset's `seed` may not be.
+                kinds.entry((teacher.behaviour_seed, teacher.behaviour_steps)).or_default().push(teacher.config.kind);
             }
         }
         for ((seed, steps), mut wanted) in kinds {

@@ -9,7 +9,8 @@
 //! [teacher]   epochs, lr, batch (defaults `TeacherConfig`'s), seed, kind = "random" (whose states it learns on)
 //! [protocol.fair]     labels = "covered", train = { steps = 5000 }     (overrides of [train])
 //! [[env]]     id, coverage (rules), teacher (rules), settings = { fair = "…-fair.toml", … },
-//!             datasets = [{ kind = "replay", omission = "…toml", fraction = 0.1, label = "…" }]
+//!             datasets = [{ kind = "replay", omission = "…toml", fraction = 0.1, label = "…",
+//!                           seed = 142 (this dataset's behaviour run, over [data] seed) }]
 //! [[algo]]    name, learner (default: name), protocols (default ["fair"]), with_rules (also
 //!             evaluate "+DK" in its fair-protocol cells), config (over the settings' [algo.NAME]), envs,
 //!             datasets (labels); an algorithm runs only on the environments whose action type it can learn
@@ -138,6 +139,9 @@ struct RawDataset {
     omission: Option<Spanned<String>>,
     fraction: Option<f64>,
     label: Option<String>,
+    /// The seed of the behaviour run this dataset comes from (default: `[data] seed`): several
+    /// runs of one recipe differ in what their data holds (CartPole's run 2 ends balancing).
+    seed: Option<u64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -383,6 +387,9 @@ impl<'a> Resolver<'a> {
                 Some(_) => format!("reduced-{}", dataset.kind.name()),
                 None => dataset.kind.name().to_string(),
             });
+            // For the sweep's own run this is `behaviour` itself, so such datasets keep their keys.
+            let behaviour_seed = dataset.seed.unwrap_or(raw.data.seed);
+            let behaviour = serde_json::json!({ "env": spec.id, "seed": behaviour_seed, "steps": behaviour_steps });
             let identity = serde_json::json!({
                 "behaviour": behaviour, "kind": dataset.kind,
                 "omission_sha256": omission.as_deref().map(sha256_file).transpose()?, "fraction": dataset.fraction,
@@ -391,7 +398,7 @@ impl<'a> Resolver<'a> {
                 return Err(input_error!("{}: two datasets of {} are labelled '{label}'; give one a `label`", at(env.datasets.span().start), spec.id));
             }
             let settings = self.protocol_files(&dataset.settings)?;
-            datasets.push(DatasetPlan { env: spec.id.clone(), label, kind: dataset.kind, behaviour_seed: raw.data.seed, behaviour_steps, omission, fraction: dataset.fraction, settings, identity });
+            datasets.push(DatasetPlan { env: spec.id.clone(), label, kind: dataset.kind, behaviour_seed, behaviour_steps, omission, fraction: dataset.fraction, settings, identity });
         }
         let coverage = env.coverage.as_ref().map(|c| self.file(c, "coverage")).transpose()?;
         let teacher_rules = env.teacher.as_ref().map(|t| self.file(t, "teacher")).transpose()?;
