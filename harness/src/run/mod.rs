@@ -354,17 +354,25 @@ fn state_breakdown(state: &[(String, Tensor)], step: u64) -> Result<Option<Break
     Ok(non_finite_tensor(state)?.map(|name| Breakdown { step, what: name, value: "non-finite entries".to_string() }))
 }
 
-/// Checkpoint the run, unless the learner's state is no longer finite: then it broke down at
-/// `step` (returned), and the last good checkpoint stays.
-fn checkpoint_now(dir: &Path, learner: &dyn Learner, sampler: &rand_pcg::Pcg64, position: &mut Position, step: u64) -> Result<Option<Breakdown>> {
-    let state = learner.state();
-    if let Some(breakdown) = state_breakdown(&state, step)? {
-        return Ok(Some(breakdown));
+/// The end of a stretch of training (a step of the fair loop, an episode of the interleaved one):
+/// checkpoint when one is `due` or a stop was asked for, unless the learner's state is no longer
+/// finite; then the run broke down at `step` (recorded in `position`; the last good checkpoint
+/// stays) and `true` ends the loop. A stop, once checkpointed, is the `Interrupted` error.
+fn checkpoint_or_stop(dir: &Path, learner: &dyn Learner, sampler: &rand_pcg::Pcg64, position: &mut Position, step: u64, due: bool, stop: bool) -> Result<bool> {
+    if due || stop {
+        let state = learner.state();
+        if let Some(breakdown) = state_breakdown(&state, step)? {
+            position.broke_down = Some(breakdown);
+            return Ok(true);
+        }
+        position.sampler = crate::algos::stream_json(sampler);
+        position.learner = learner.streams();
+        save_checkpoint(dir, &state, position)?;
     }
-    position.sampler = crate::algos::stream_json(sampler);
-    position.learner = learner.streams();
-    save_checkpoint(dir, &state, position)?;
-    Ok(None)
+    match stop {
+        true => Err(interrupted(dir, position)),
+        false => Ok(false),
+    }
 }
 
 fn interrupted(dir: &Path, position: &Position) -> anyhow::Error {
@@ -591,15 +599,9 @@ fn train_fair(training: &mut Training, plan: &Plan, cursor: &mut Cursor) -> Resu
             }
         }
         let stop = crate::interrupt::requested() && step % settings.log_every == 0 && step < settings.steps;
-        if (step % settings.checkpoint_every == 0 || step == settings.steps || stop)
-            && let Some(breakdown) = checkpoint_now(dir, learner, sampler, position, step)?
-        {
-            position.broke_down = Some(breakdown);
+        let due = step % settings.checkpoint_every == 0 || step == settings.steps;
+        if checkpoint_or_stop(dir, learner, sampler, position, step, due, stop).inspect_err(|_| bar.finish_and_clear())? {
             break;
-        }
-        if stop {
-            bar.finish_and_clear();
-            return Err(interrupted(dir, position));
         }
     }
     bar.finish_and_clear();
@@ -673,15 +675,9 @@ fn train_interleaved(training: &mut Training, plan: &Plan, cursor: &mut Cursor) 
         bar.inc(1);
         bar.set_message(format!("average10 {avg:.1}"));
         let stop = crate::interrupt::requested() && done < settings.episodes;
-        if (done % settings.checkpoint_every == 0 || done == settings.episodes || stop)
-            && let Some(breakdown) = checkpoint_now(dir, learner, sampler, position, position.step)?
-        {
-            position.broke_down = Some(breakdown);
+        let (due, step) = (done % settings.checkpoint_every == 0 || done == settings.episodes, position.step);
+        if checkpoint_or_stop(dir, learner, sampler, position, step, due, stop).inspect_err(|_| bar.finish_and_clear())? {
             break;
-        }
-        if stop {
-            bar.finish_and_clear();
-            return Err(interrupted(dir, position));
         }
     }
     bar.finish_and_clear();
