@@ -38,7 +38,7 @@ use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
-use super::action_vae::ActionVae;
+use super::action_vae::{kl_to_standard_normal, ActionVae};
 use super::td3bc::{self, Td3, Td3Config};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
@@ -50,11 +50,11 @@ pub fn value_target(target: &Tensor, online: &Tensor) -> Tensor {
     target.minimum(online)
 }
 
-/// L_VAE = w·mean (1[A > 0]·(ã − a)²) + ½·KL, with KL = −½·mean (1 + 2 log σ − μ² − σ²) over the
-/// latent values; `positive` is 1[A(s, a) > 0] as 0/1, [B]. Returns (L_VAE, reconstruction, KL).
+/// L_VAE = w·mean (1[A > 0]·(ã − a)²) + ½·KL, with KL the mean of KL(N(μ, σ²) ‖ N(0, 1)) over the
+/// latent values (A2PR's reference averages where SCQ's sums); `positive` is 1[A(s, a) > 0] as 0/1, [B]. Returns (L_VAE, reconstruction, KL).
 pub fn vae_loss(reconstruction: &Tensor, actions: &Tensor, mean: &Tensor, log_std: &Tensor, positive: &Tensor, weight: f64) -> (Tensor, Tensor, Tensor) {
     let recon = (positive.unsqueeze(1) * (reconstruction - actions).square()).mean(Kind::Float) * weight;
-    let kl = (log_std * 2.0 + 1.0 - mean.square() - (log_std * 2.0).exp()).mean(Kind::Float) * -0.5;
+    let kl = kl_to_standard_normal(mean, log_std).mean(Kind::Float);
     (&recon + &kl * 0.5, recon, kl)
 }
 

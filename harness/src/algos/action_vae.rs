@@ -1,7 +1,7 @@
 //! A conditional VAE over actions (Fujimoto, Meger & Precup 2019, BCQ's generative model), as
 //! A2PR and SCQ use it: encoder (s, a) → (μ, log σ) of a latent of size 2d, z = μ + σ·ε, decoder
-//! (s, z) → tanh(·) in [−1, 1]^d. Its losses belong to the algorithms (they weight them
-//! differently); this file holds the networks.
+//! (s, z) → tanh(·) in [−1, 1]^d. Its losses belong to the algorithms (they weight and reduce
+//! them differently); this file holds the networks and the KL term both build on.
 
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
@@ -9,6 +9,11 @@ use tch::{Device, Kind, Tensor};
 use super::Spec;
 use crate::nets::adam::Adam;
 use crate::nets::{self, Activation, Mlp};
+
+/// KL(N(μ, σ²) ‖ N(0, 1)) of each latent value, −log σ + (σ² + μ²)/2 − ½, shaped as `mean`.
+pub fn kl_to_standard_normal(mean: &Tensor, log_std: &Tensor) -> Tensor {
+    ((log_std * 2.0).exp() + mean.square() - 1.0) * 0.5 - log_std
+}
 
 /// The VAE's networks and their optimizer.
 pub struct ActionVae {

@@ -35,18 +35,16 @@ use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-use super::action_vae::ActionVae;
+use super::action_vae::{kl_to_standard_normal, ActionVae};
 use super::sac::{Sac, SacConfig};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 
-/// L_VAE = mean_s [Σ_d (ã − a)² + Σ_latent KL(N(μ, σ²) ‖ N(0, 1))], the KL per latent value
-/// being −log σ + (σ² + μ²)/2 − ½. Returns (L_VAE, the KL term).
+/// L_VAE = mean_s [Σ_d (ã − a)² + Σ_latent KL(N(μ, σ²) ‖ N(0, 1))]. Returns (L_VAE, the KL term).
 pub fn vae_loss(reconstruction: &Tensor, actions: &Tensor, mean: &Tensor, log_std: &Tensor) -> (Tensor, Tensor) {
     let rows = [1].as_slice();
     let recon = (reconstruction - actions).square().sum_dim_intlist(rows, false, Kind::Float).mean(Kind::Float);
-    let kl = ((log_std * 2.0).exp() + mean.square() - 1.0) * 0.5 - log_std;
-    let kl = kl.sum_dim_intlist(rows, false, Kind::Float).mean(Kind::Float);
+    let kl = kl_to_standard_normal(mean, log_std).sum_dim_intlist(rows, false, Kind::Float).mean(Kind::Float);
     (recon + &kl, kl)
 }
 
