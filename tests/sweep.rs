@@ -125,6 +125,18 @@ fn cell_keys_change_with_every_setting_and_with_nothing_else() {
     assert_eq!(seeds.get("bc 1"), base.get("bc 1"));
     assert!(seeds.get("bc 3").is_some() && !base.values().any(|k| Some(k) == seeds.get("bc 3")));
 
+    // A dataset's own behaviour run: naming the sweep's own changes nothing, another run every cell.
+    let own_run = "datasets = [{ kind = \"replay\", omission = \"omission.toml\", seed = 7 }]";
+    let spec_of = |dataset: &str| SPEC.replace("datasets = [{ kind = \"replay\", omission = \"omission.toml\" }]", dataset);
+    assert_eq!(scratch.keys(&spec_of(own_run)), base);
+    assert_eq!(changed(&base, &scratch.keys(&spec_of(&own_run.replace("seed = 7", "seed = 9")))), all);
+    let path = scratch.dir.path().join("sweep.toml");
+    std::fs::write(&path, spec_of(&own_run.replace("seed = 7", "seed = 9"))).unwrap();
+    let sweep = Sweep::load(&path, &Registry::load_default().unwrap()).unwrap();
+    let exid_cell = sweep.cells.iter().find(|c| c.algo == "exid").unwrap();
+    assert_eq!(exid_cell.dataset.behaviour_seed, 9);
+    assert_eq!(exid_cell.teacher.as_ref().unwrap().behaviour_seed, 7, "the teacher learns on the sweep's own run");
+
     scratch.edit("settings.toml", "[algo.bc]\nlr = 1e-3", "[algo.bc]\nlr = 2e-3");
     assert_eq!(changed(&base, &scratch.keys(SPEC)), vec!["bc 1".to_string(), "bc 2".to_string()]);
     scratch.edit("settings.toml", "[algo.bc]\nlr = 2e-3", "[algo.bc]\nlr = 1e-3");
