@@ -52,6 +52,8 @@ fn bandit_spec() -> EnvSpec {
         action_type: ActionType::Continuous,
         config: serde_json::json!({}),
         rules: Vec::new(),
+        omission: Vec::new(),
+        map: None,
         check_steps: 0,
         collect: CollectDefaults::default(),
         description: String::new(),

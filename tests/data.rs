@@ -330,3 +330,69 @@ fn a_reduced_datasets_behaviour_columns_come_from_its_parents_episodes() {
     let message = format!("{:#}", BehaviourEpisodes::of(&reduced).unwrap_err());
     assert!(message.contains("its parent dataset") && message.contains("is not there"), "{message}");
 }
+
+#[test]
+fn exid_datasets_makes_every_shipped_dataset_with_its_manifest_plot_and_summary_and_a_rerun_reuses_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (work, out) = (tmp.path().join("work"), tmp.path().join("results"));
+    let args = ["datasets", "CartPole-v1", "--steps", "1500", "--work", work.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    let first = exid(&args);
+    assert!(first.status.success(), "{}", common::text(&first.stderr));
+    assert!(common::text(&first.stdout).contains("CartPole-v1: 8 datasets"), "{}", common::text(&first.stdout));
+    let env = out.join("CartPole-v1");
+    for kind in ["expert", "mixed", "noisy", "random", "replay"] {
+        assert_eq!(std::fs::read(env.join("full").join(kind).join("manifest.json")).unwrap(), std::fs::read(work.join("CartPole-v1/full").join(kind).join("manifest.json")).unwrap());
+    }
+    for kind in ["expert", "noisy", "replay"] {
+        let reduced = env.join(format!("reduced-{kind}"));
+        assert!(reduced.join("states.png").metadata().unwrap().len() > 1000, "{kind}");
+        let manifest = common::json(&reduced.join("manifest.json"));
+        assert!(manifest["parent"]["path"].as_str().unwrap().ends_with(&format!("full/{kind}")), "{manifest}");
+    }
+    let summary = common::read(&env.join("summary.txt"));
+    let sections: Vec<&str> = summary.lines().filter(|l| l.starts_with("== ")).collect();
+    assert_eq!(sections, ["== expert", "== mixed", "== noisy", "== random", "== replay", "== reduced-expert", "== reduced-noisy", "== reduced-replay"]);
+    assert_eq!(summary.matches("omitted      ").count(), 3, "{summary}");
+    let index = common::read(&out.join("README.md"));
+    let seconds = common::read(&env.join("collect-seconds.txt"));
+    assert!(index.contains(&format!("| CartPole-v1 | {} |", seconds.trim())), "{index}");
+
+    let manifests = |dir: &Path| -> Vec<Vec<u8>> { ["full/replay", "reduced-replay"].iter().map(|d| std::fs::read(dir.join(d).join("manifest.json")).unwrap()).collect() };
+    let before = manifests(&work.join("CartPole-v1"));
+    let again = exid(&args);
+    assert!(again.status.success() && common::text(&again.stdout).contains("data reused"), "{}", common::text(&again.stdout));
+    assert_eq!(manifests(&work.join("CartPole-v1")), before, "a rerun reuses the data it made");
+    assert_eq!(common::read(&env.join("collect-seconds.txt")), seconds, "a reuse is not timed as a make");
+}
+
+#[test]
+fn exid_datasets_refuses_an_environment_without_shipped_datasets_and_writes_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (work, out) = (tmp.path().join("work"), tmp.path().join("results"));
+    for (env, expected) in [("simglucose-adult002-v0", "ships no omission specs"), ("CartPole-v9", "unknown environment 'CartPole-v9'")] {
+        // The valid one first: nothing of it may be written either.
+        let output = exid(&["datasets", "CartPole-v1", env, "--work", work.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        assert_eq!(output.status.code(), Some(2), "{}", common::text(&output.stderr));
+        assert!(common::text(&output.stderr).starts_with("exid: ") && common::text(&output.stderr).contains(expected), "{}", common::text(&output.stderr));
+        assert!(!work.exists() && !out.exists());
+    }
+}
+
+#[test]
+fn every_shipped_omission_spec_is_for_its_environment_and_names_the_kind_it_reduces() {
+    let registry = Registry::load_default().unwrap();
+    let shipping: Vec<&str> = registry.specs().filter(|s| !s.omission.is_empty()).map(|s| s.id.as_str()).collect();
+    assert_eq!(shipping.len(), 9, "{shipping:?}");
+    for spec in registry.specs().filter(|s| !s.omission.is_empty()) {
+        exid::jobs::datasets::shipped(&registry, spec).unwrap_or_else(|e| panic!("{}: {e:#}", spec.id));
+        assert!(spec.map.is_some(), "{}: a map for the plots", spec.id);
+    }
+    // Every spec file shipped is one the registry lists, so `exid datasets` makes it.
+    let listed: std::collections::BTreeSet<&Path> = registry.specs().flat_map(|s| s.omission.iter().map(|p| p.as_path())).collect();
+    for family in std::fs::read_dir(exid::paths::envs_dir()).unwrap() {
+        for file in std::fs::read_dir(family.unwrap().path().join("omission")).into_iter().flatten() {
+            let path = file.unwrap().path();
+            assert!(listed.contains(path.as_path()), "{} is in no registry entry's `omission`", path.display());
+        }
+    }
+}

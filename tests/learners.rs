@@ -93,6 +93,8 @@ fn chain_spec() -> EnvSpec {
         action_type: ActionType::Discrete,
         config: serde_json::json!({}),
         rules: Vec::new(),
+        omission: Vec::new(),
+        map: None,
         check_steps: 0,
         collect: CollectDefaults::default(),
         description: String::new(),

@@ -8,7 +8,8 @@
 //! 4. `eval` (evaluation episodes) and `data` (datasets, omission, metrics);
 //! 5. `algos`: the learners;
 //! 6. `collect` (behaviour runs) and `run` (one learner's training loop under a protocol);
-//! 7. `jobs`: the work behind the commands (train a run folder, a teacher, a dynamics model; plots);
+//! 7. `jobs`: the work behind the commands (train a run folder, a teacher, a dynamics model; the
+//!    shipped datasets; plots);
 //! 8. `sweep`, `report` and `bench`, which call jobs;
 //! 9. `cli` on top: it parses, resolves, calls and prints.
 

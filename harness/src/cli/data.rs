@@ -149,41 +149,8 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
                 printer.result(serde_json::to_string_pretty(&manifest)?);
                 return Ok(());
             }
-            let m = &manifest.metrics;
-            let r = &m.returns;
-            printer.result(format!("dataset      {}", dataset.display()));
-            printer.result(format!("env          {}", manifest.env.id));
-            let origin = match &manifest.origin {
-                crate::data::Origin::Reduced(reduced) => {
-                    let r = &reduced.reduction;
-                    // As JSON values, so a string shows its quotes and an absent predicate `null`.
-                    let (keep, fraction, mode) = (serde_json::to_value(&r.keep)?, serde_json::to_value(r.fraction)?, serde_json::to_value(r.mode)?);
-                    format!(
-                        "reduced from {} by {} (keep {keep}, fraction {fraction}, mode {mode})",
-                        manifest.parent.as_ref().map(|p| crate::paths::shown(&p.path)).unwrap_or_default(),
-                        crate::paths::shown(&r.spec_file),
-                    )
-                }
-                crate::data::Origin::Collected(c) => format!("{} data of behaviour {}, seed {}", c.kind, c.behaviour.policy, c.seed),
-                crate::data::Origin::Imported(i) => format!("imported from {} dataset {} (root {})", i.imported.format, i.imported.id, i.imported.root.display()),
-            };
-            printer.result(format!("origin       {origin}"));
-            printer.result(format!("transitions  {} in {} episodes", manifest.counts.transitions, manifest.counts.episodes));
-            let of = m.returns_of.as_ref().map(|s| format!(", of {s}")).unwrap_or_default();
-            printer.result(format!("returns      mean {:.2} ± {:.2} (min {:.2}, max {:.2}) over {} episodes{of}", r.mean, r.std, r.min, r.max, r.episodes));
-            printer.result(format!("coverage     {} unique states, {} unique state-action pairs on a {}-bin grid; SACo {:.3} (vs {})",
-                m.unique_states, m.unique_state_actions, m.grid.bins, m.saco, m.saco_reference));
-            printer.result(format!("quality      TQ {}", m.tq.map_or("-".into(), |v| format!("{v:.3}"))));
-            if let Some(measure) = Registry::load_default().ok().and_then(|r| r.get(&manifest.env.id).ok().and_then(|spec| spec.in_range.clone())) {
-                let data = Dataset::load(&dataset)?;
-                let column = crate::envs::feature_index(&data.manifest.env.features, &measure.feature)?;
-                let t = &data.transitions;
-                let inside = (0..t.len()).filter(|&row| measure.contains(t.next_observation(row)[column])).count();
-                printer.result(format!("in range     {:.1}% of next states with {} in [{}, {}] ({})", 100.0 * inside as f64 / t.len().max(1) as f64, measure.feature, measure.low, measure.high, measure.name));
-            }
-            if let Some(omitted) = &m.omitted {
-                printer.result(format!("omitted      {} parent states; next states inside the omitted region {:.1}%; states in boundary cells {:.1}%",
-                    omitted.parent_states_omitted, 100.0 * omitted.next_states_in_omitted_region, 100.0 * omitted.states_in_boundary_cells));
+            for line in crate::jobs::datasets::describe(&manifest, &dataset, Registry::load_default().ok().as_ref())? {
+                printer.result(line);
             }
             Ok(())
         }

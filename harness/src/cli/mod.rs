@@ -2,6 +2,7 @@
 
 mod bench;
 pub mod data;
+mod datasets;
 pub mod dynamics;
 mod envs;
 mod eval;
@@ -51,6 +52,9 @@ pub enum Command {
     Collect(data::CollectArgs),
     /// Omit states and limit data by an omission spec file, writing a new dataset.
     Reduce(data::ReduceArgs),
+    /// Make (or check) every shipped dataset: all kinds of one behaviour run, then the registry's
+    /// omission specs; manifests, kept-vs-omitted plots and summaries into results/datasets/.
+    Datasets(datasets::DatasetsArgs),
     /// Inspect, verify, plot, export and import datasets.
     #[command(subcommand)]
     Data(data::DataCommand),
@@ -107,6 +111,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Envs(command) => envs::run(command, &printer),
         Command::Collect(args) => data::collect(args, &printer),
         Command::Reduce(args) => data::reduce(args, &printer),
+        Command::Datasets(args) => datasets::run(args, &printer),
         Command::Data(command) => data::run(command, &printer),
         Command::Rules(command) => rules::run(command, &printer),
         Command::Eval(args) => eval::run(args, &printer),

@@ -25,6 +25,19 @@ pub struct Reduced {
     pub kept_by_predicate: usize,
 }
 
+/// Reduce the dataset in `parent_dir` by `spec` into `out`, unless `out` already holds that very
+/// reduction whole (its key, files matching their checksums): then None, and nothing is read.
+pub fn reduce_unless_current(parent_dir: &Path, spec: &OmissionSpec, out: &Path) -> Result<Option<Reduced>> {
+    let expected = key(&super::read_manifest(parent_dir)?.key, spec);
+    if let Ok(manifest) = super::read_manifest(out)
+        && manifest.key == expected
+        && super::verify_files(out, &manifest).is_ok()
+    {
+        return Ok(None);
+    }
+    reduce(&Dataset::load(parent_dir)?, spec, out).map(Some)
+}
+
 /// Reduce `parent` by `spec` into a new dataset folder `out`.
 pub fn reduce(parent: &Dataset, spec: &OmissionSpec, out: &Path) -> Result<Reduced> {
     if spec.env != parent.manifest.env.id {

@@ -31,6 +31,11 @@ pub struct EnvSpec {
     pub config: serde_json::Value,
     /// The rule files shipped for this environment (paths inside the family folder).
     pub rules: Vec<PathBuf>,
+    /// The omission specs shipped for this environment, each reducing the kind its file name
+    /// ends with (`…-replay.toml` reduces replay data); `exid datasets` makes them.
+    pub omission: Vec<PathBuf>,
+    /// Two features on which plots of this environment's datasets show its states.
+    pub map: Option<[String; 2]>,
     /// Steps of a seeded random policy that `exid envs check` runs by default.
     pub check_steps: usize,
     /// How `exid collect` makes datasets for this environment.
@@ -123,6 +128,10 @@ struct EnvEntry {
     action_type: Option<ActionType>,
     /// Rule files shipped for the environment, relative to the family folder.
     rules: Option<Vec<String>>,
+    /// Omission specs shipped for the environment, relative to the family folder.
+    omission: Option<Vec<String>>,
+    /// Two features for plots of the environment's datasets.
+    map: Option<[String; 2]>,
     collect: Option<CollectDefaults>,
     config: Option<toml::Table>,
     description: Option<String>,
@@ -231,7 +240,15 @@ fn load_family(file: &Path) -> Result<Vec<EnvSpec>> {
         if let Some(missing) = rules.iter().find(|r| !r.is_file()) {
             return Err(input_error!("{}: rule file {} not found", at(&id), missing.display()));
         }
+        let omission: Vec<PathBuf> = entry.omission.unwrap_or_default().iter().map(|o| dir.join(o)).collect();
+        if let Some(missing) = omission.iter().find(|o| !o.is_file()) {
+            return Err(input_error!("{}: omission spec {} not found", at(&id), missing.display()));
+        }
         check_names(&features, "feature").map_err(|e| input_error!("{}: {e}", at(&id)))?;
+        let map = entry.map.or_else(|| defaults.map.clone());
+        for feature in map.iter().flatten() {
+            feature_index(&features, feature).map_err(|e| input_error!("{}: map: {e}", at(&id)))?;
+        }
         let in_range = entry.in_range.or_else(|| defaults.in_range.clone());
         if let Some(measure) = &in_range {
             feature_index(&features, &measure.feature).map_err(|e| input_error!("{}: in_range: {e}", at(&id)))?;
@@ -256,6 +273,8 @@ fn load_family(file: &Path) -> Result<Vec<EnvSpec>> {
             features,
             actions,
             rules,
+            omission,
+            map,
             action_type: entry.action_type.or(defaults.action_type).unwrap_or(ActionType::Discrete),
             check_steps: family.check_steps,
             collect: {

@@ -30,7 +30,7 @@ use crate::algos::teacher::TeacherConfig;
 use crate::jobs::records::{self, BehaviourEvaluationRecord, BehaviourReturn, CellRecord, TeacherRecord};
 use crate::jobs::train::{TrainJob, execute};
 use crate::collect;
-use crate::data::{self, Dataset};
+use crate::data;
 use crate::envs::Registry;
 use crate::printer::Printer;
 pub use spec::{Cell, DatasetPlan, Sweep, TeacherPlan};
@@ -170,16 +170,9 @@ fn ensure_reduced(layout: &Layout, plan: &DatasetPlan, dir: &Path, registry: &Re
         spec.fraction = fraction;
     }
     let parent_dir = layout.collected_dir(plan);
-    let parent_manifest = data::read_manifest(&parent_dir)?;
-    let expected = data::reduce::key(&parent_manifest.key, &spec);
-    if let Ok(manifest) = data::read_manifest(dir) {
-        if manifest.key == expected && data::verify_files(dir, &manifest).is_ok() {
-            return Ok(());
-        }
+    if let Some(reduced) = data::reduce::reduce_unless_current(&parent_dir, &spec, dir)? {
+        printer.note(format!("reduced {} to {} transitions in {}", parent_dir.display(), reduced.manifest.counts.transitions, dir.display()));
     }
-    let parent = Dataset::load(&parent_dir)?;
-    let reduced = data::reduce::reduce(&parent, &spec, dir)?;
-    printer.note(format!("reduced {} to {} transitions in {}", parent_dir.display(), reduced.manifest.counts.transitions, dir.display()));
     Ok(())
 }
 
