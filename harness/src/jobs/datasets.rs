@@ -99,6 +99,7 @@ pub fn make(registry: &Registry, shipped: &Shipped, steps: Option<usize>, work: 
         }
         datasets.push((format!("reduced-{}", kind.name()), out));
     }
+    // Full kinds first, then the reductions, each part by name: summary.txt's order.
     datasets[collected.len()..].sort();
 
     let mut summary = String::new();
