@@ -376,6 +376,10 @@ fn exid_datasets_refuses_an_environment_without_shipped_datasets_and_writes_noth
         assert!(common::text(&output.stderr).starts_with("exid: ") && common::text(&output.stderr).contains(expected), "{}", common::text(&output.stderr));
         assert!(!work.exists() && !out.exists());
     }
+    std::fs::write(tmp.path().join("a-file"), "").unwrap();
+    let output = exid(&["datasets", "CartPole-v1", "--work", work.to_str().unwrap(), "--out", tmp.path().join("a-file").to_str().unwrap()]);
+    assert_eq!(output.status.code(), Some(2), "{}", common::text(&output.stderr));
+    assert!(common::text(&output.stderr).contains("exists and is not a folder") && !work.exists(), "{}", common::text(&output.stderr));
 }
 
 #[test]

@@ -34,6 +34,11 @@ pub fn run(args: DatasetsArgs, printer: &Printer) -> Result<()> {
         true => registry.specs().filter(|s| !s.omission.is_empty()).collect(),
         false => args.envs.iter().map(|id| registry.get(id)).collect::<Result<Vec<_>, _>>()?,
     };
+    for (folder, what) in [(&work, "--work"), (&out, "--out")] {
+        if folder.exists() && !folder.is_dir() {
+            return Err(crate::input_error!("{what} {}: exists and is not a folder", folder.display()));
+        }
+    }
     // Every environment checked before the first is made: bad input writes nothing.
     let shipped: Vec<datasets::Shipped> = specs.into_iter().map(|spec| datasets::shipped(&registry, spec)).collect::<Result<_>>()?;
     for env in &shipped {
