@@ -175,7 +175,7 @@ fn salespromotion_refuses_unknown_users_misshaped_actions_and_damaged_weights_na
     let tmp = tempfile::tempdir().unwrap();
     let source = exid::paths::envs_dir().join("salespromotion");
     let copy = tmp.path().join("salespromotion");
-    for dir in ["", "data", "rules"] {
+    for dir in ["", "data", "rules", "omission"] {
         std::fs::create_dir_all(copy.join(dir)).unwrap();
         for entry in std::fs::read_dir(source.join(dir)).unwrap() {
             let path = entry.unwrap().path();
