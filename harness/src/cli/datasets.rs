@@ -41,9 +41,9 @@ pub fn run(args: DatasetsArgs, printer: &Printer) -> Result<()> {
     }
     // Every environment checked before the first is made: bad input writes nothing.
     let shipped: Vec<datasets::Shipped> = specs.into_iter().map(|spec| datasets::shipped(&registry, spec)).collect::<Result<_>>()?;
+    std::fs::create_dir_all(&work).map_err(|e| crate::input_error!("{}: cannot create the work folder: {}", work.display(), crate::fsio::io_reason(&e)))?;
     for env in &shipped {
         let id = &env.spec.id;
-        std::fs::create_dir_all(&work).map_err(|e| crate::input_error!("{}: cannot create the work folder: {}", work.display(), crate::fsio::io_reason(&e)))?;
         let _lock = crate::fsio::lock_folder(&work.join(format!("{id}.lock")), "datasets folder")?;
         let made = datasets::make(&registry, env, args.steps.map(|s| s as usize), &work, &out, printer)?;
         let timing = made.seconds.map_or("data reused".to_string(), |s| format!("made in {s:.0} s"));

@@ -87,32 +87,35 @@ pub fn make(registry: &Registry, shipped: &Shipped, steps: Option<usize>, work: 
     for line in collect::describe_collected(&collected) {
         printer.note(line);
     }
-    let mut datasets: Vec<(String, PathBuf)> = collected.iter().map(|c| (c.kind.name().to_string(), c.dir.clone())).collect();
-    datasets.sort();
+    // Each dataset as (name, work folder, results folder, reduced?), in summary.txt's order:
+    // full kinds by name, then the reductions by name.
+    let mut full: Vec<(String, PathBuf)> = collected.iter().map(|c| (c.kind.name().to_string(), c.dir.clone())).collect();
+    full.sort();
+    let mut reduced = Vec::new();
     for (kind, omission) in omissions {
         let parent = collected.iter().find(|c| c.kind == *kind).ok_or_else(|| {
             input_error!("{}: reduces {} data, which {}'s behaviour does not make", omission.path.display(), kind.name(), spec.id)
         })?;
         let out = work.join(format!("reduced-{}", kind.name()));
-        if let Some(reduced) = data::reduce::reduce_unless_current(&parent.dir, omission, &out)? {
-            printer.note(format!("reduced {} to {} transitions in {}", parent.dir.display(), reduced.manifest.counts.transitions, out.display()));
+        if let Some(made) = data::reduce::reduce_unless_current(&parent.dir, omission, &out)? {
+            printer.note(format!("reduced {} to {} transitions in {}", parent.dir.display(), made.manifest.counts.transitions, out.display()));
         }
-        datasets.push((format!("reduced-{}", kind.name()), out));
+        reduced.push((format!("reduced-{}", kind.name()), out));
     }
-    // Full kinds first, then the reductions, each part by name: summary.txt's order.
-    datasets[collected.len()..].sort();
+    reduced.sort();
+    let shown: Vec<(String, PathBuf, PathBuf, bool)> = full
+        .into_iter()
+        .map(|(name, dir)| (name.clone(), dir, results.join("full").join(&name), false))
+        .chain(reduced.into_iter().map(|(name, dir)| (name.clone(), dir, results.join(&name), true)))
+        .collect();
 
     let mut summary = String::new();
-    for (name, dir) in &datasets {
-        let shown = match name.starts_with("reduced-") {
-            true => results.join(name),
-            false => results.join("full").join(name),
-        };
-        std::fs::create_dir_all(&shown).with_context(|| format!("creating {}", shown.display()))?;
+    for (name, dir, shown_dir, is_reduced) in &shown {
+        std::fs::create_dir_all(shown_dir).with_context(|| format!("creating {}", shown_dir.display()))?;
         let manifest = std::fs::read(dir.join("manifest.json")).with_context(|| format!("reading {}", dir.join("manifest.json").display()))?;
-        crate::fsio::write_atomic(&shown.join("manifest.json"), &manifest)?;
-        if let (true, Some([x, y])) = (name.starts_with("reduced-"), &spec.map) {
-            plots::plot_states(dir, x, y, &shown.join("states.png"))?;
+        crate::fsio::write_atomic(&shown_dir.join("manifest.json"), &manifest)?;
+        if let (true, Some([x, y])) = (is_reduced, &spec.map) {
+            plots::plot_states(dir, x, y, &shown_dir.join("states.png"))?;
         }
         summary.push_str(&format!("== {name}\n"));
         for line in describe(&data::read_manifest(dir)?, dir, Some(registry))?.into_iter().skip(2) {
@@ -125,7 +128,7 @@ pub fn make(registry: &Registry, shipped: &Shipped, steps: Option<usize>, work: 
     if let Some(seconds) = seconds {
         crate::fsio::write_atomic(&results.join("collect-seconds.txt"), format!("{seconds:.0}\n").as_bytes())?;
     }
-    Ok(Made { datasets, seconds })
+    Ok(Made { datasets: shown.into_iter().map(|(name, dir, _, _)| (name, dir)).collect(), seconds })
 }
 
 /// `RESULTS/README.md`: every environment whose datasets are in `results` (made now or earlier),

@@ -140,7 +140,7 @@ struct RawDataset {
     fraction: Option<f64>,
     label: Option<String>,
     /// The seed of the behaviour run this dataset comes from (default: `[data] seed`): several
-    /// runs of one recipe differ in what their data holds (CartPole's run 2 ends balancing).
+    /// runs of one recipe differ in what their data holds.
     seed: Option<u64>,
 }
 
