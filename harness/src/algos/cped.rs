@@ -194,13 +194,7 @@ impl Learner for Cped {
         super::load_trained("flow", &mut self.flow.store, &mut self.flow.optimizer, state)
     }
 
-    fn streams(&self) -> serde_json::Value {
-        serde_json::json!({ "target_noise": self.td3.noise_stream() })
-    }
-
-    fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
-        self.td3.load_noise_stream(streams)
-    }
+    super::streams_are_td3s_noise!();
 }
 
 #[cfg(test)]

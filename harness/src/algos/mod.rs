@@ -181,6 +181,21 @@ macro_rules! acts_through {
 }
 pub(crate) use acts_through;
 
+/// `Learner::streams` and `load_streams` of a learner whose one random stream is the target
+/// noise of the TD3 scaffold at `self.td3` (TD3+BC and CPED; A2PR adds its VAE's latent noise).
+macro_rules! streams_are_td3s_noise {
+    () => {
+        fn streams(&self) -> serde_json::Value {
+            serde_json::json!({ "target_noise": self.td3.noise_stream() })
+        }
+
+        fn load_streams(&mut self, streams: &serde_json::Value) -> anyhow::Result<()> {
+            self.td3.load_noise_stream(streams)
+        }
+    };
+}
+pub(crate) use streams_are_td3s_noise;
+
 /// The algorithms `exid train --algo` knows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]

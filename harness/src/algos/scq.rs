@@ -173,10 +173,6 @@ impl Learner for Scq {
 mod tests {
     use super::*;
 
-    fn scalar(t: &Tensor) -> f64 {
-        t.double_value(&[])
-    }
-
     #[test]
     fn vae_loss_by_hand() {
         // Reconstruction: row 0 misses by (0.5, 0) → 0.25, row 1 by (0, 0) → 0; mean 0.125.
@@ -187,8 +183,8 @@ mod tests {
         let log_std = Tensor::from_slice2(&[[0.0f32], [2f32.ln()]]);
         let (loss, kl) = vae_loss(&reconstruction, &actions, &mean, &log_std);
         let expected_kl = (-(2f64.ln()) + 2.5 - 0.5) / 2.0;
-        assert!((scalar(&kl) - expected_kl).abs() < 1e-6, "{}", scalar(&kl));
-        assert!((scalar(&loss) - (0.125 + expected_kl)).abs() < 1e-6);
+        assert!((kl.double_value(&[]) - expected_kl).abs() < 1e-6, "{}", kl.double_value(&[]));
+        assert!((loss.double_value(&[]) - (0.125 + expected_kl)).abs() < 1e-6);
     }
 
     #[test]
@@ -198,7 +194,7 @@ mod tests {
         assert_eq!(Vec::<f32>::try_from(&ood).unwrap(), [0.0, 1.0, 0.0]);
         // λ = 2: Q1 = [1, 4, 9] → mean c·Q1 = 4/3; Q2 = [0, −1, 5] → −1/3; 2·(4/3 − 1/3) = 2.
         let penalty = ood_penalty(&Tensor::from_slice(&[1.0f32, 4.0, 9.0]), &Tensor::from_slice(&[0.0f32, -1.0, 5.0]), &ood, 2.0);
-        assert!((scalar(&penalty) - 2.0).abs() < 1e-6);
+        assert!((penalty.double_value(&[]) - 2.0).abs() < 1e-6);
     }
 
     #[test]

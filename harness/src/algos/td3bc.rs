@@ -238,13 +238,7 @@ impl Learner for Td3Bc {
         self.td3.load_state(state, "td3.updates")
     }
 
-    fn streams(&self) -> serde_json::Value {
-        serde_json::json!({ "target_noise": self.td3.noise_stream() })
-    }
-
-    fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
-        self.td3.load_noise_stream(streams)
-    }
+    super::streams_are_td3s_noise!();
 }
 
 #[cfg(test)]
