@@ -3,6 +3,8 @@
 //! states), and one state at a time by a plain interpreter (acting in an environment; the reference
 //! the batched form is tested against). Both compute in f32 with the same operation order.
 
+use std::ops::{Add, Div, Mul, Sub};
+
 use tch::{Kind, Tensor};
 
 use super::syntax::{BinOp, Expr, Leaf, Let, Node, Pos, Tree};
@@ -160,7 +162,7 @@ impl Program {
     }
 
     fn tensor(&self, op: &Op, states: &Tensor, cache: &mut [Option<Tensor>]) -> Tensor {
-        tensor_of(op, states, &self.bindings, cache)
+        evaluate(op, states, &self.bindings, cache)
     }
 
     /// The per-state interpreter: `None` where no rule covers the state.
@@ -182,7 +184,7 @@ impl Program {
     }
 
     fn scalar(&self, op: &Op, state: &[f32], cache: &mut [Option<f32>]) -> f32 {
-        scalar_of(op, state, &self.bindings, cache)
+        evaluate(op, state, &self.bindings, cache)
     }
 }
 
@@ -195,28 +197,148 @@ impl Predicate {
 
     /// bool [B] over f32 states [B, features].
     pub fn evaluate(&self, states: &Tensor) -> Tensor {
-        tensor_of(&self.op, states, &[], &mut []).expand([states.size()[0]], false)
+        evaluate::<Tensor>(&self.op, states, &[], &mut []).expand([states.size()[0]], false)
     }
 
     pub fn holds(&self, state: &[f32]) -> bool {
-        scalar_of(&self.op, state, &[], &mut []) != 0.0
+        evaluate::<f32>(&self.op, state, &[], &mut []) != 0.0
     }
 }
 
-/// One expression over a batch. Bindings are computed once per batch, on first use.
-fn tensor_of(op: &Op, states: &Tensor, bindings: &[Op], cache: &mut [Option<Tensor>]) -> Tensor {
-    let eval = |op: &Op, cache: &mut [Option<Tensor>]| tensor_of(op, states, bindings, cache);
+/// What an expression evaluates to: a batch column of f32 (`Tensor`, the training path) or one
+/// state's f32 (the interpreter). The tree walk below is written once; every primitive is the
+/// value type's own, and the tests hold the two to the same results.
+trait Value: Sized + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self> {
+    type States: ?Sized;
+    fn constant(value: f32) -> Self;
+    fn feature(states: &Self::States, index: usize) -> Self;
+    /// Another handle on a computed binding (a cheap copy).
+    fn share(&self) -> Self;
+    fn negate(self) -> Self;
+    fn not(self) -> Self;
+    /// A comparison or a logical operator: a truth value (arithmetic is the operators above).
+    fn truth_of(op: BinOp, a: Self, b: Self) -> Self;
+    fn call(func: Func, args: &[Self]) -> Self;
+}
+
+impl Value for Tensor {
+    type States = Tensor;
+
+    fn constant(value: f32) -> Tensor {
+        Tensor::from(value)
+    }
+
+    fn feature(states: &Tensor, index: usize) -> Tensor {
+        states.select(1, index as i64)
+    }
+
+    fn share(&self) -> Tensor {
+        self.shallow_clone()
+    }
+
+    fn negate(self) -> Tensor {
+        self.neg()
+    }
+
+    fn not(self) -> Tensor {
+        self.logical_not()
+    }
+
+    fn truth_of(op: BinOp, a: Tensor, b: Tensor) -> Tensor {
+        match op {
+            BinOp::Add | BinOp::Sub | BinOp::Mul | BinOp::Div => unreachable!("arithmetic is evaluated as operators"),
+            BinOp::Lt => a.lt_tensor(&b),
+            BinOp::Le => a.le_tensor(&b),
+            BinOp::Gt => a.gt_tensor(&b),
+            BinOp::Ge => a.ge_tensor(&b),
+            BinOp::Eq => a.eq_tensor(&b),
+            BinOp::Ne => a.ne_tensor(&b),
+            BinOp::And => a.logical_and(&b),
+            BinOp::Or => a.logical_or(&b),
+        }
+    }
+
+    fn call(func: Func, args: &[Tensor]) -> Tensor {
+        match func {
+            Func::Abs => args[0].abs(),
+            Func::Sqrt => args[0].sqrt(),
+            Func::Min => args[0].minimum(&args[1]),
+            Func::Max => args[0].maximum(&args[1]),
+            Func::Clip => args[0].maximum(&args[1]).minimum(&args[2]),
+        }
+    }
+}
+
+/// One state's value, in the same f32 operation order as the tensor ops; truth is 1 or 0.
+impl Value for f32 {
+    type States = [f32];
+
+    fn constant(value: f32) -> f32 {
+        value
+    }
+
+    fn feature(state: &[f32], index: usize) -> f32 {
+        state[index]
+    }
+
+    fn share(&self) -> f32 {
+        *self
+    }
+
+    fn negate(self) -> f32 {
+        -self
+    }
+
+    fn not(self) -> f32 {
+        truth(self == 0.0)
+    }
+
+    fn truth_of(op: BinOp, a: f32, b: f32) -> f32 {
+        match op {
+            BinOp::Add | BinOp::Sub | BinOp::Mul | BinOp::Div => unreachable!("arithmetic is evaluated as operators"),
+            BinOp::Lt => truth(a < b),
+            BinOp::Le => truth(a <= b),
+            BinOp::Gt => truth(a > b),
+            BinOp::Ge => truth(a >= b),
+            BinOp::Eq => truth(a == b),
+            BinOp::Ne => truth(a != b),
+            BinOp::And => truth(a != 0.0 && b != 0.0),
+            BinOp::Or => truth(a != 0.0 || b != 0.0),
+        }
+    }
+
+    fn call(func: Func, args: &[f32]) -> f32 {
+        // NaN-propagating, as torch.minimum / maximum are.
+        let min = |a: f32, b: f32| if a.is_nan() || b.is_nan() { f32::NAN } else { a.min(b) };
+        let max = |a: f32, b: f32| if a.is_nan() || b.is_nan() { f32::NAN } else { a.max(b) };
+        match func {
+            Func::Abs => args[0].abs(),
+            Func::Sqrt => args[0].sqrt(),
+            Func::Min => min(args[0], args[1]),
+            Func::Max => max(args[0], args[1]),
+            Func::Clip => min(max(args[0], args[1]), args[2]),
+        }
+    }
+}
+
+fn truth(holds: bool) -> f32 {
+    if holds { 1.0 } else { 0.0 }
+}
+
+/// One expression over `states` (a batch, or one state). Bindings are computed once, on first use.
+fn evaluate<V: Value>(op: &Op, states: &V::States, bindings: &[Op], cache: &mut [Option<V>]) -> V {
+    let eval = |op: &Op, cache: &mut [Option<V>]| evaluate(op, states, bindings, cache);
     match op {
-        Op::Const(value) => Tensor::from(*value),
-        Op::Feature(index) => states.select(1, *index as i64),
+        Op::Const(value) => V::constant(*value),
+        Op::Feature(index) => V::feature(states, *index),
         Op::Binding(index) => {
             if cache[*index].is_none() {
                 cache[*index] = Some(eval(&bindings[*index], cache));
             }
-            cache[*index].as_ref().expect("computed above").shallow_clone()
+            cache[*index].as_ref().expect("computed above").share()
         }
-        Op::Neg(inner) => eval(inner, cache).neg(),
-        Op::Not(inner) => eval(inner, cache).logical_not(),
+        Op::Neg(inner) => eval(inner, cache).negate(),
+        Op::Not(inner) => eval(inner, cache).not(),
         Op::Binary(op, left, right) => {
             let (a, b) = (eval(left, cache), eval(right, cache));
             match op {
@@ -224,76 +346,12 @@ fn tensor_of(op: &Op, states: &Tensor, bindings: &[Op], cache: &mut [Option<Tens
                 BinOp::Sub => a - b,
                 BinOp::Mul => a * b,
                 BinOp::Div => a / b,
-                BinOp::Lt => a.lt_tensor(&b),
-                BinOp::Le => a.le_tensor(&b),
-                BinOp::Gt => a.gt_tensor(&b),
-                BinOp::Ge => a.ge_tensor(&b),
-                BinOp::Eq => a.eq_tensor(&b),
-                BinOp::Ne => a.ne_tensor(&b),
-                BinOp::And => a.logical_and(&b),
-                BinOp::Or => a.logical_or(&b),
+                _ => V::truth_of(*op, a, b),
             }
         }
         Op::Call(func, args) => {
-            let args: Vec<Tensor> = args.iter().map(|a| eval(a, cache)).collect();
-            match func {
-                Func::Abs => args[0].abs(),
-                Func::Sqrt => args[0].sqrt(),
-                Func::Min => args[0].minimum(&args[1]),
-                Func::Max => args[0].maximum(&args[1]),
-                Func::Clip => args[0].maximum(&args[1]).minimum(&args[2]),
-            }
-        }
-    }
-}
-
-/// The same expression for one state, in the same f32 operation order.
-fn scalar_of(op: &Op, state: &[f32], bindings: &[Op], cache: &mut [Option<f32>]) -> f32 {
-    let eval = |op: &Op, cache: &mut [Option<f32>]| scalar_of(op, state, bindings, cache);
-    let truth = |b: bool| if b { 1.0 } else { 0.0 };
-    match op {
-        Op::Const(value) => *value,
-        Op::Feature(index) => state[*index],
-        Op::Binding(index) => match cache[*index] {
-            Some(value) => value,
-            None => {
-                let value = eval(&bindings[*index], cache);
-                cache[*index] = Some(value);
-                value
-            }
-        },
-        Op::Neg(inner) => -eval(inner, cache),
-        Op::Not(inner) => truth(eval(inner, cache) == 0.0),
-        Op::Binary(op, left, right) => {
-            let (a, b) = (eval(left, cache), eval(right, cache));
-            match op {
-                BinOp::Add => a + b,
-                BinOp::Sub => a - b,
-                BinOp::Mul => a * b,
-                BinOp::Div => a / b,
-                BinOp::Lt => truth(a < b),
-                BinOp::Le => truth(a <= b),
-                BinOp::Gt => truth(a > b),
-                BinOp::Ge => truth(a >= b),
-                BinOp::Eq => truth(a == b),
-                BinOp::Ne => truth(a != b),
-                BinOp::And => truth(a != 0.0 && b != 0.0),
-                BinOp::Or => truth(a != 0.0 || b != 0.0),
-            }
-        }
-        Op::Call(func, args) => {
-            let args: Vec<f32> = args.iter().map(|a| eval(a, cache)).collect();
-            match func {
-                Func::Abs => args[0].abs(),
-                Func::Sqrt => args[0].sqrt(),
-                // NaN-propagating, as torch.minimum / maximum are.
-                Func::Min => if args[0].is_nan() || args[1].is_nan() { f32::NAN } else { args[0].min(args[1]) },
-                Func::Max => if args[0].is_nan() || args[1].is_nan() { f32::NAN } else { args[0].max(args[1]) },
-                Func::Clip => {
-                    let low = if args[0].is_nan() || args[1].is_nan() { f32::NAN } else { args[0].max(args[1]) };
-                    if low.is_nan() || args[2].is_nan() { f32::NAN } else { low.min(args[2]) }
-                }
-            }
+            let args: Vec<V> = args.iter().map(|a| eval(a, cache)).collect();
+            V::call(*func, &args)
         }
     }
 }
