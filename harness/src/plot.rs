@@ -13,24 +13,19 @@ pub struct Series {
     pub points: Vec<(f32, f32)>,
 }
 
-/// Colours that stay apart in print and for common colour-vision deficiencies (Okabe–Ito, its
-/// eight with black last), then four more for reports of more than eight algorithms).
+/// Colours that stay apart in print and for common colour-vision deficiencies (Okabe–Ito's
+/// eight, black last), then four more for reports of more than eight algorithms.
 pub const PALETTE: [RGBColor; 12] = [
-    RGBColor(0, 114, 178),
-    RGBColor(213, 94, 0),
-    RGBColor(0, 158, 115),
-    RGBColor(204, 121, 167),
-    RGBColor(230, 159, 0),
-    RGBColor(86, 180, 233),
-    RGBColor(240, 228, 66),
-    RGBColor(0, 0, 0),
+    hex(0x0072B2), hex(0xD55E00), hex(0x009E73), hex(0xCC79A7), hex(0xE69F00), hex(0x56B4E9), hex(0xF0E442), hex(0x000000),
     // Beyond Okabe-Ito's eight: Paul Tol's wine, indigo, olive and a dark grey.
-    RGBColor(136, 34, 85),
-    RGBColor(51, 34, 136),
-    RGBColor(153, 153, 51),
-    RGBColor(102, 102, 102),
+    hex(0x882255), hex(0x332288), hex(0x999933), hex(0x666666),
 ];
-pub const GREY: RGBColor = RGBColor(190, 190, 190);
+pub const GREY: RGBColor = hex(0xBEBEBE);
+
+/// A colour as its published hex code.
+const fn hex(code: u32) -> RGBColor {
+    RGBColor((code >> 16) as u8, (code >> 8) as u8, code as u8)
+}
 
 /// Spread points of a feature that takes few distinct values (MiniGrid's image codes), so that
 /// stacked points become visible clouds: a deterministic offset of up to ±30% of the smallest gap.

@@ -68,20 +68,19 @@ pub(super) fn markdown(report: &Report, dir: &Path, scope: &str, contrast_sectio
             named.dedup();
             md.push_str(&format!("*score*: the final return on the environment's published scale (mean ± std over seeds); {}.\n\n", named.join("; ")));
         }
-        if with_in_range {
-            md.push_str("*in range*: the share of evaluation steps inside the environment's in-range measure (simglucose: time in range, CGM 70–180 mg/dL), final evaluation, % (mean ± std over seeds).\n\n");
-        }
-        if with_frozen {
-            md.push_str("*frozen final*: the final policy of each interleaved run evaluated frozen on the fair protocol's episode seeds (mean ± std over seeds): the measure both protocols share.\n\n");
-        }
-        if with_gate {
-            md.push_str("*L_r applied*: the share of gradient steps on which ExID's regulariser was applied, per seed; *checks*: its MC-dropout checks per seed (after the warm start the authors' mean-Q test cannot pass, so L_r applies only at check steps).\n\n");
-        }
-        if of_protocol.iter().any(|g| g.diverged > 0) {
-            md.push_str("*diverged*: seeds whose value estimates left the data's bound, 10·max|r|/(1−γ) (final.json's `diverged`); their returns are included in every figure of the group, which is marked †. A diverged run's return is not the skill of a working learner.\n\n");
-        }
-        if of_protocol.iter().any(|g| g.broke_down > 0) {
-            md.push_str("*broke down*: seeds whose values became non-finite (NaN or ±inf); training stopped there and they have no return, so the group's *seeds* and every figure of its row leave them out. They are counted among its diverged seeds.\n\n");
+        // Each column or mark that the table shows is explained above it, once.
+        let captions = [
+            (with_in_range, "*in range*: the share of evaluation steps inside the environment's in-range measure (simglucose: time in range, CGM 70–180 mg/dL), final evaluation, % (mean ± std over seeds)."),
+            (with_frozen, "*frozen final*: the final policy of each interleaved run evaluated frozen on the fair protocol's episode seeds (mean ± std over seeds): the measure both protocols share."),
+            (with_gate, "*L_r applied*: the share of gradient steps on which ExID's regulariser was applied, per seed; *checks*: its MC-dropout checks per seed (after the warm start the authors' mean-Q test cannot pass, so L_r applies only at check steps)."),
+            (of_protocol.iter().any(|g| g.diverged > 0), "*diverged*: seeds whose value estimates left the data's bound, 10·max|r|/(1−γ) (final.json's `diverged`); their returns are included in every figure of the group, which is marked †. A diverged run's return is not the skill of a working learner."),
+            (of_protocol.iter().any(|g| g.broke_down > 0), "*broke down*: seeds whose values became non-finite (NaN or ±inf); training stopped there and they have no return, so the group's *seeds* and every figure of its row leave them out. They are counted among its diverged seeds."),
+        ];
+        for (shown, caption) in captions {
+            if shown {
+                md.push_str(caption);
+                md.push_str("\n\n");
+            }
         }
         let mut header = vec!["env", "dataset", "algorithm", "seeds", "diverged", "final return", "final IQM [95% CI]", "best"];
         if with_frozen {
