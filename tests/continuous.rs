@@ -3,14 +3,14 @@
 //! state and random streams continue exactly; the same seed repeats, another one differs.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use exid::algos::exid::Knowledge;
 use exid::algos::teacher::{Teacher, TeacherConfig};
 use exid::algos::{self, Algo, ContinuousSpace, Learner, Progress, Spec};
 use exid::data::Transitions;
 use exid::data::batch::TensorDataset;
-use exid::envs::{Action, ActionType, CollectDefaults, EnvSpec};
+use exid::envs::{Action, ActionType, EnvSpec};
 use exid::knowledge::RuleSet;
 use tch::Tensor;
 
@@ -41,25 +41,7 @@ fn bandit_chain(rows: usize, seed: u64, chained: bool) -> Transitions {
 }
 
 fn bandit_spec() -> EnvSpec {
-    EnvSpec {
-        id: "Bandit-v0".into(),
-        family: "test".into(),
-        family_dir: PathBuf::new(),
-        adapter: PathBuf::new(),
-        factory: "make".into(),
-        features: vec!["x".into()],
-        actions: vec!["a".into()],
-        action_type: ActionType::Continuous,
-        config: serde_json::json!({}),
-        rules: Vec::new(),
-        omission: Vec::new(),
-        map: None,
-        check_steps: 0,
-        collect: CollectDefaults::default(),
-        description: String::new(),
-        in_range: None,
-        score: None,
-    }
+    common::test_env("Bandit-v0", vec!["x".into()], vec!["a".into()], ActionType::Continuous)
 }
 
 fn space() -> ContinuousSpace {

@@ -2,14 +2,15 @@
 //! CQL, one shared tester every algorithm passes, and exact resume after a SIGKILL.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
+use exid::algos::dqn::QCriticConfig;
 use exid::algos::exid::Knowledge;
 use exid::algos::teacher::{Teacher, TeacherConfig};
 use exid::algos::{self, Algo, Learner, Progress, Spec};
 use exid::data::Transitions;
 use exid::data::batch::TensorDataset;
-use exid::envs::{Action, ActionType, CollectDefaults, EnvSpec};
+use exid::envs::{Action, ActionType, EnvSpec};
 use exid::knowledge::RuleSet;
 
 mod common;
@@ -82,25 +83,7 @@ fn table(text: &str) -> toml::Table {
 }
 
 fn chain_spec() -> EnvSpec {
-    EnvSpec {
-        id: "Chain-v0".into(),
-        family: "test".into(),
-        family_dir: PathBuf::new(),
-        adapter: PathBuf::new(),
-        factory: "make".into(),
-        features: (0..STATES).map(|i| format!("s{i}")).collect(),
-        actions: vec!["left".into(), "right".into()],
-        action_type: ActionType::Discrete,
-        config: serde_json::json!({}),
-        rules: Vec::new(),
-        omission: Vec::new(),
-        map: None,
-        check_steps: 0,
-        collect: CollectDefaults::default(),
-        description: String::new(),
-        in_range: None,
-        score: None,
-    }
+    common::test_env("Chain-v0", (0..STATES).map(|i| format!("s{i}")).collect(), vec!["left".into(), "right".into()], ActionType::Discrete)
 }
 
 /// Knowledge for the chain: "in state 1 or 2, go left" (wrong on purpose: a teacher to disagree with).
@@ -240,7 +223,7 @@ fn exid_with_lambda_zero_is_cql_bit_for_bit_and_with_lambda_not() {
 fn exid_per_row_knowledge_equals_evaluating_the_batch() {
     use exid::algos::cql::CqlConfig;
     use exid::algos::exid::{Exid, ExidConfig};
-    let config = ExidConfig { critic: CqlConfig { hidden: vec![32, 32], ..CqlConfig::default() }, ..ExidConfig::default() };
+    let config = ExidConfig { critic: CqlConfig { critic: QCriticConfig { hidden: vec![32, 32], ..QCriticConfig::default() }, ..CqlConfig::default() }, ..ExidConfig::default() };
     let spec = Spec { observation_dim: STATES as i64, actions: 2, seed: 3, config: toml::Table::new(), knowledge: Some(chain_knowledge(3)), continuous: None, dynamics: None, behaviour: None };
     let mut learner = Exid::new(spec, &config).unwrap();
     let (first, second) = (chain_knowledge(3), chain_knowledge(5));

@@ -4,8 +4,10 @@
 
 pub mod tester;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+
+use exid::envs::{ActionType, CollectDefaults, EnvSpec};
 
 /// The `exid` binary as a user starts it (no LD_LIBRARY_PATH: the binary finds its libraries
 /// itself), for a test to add arguments, environment and a working directory to.
@@ -69,5 +71,29 @@ pub fn leaves(config: &serde_json::Value, at: &str) -> Vec<(String, serde_json::
     match config {
         serde_json::Value::Object(fields) => fields.iter().flat_map(|(name, value)| leaves(value, &format!("{at}/{name}"))).collect(),
         leaf => vec![(at.to_string(), leaf.clone())],
+    }
+}
+
+/// An environment that exists only inside a test (no adapter, rules or omission specs): the
+/// names of its features and actions and its action type, for learners and rule files.
+pub fn test_env(id: &str, features: Vec<String>, actions: Vec<String>, action_type: ActionType) -> EnvSpec {
+    EnvSpec {
+        id: id.into(),
+        family: "test".into(),
+        family_dir: PathBuf::new(),
+        adapter: PathBuf::new(),
+        factory: "make".into(),
+        features,
+        actions,
+        action_type,
+        config: serde_json::json!({}),
+        rules: Vec::new(),
+        omission: Vec::new(),
+        map: None,
+        check_steps: 0,
+        collect: CollectDefaults::default(),
+        description: String::new(),
+        in_range: None,
+        score: None,
     }
 }

@@ -25,32 +25,27 @@ use serde::{Deserialize, Serialize};
 use tch::nn::Module;
 use tch::{Kind, Tensor};
 
-use super::dqn::QCritic;
+use super::dqn::{QCritic, QCriticConfig};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::nets;
 
+/// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct BveConfig {
-    /// Adam learning rate. Default 1e-3 (as exid's other critics; environments set their own).
-    pub lr: f64,
-    /// Discount γ. Default 0.99.
-    pub gamma: f64,
-    /// Gradient steps between hard target copies. Default 100 (exid's critics, the reference's
-    /// other agents).
-    pub target_every: u64,
+    /// The Q-critic's settings, written flat (`lr`, `gamma`, `target_every`, `hidden`).
+    #[serde(flatten)]
+    pub critic: QCriticConfig,
     /// Weight α of the ranking regulariser (0: plain BVE). Default 0.05 (deviation 2).
     pub ranking: f64,
     /// Margin ν the data's action must lead by. Default 0.05 (deviation 2).
     pub margin: f64,
-    /// Hidden widths of the Q-network. Default [256, 256, 256] (exid's critics).
-    pub hidden: Vec<i64>,
 }
 
 impl Default for BveConfig {
     fn default() -> Self {
-        BveConfig { lr: 1e-3, gamma: 0.99, target_every: 100, ranking: 0.05, margin: 0.05, hidden: vec![256, 256, 256] }
+        BveConfig { critic: QCriticConfig::default(), ranking: 0.05, margin: 0.05 }
     }
 }
 
@@ -88,11 +83,11 @@ pub struct Bve {
 impl Bve {
     pub fn new(spec: &Spec, config: &BveConfig) -> Bve {
         let next = spec.behaviour.as_ref().map(|episodes| {
-            let columns = episodes.columns(config.gamma);
+            let columns = episodes.columns(config.critic.gamma);
             let known: Vec<f32> = columns.has_next.iter().map(|&k| if k { 1.0 } else { 0.0 }).collect();
             NextActions { actions: Tensor::from_slice(&columns.next_action), known: Tensor::from_slice(&known) }
         });
-        Bve { critic: QCritic::new(spec, &config.hidden, config.lr, config.gamma, config.target_every, false), config: config.clone(), next }
+        Bve { critic: QCritic::new(spec, &config.critic, false), config: config.clone(), next }
     }
 }
 
@@ -102,7 +97,7 @@ impl Learner for Bve {
         let next_actions = next.actions.index_select(0, &batch.index);
         // A target is known where the episode terminated (no bootstrap) or a′ was recorded.
         let has_target = next.known.index_select(0, &batch.index).maximum(&batch.terminated);
-        let y = tch::no_grad(|| sarsa_target(&batch.rewards, &batch.terminated, &self.critic.target.forward(&batch.next_observations), &next_actions, self.config.gamma));
+        let y = tch::no_grad(|| sarsa_target(&batch.rewards, &batch.terminated, &self.critic.target.forward(&batch.next_observations), &next_actions, self.config.critic.gamma));
         let q = self.critic.q(&batch.observations);
         let q_data = nets::q_taken(&q, &batch.actions);
         let td = masked_mean(&q_data.smooth_l1_loss(&y, tch::Reduction::None, 1.0), &has_target);

@@ -9,29 +9,25 @@
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-use super::dqn::QCritic;
+use super::dqn::{QCritic, QCriticConfig};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::nets;
 
+/// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct CqlConfig {
-    /// Adam learning rate. Default 1e-3 (ExID's CartPole setting; environments set their own).
-    pub lr: f64,
-    /// Discount γ. Default 0.99 (ExID).
-    pub gamma: f64,
-    /// Gradient steps between hard target copies. Default 100 (ExID).
-    pub target_every: u64,
+    /// The Q-critic's settings, written flat (`lr`, `gamma`, `target_every`, `hidden`).
+    #[serde(flatten)]
+    pub critic: QCriticConfig,
     /// Weight α of the conservative penalty. Default 0.1 (ExID).
     pub alpha: f64,
-    /// Hidden widths of the Q-network. Default [256, 256, 256] (ExID).
-    pub hidden: Vec<i64>,
 }
 
 impl Default for CqlConfig {
     fn default() -> Self {
-        CqlConfig { lr: 1e-3, gamma: 0.99, target_every: 100, alpha: 0.1, hidden: vec![256, 256, 256] }
+        CqlConfig { critic: QCriticConfig::default(), alpha: 0.1 }
     }
 }
 
@@ -55,7 +51,7 @@ pub struct Cql {
 
 impl Cql {
     pub fn new(spec: &Spec, config: &CqlConfig) -> Cql {
-        Cql { critic: QCritic::new(spec, &config.hidden, config.lr, config.gamma, config.target_every, true), alpha: config.alpha }
+        Cql { critic: QCritic::new(spec, &config.critic, true), alpha: config.alpha }
     }
 
     pub fn terms(&self, batch: &Batch) -> CqlTerms {

@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
-use super::dqn::QCritic;
+use super::dqn::{QCritic, QCriticConfig};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::nets::adam::Adam;
@@ -39,29 +39,26 @@ pub enum Filter {
     Exp,
 }
 
+/// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct CrrConfig {
-    /// Adam learning rate of the critic and the policy. Default 1e-3 (as exid's other critics;
-    /// the reference 1e-4; environments set their own).
-    pub lr: f64,
-    /// Discount γ. Default 0.99.
-    pub gamma: f64,
-    /// Gradient steps between hard copies of both target networks. Default 100 (reference).
-    pub target_every: u64,
+    /// The Q-critic's settings, written flat (`lr`, `gamma`, `target_every`, `hidden`); the
+    /// policy shares its learning rate (the reference: 1e-4), hidden widths (deviation 3) and
+    /// target copies (reference).
+    #[serde(flatten)]
+    pub critic: QCriticConfig,
     /// The advantage filter. Default binary (reference).
     pub filter: Filter,
     /// Temperature β of the exp filter. Default 1 (reference).
     pub beta: f64,
     /// Actions sampled from π for the advantage's baseline. Default 4 (reference).
     pub samples: u64,
-    /// Hidden widths of both networks. Default [256, 256, 256] (deviation 3).
-    pub hidden: Vec<i64>,
 }
 
 impl Default for CrrConfig {
     fn default() -> Self {
-        CrrConfig { lr: 1e-3, gamma: 0.99, target_every: 100, filter: Filter::Binary, beta: 1.0, samples: 4, hidden: vec![256, 256, 256] }
+        CrrConfig { critic: QCriticConfig::default(), filter: Filter::Binary, beta: 1.0, samples: 4 }
     }
 }
 
@@ -115,13 +112,13 @@ impl Crr {
     pub fn new(spec: &Spec, config: &CrrConfig) -> Crr {
         let mut rng = crate::seed::rng(spec.seed, "policy-init");
         let store = nn::VarStore::new(Device::Cpu);
-        let policy = Mlp::new(&(store.root() / "policy"), spec.observation_dim, &config.hidden, spec.actions, &mut rng);
+        let policy = Mlp::new(&(store.root() / "policy"), spec.observation_dim, &config.critic.hidden, spec.actions, &mut rng);
         let mut target_store = nn::VarStore::new(Device::Cpu);
-        let target_policy = Mlp::new(&(target_store.root() / "policy"), spec.observation_dim, &config.hidden, spec.actions, &mut rng);
+        let target_policy = Mlp::new(&(target_store.root() / "policy"), spec.observation_dim, &config.critic.hidden, spec.actions, &mut rng);
         nets::hard_update(&mut target_store, &store);
-        let optimizer = Adam::new(&store, config.lr);
+        let optimizer = Adam::new(&store, config.critic.lr);
         Crr {
-            critic: QCritic::new(spec, &config.hidden, config.lr, config.gamma, config.target_every, false),
+            critic: QCritic::new(spec, &config.critic, false),
             store,
             policy,
             target_store,
@@ -150,14 +147,14 @@ impl Learner for Crr {
 
         let y = tch::no_grad(|| {
             let next_logits = self.target_policy.forward(&batch.next_observations);
-            expected_target(&batch.rewards, &batch.terminated, &next_logits, &self.critic.target.forward(&batch.next_observations), self.config.gamma)
+            expected_target(&batch.rewards, &batch.terminated, &next_logits, &self.critic.target.forward(&batch.next_observations), self.config.critic.gamma)
         });
         let q = self.critic.q(&batch.observations);
         let q_data = nets::q_taken(&q, &batch.actions);
         let td = nets::huber(&q_data, &y);
         self.critic.step(&td);
         // The critic counts the steps; both targets are copied on the same ones.
-        if self.critic.updates % self.config.target_every.max(1) == 0 {
+        if self.critic.updates % self.config.critic.target_every.max(1) == 0 {
             nets::hard_update(&mut self.target_store, &self.store);
         }
         vec![

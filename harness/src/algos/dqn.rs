@@ -21,24 +21,41 @@ use crate::data::batch::Batch;
 use crate::nets::adam::Adam;
 use crate::nets::{self, Mlp};
 
+/// The Q-critic's settings, shared by every learner built on [`QCritic`] (DQN, CQL and ExID,
+/// QR-DQN, REM, CRR, BVE), each writing them flat beside its own: one place for their defaults,
+/// the ExID code's, so that those learners differ only in their losses (deviation 1).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
-pub struct DqnConfig {
+#[serde(default)]
+pub struct QCriticConfig {
     /// Adam learning rate. Default 1e-3 (ExID's CartPole setting; environments set their own).
     pub lr: f64,
     /// Discount γ. Default 0.99 (ExID).
     pub gamma: f64,
     /// Gradient steps between hard target copies. Default 100 (ExID).
     pub target_every: u64,
-    /// Double-DQN target (argmax from the online network). Default true (ExID's critic).
-    pub double: bool,
     /// Hidden widths of the Q-network. Default [256, 256, 256] (ExID: 3×256 SELU).
     pub hidden: Vec<i64>,
 }
 
+impl Default for QCriticConfig {
+    fn default() -> Self {
+        QCriticConfig { lr: 1e-3, gamma: 0.99, target_every: 100, hidden: vec![256, 256, 256] }
+    }
+}
+
+/// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default)]
+pub struct DqnConfig {
+    #[serde(flatten)]
+    pub critic: QCriticConfig,
+    /// Double-DQN target (argmax from the online network). Default true (ExID's critic).
+    pub double: bool,
+}
+
 impl Default for DqnConfig {
     fn default() -> Self {
-        DqnConfig { lr: 1e-3, gamma: 0.99, target_every: 100, double: true, hidden: vec![256, 256, 256] }
+        DqnConfig { critic: QCriticConfig::default(), double: true }
     }
 }
 
@@ -65,20 +82,21 @@ pub struct QCritic {
 impl QCritic {
     /// Weights from the run seed's "critic-init" stream: DQN, CQL and ExID with the same seed start
     /// from the same network.
-    pub fn new(spec: &Spec, hidden: &[i64], lr: f64, gamma: f64, target_every: u64, double: bool) -> QCritic {
-        QCritic::with_outputs(spec, hidden, spec.actions, lr, gamma, target_every, double)
+    pub fn new(spec: &Spec, config: &QCriticConfig, double: bool) -> QCritic {
+        QCritic::with_outputs(spec, config, spec.actions, double)
     }
 
     /// A critic whose network has `outputs` values per state (QR-DQN's quantiles, REM's heads).
-    pub fn with_outputs(spec: &Spec, hidden: &[i64], outputs: i64, lr: f64, gamma: f64, target_every: u64, double: bool) -> QCritic {
+    pub fn with_outputs(spec: &Spec, config: &QCriticConfig, outputs: i64, double: bool) -> QCritic {
         let mut rng = crate::seed::rng(spec.seed, "critic-init");
         let store = nn::VarStore::new(Device::Cpu);
-        let net = Mlp::new(&(store.root() / "q"), spec.observation_dim, hidden, outputs, &mut rng);
+        let net = Mlp::new(&(store.root() / "q"), spec.observation_dim, &config.hidden, outputs, &mut rng);
         let mut target_store = nn::VarStore::new(Device::Cpu);
-        let target = Mlp::new(&(target_store.root() / "q"), spec.observation_dim, hidden, outputs, &mut rng);
+        let target = Mlp::new(&(target_store.root() / "q"), spec.observation_dim, &config.hidden, outputs, &mut rng);
         nets::hard_update(&mut target_store, &store);
-        let optimizer = Adam::new(&store, lr);
-        QCritic { store, net, target_store, target, optimizer, updates: 0, target_every: target_every.max(1), gamma, double }
+        let optimizer = Adam::new(&store, config.lr);
+        let target_every = config.target_every.max(1);
+        QCritic { store, net, target_store, target, optimizer, updates: 0, target_every, gamma: config.gamma, double }
     }
 
     pub fn q(&self, states: &Tensor) -> Tensor {
@@ -126,7 +144,7 @@ pub struct Dqn {
 
 impl Dqn {
     pub fn new(spec: &Spec, config: &DqnConfig) -> Dqn {
-        Dqn { critic: QCritic::new(spec, &config.hidden, config.lr, config.gamma, config.target_every, config.double) }
+        Dqn { critic: QCritic::new(spec, &config.critic, config.double) }
     }
 }
 

@@ -15,7 +15,7 @@
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-use super::dqn::QCritic;
+use super::dqn::{QCritic, QCriticConfig};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::nets;
@@ -52,7 +52,8 @@ impl Mce {
     pub fn new(spec: &Spec, config: &MceConfig) -> Mce {
         let returns = spec.behaviour.as_ref().map(|episodes| Tensor::from_slice(&episodes.columns(config.gamma).return_to_go));
         // The critic's target network is never read: MCE does not bootstrap.
-        Mce { critic: QCritic::new(spec, &config.hidden, config.lr, config.gamma, u64::MAX, false), returns }
+        let critic = QCriticConfig { lr: config.lr, gamma: config.gamma, target_every: u64::MAX, hidden: config.hidden.clone() };
+        Mce { critic: QCritic::new(spec, &critic, false), returns }
     }
 }
 

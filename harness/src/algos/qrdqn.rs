@@ -8,31 +8,27 @@ use serde::{Deserialize, Serialize};
 use tch::nn::Module;
 use tch::{Device, Kind, Tensor};
 
-use super::dqn::QCritic;
+use super::dqn::{QCritic, QCriticConfig};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::nets::Mlp;
 
+/// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct QrDqnConfig {
-    /// Adam learning rate. Default 1e-3 (as the ExID critics).
-    pub lr: f64,
-    /// Discount γ. Default 0.99.
-    pub gamma: f64,
-    /// Gradient steps between hard target copies. Default 100 (as the ExID critics).
-    pub target_every: u64,
+    /// The Q-critic's settings, written flat (`lr`, `gamma`, `target_every`, `hidden`).
+    #[serde(flatten)]
+    pub critic: QCriticConfig,
     /// Number of quantiles N. Default 50 (ExID port).
     pub quantiles: i64,
     /// Huber threshold κ. Default 1 (Dabney et al.).
     pub kappa: f64,
-    /// Hidden widths. Default [256, 256, 256].
-    pub hidden: Vec<i64>,
 }
 
 impl Default for QrDqnConfig {
     fn default() -> Self {
-        QrDqnConfig { lr: 1e-3, gamma: 0.99, target_every: 100, quantiles: 50, kappa: 1.0, hidden: vec![256, 256, 256] }
+        QrDqnConfig { critic: QCriticConfig::default(), quantiles: 50, kappa: 1.0 }
     }
 }
 
@@ -63,7 +59,7 @@ pub struct QrDqn {
 impl QrDqn {
     pub fn new(spec: &Spec, config: &QrDqnConfig) -> QrDqn {
         let outputs = spec.actions * config.quantiles;
-        let critic = QCritic::with_outputs(spec, &config.hidden, outputs, config.lr, config.gamma, config.target_every, false);
+        let critic = QCritic::with_outputs(spec, &config.critic, outputs, false);
         QrDqn { critic, config: config.clone(), actions: spec.actions }
     }
 
@@ -84,7 +80,7 @@ impl Learner for QrDqn {
             let next = self.quantiles(&self.critic.target, &batch.next_observations);
             let best = next.mean_dim([2].as_slice(), false, Kind::Float).argmax(1, false);
             let not_done: Tensor = 1.0 - &batch.terminated;
-            batch.rewards.unsqueeze(1) + not_done.unsqueeze(1) * QrDqn::of_actions(&next, &best) * self.config.gamma
+            batch.rewards.unsqueeze(1) + not_done.unsqueeze(1) * QrDqn::of_actions(&next, &best) * self.config.critic.gamma
         });
         let current = QrDqn::of_actions(&self.quantiles(&self.critic.net, &batch.observations), &batch.actions);
         let loss = quantile_huber_loss(&current, &target, self.config.kappa);

@@ -10,29 +10,25 @@ use serde::{Deserialize, Serialize};
 use tch::nn::Module;
 use tch::{Kind, Tensor};
 
-use super::dqn::QCritic;
+use super::dqn::{QCritic, QCriticConfig};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::nets::{self, Mlp};
 
+/// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct RemConfig {
-    /// Adam learning rate. Default 1e-3 (as the ExID critics).
-    pub lr: f64,
-    /// Discount γ. Default 0.99.
-    pub gamma: f64,
-    /// Gradient steps between hard target copies. Default 100 (as the ExID critics).
-    pub target_every: u64,
+    /// The Q-critic's settings, written flat (`lr`, `gamma`, `target_every`, `hidden`).
+    #[serde(flatten)]
+    pub critic: QCriticConfig,
     /// Number of heads K. Default 200 (ExID port).
     pub heads: i64,
-    /// Hidden widths of the shared torso. Default [256, 256, 256].
-    pub hidden: Vec<i64>,
 }
 
 impl Default for RemConfig {
     fn default() -> Self {
-        RemConfig { lr: 1e-3, gamma: 0.99, target_every: 100, heads: 200, hidden: vec![256, 256, 256] }
+        RemConfig { critic: QCriticConfig::default(), heads: 200 }
     }
 }
 
@@ -47,7 +43,7 @@ pub struct Rem {
 impl Rem {
     pub fn new(spec: &Spec, config: &RemConfig) -> Rem {
         let outputs = spec.actions * config.heads;
-        let critic = QCritic::with_outputs(spec, &config.hidden, outputs, config.lr, config.gamma, config.target_every, false);
+        let critic = QCritic::with_outputs(spec, &config.critic, outputs, false);
         let mixtures = crate::seed::rng(spec.seed, "rem-mixtures");
         Rem { critic, mixtures, config: config.clone(), actions: spec.actions }
     }
@@ -70,7 +66,7 @@ impl Learner for Rem {
         let alpha = &alpha / alpha.sum(Kind::Float);
         let target = tch::no_grad(|| {
             let next = mix(&self.heads(&self.critic.target, &batch.next_observations), &alpha);
-            &batch.rewards + (1.0 - &batch.terminated) * next.amax([1], false) * self.config.gamma
+            &batch.rewards + (1.0 - &batch.terminated) * next.amax([1], false) * self.config.critic.gamma
         });
         let q_data = nets::q_taken(&mix(&self.heads(&self.critic.net, &batch.observations), &alpha), &batch.actions);
         let loss = nets::huber(&q_data, &target);
