@@ -400,3 +400,18 @@ fn every_shipped_omission_spec_is_for_its_environment_and_names_the_kind_it_redu
         }
     }
 }
+
+#[test]
+fn an_omission_spec_for_a_kind_the_behaviour_does_not_make_is_refused_before_anything_is_made() {
+    // simglucose's data comes from a fixed controller, which has no replay buffer.
+    let registry = Registry::load_default().unwrap();
+    let mut spec = registry.get("simglucose-adult001-v0").unwrap().clone();
+    let dir = tempfile::tempdir().unwrap();
+    let replay = dir.path().join("hyperglycaemia-replay.toml");
+    std::fs::copy(spec.family_dir.join("omission/hyperglycaemia-expert.toml"), &replay).unwrap();
+    spec.omission = vec![replay.clone()];
+    let error = exid::jobs::datasets::shipped(&registry, &spec).err().expect("refused");
+    let message = format!("{error:#}");
+    assert!(message.contains(&format!("{}: reduces replay data, which simglucose-adult001-v0's behaviour does not make", replay.display())), "{message}");
+    assert_eq!(exid::error::exit_code(&error), 2, "bad input");
+}

@@ -15,14 +15,16 @@ use crate::sweep::{self, Layout, Sweep};
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum Suite {
     /// CartPole, MountainCar, LunarLander; one reduced dataset each; ExID (default and paper
-    /// form), CQL, BCQ, BC, CQL+DK; 3 seeds; reduced budgets (about 25 minutes on 2 cores).
+    /// form), CQL, BCQ, BC, CQL+DK; 3 seeds; reduced budgets (45 cells: 25 minutes on 2 fast
+    /// cores, about an hour on slow ones).
     Quick,
     /// Every discrete environment × expert/replay/noisy (reduced) × every discrete algorithm ×
     /// 5 seeds under the fair protocol, plus the authors' protocol for ExID and CQL (many hours
     /// on 2 cores: use --only to run a part, or a cluster).
     Paper,
-    /// simglucose (SAC, CQL-SAC, TD3+BC, continuous ExID, MOPO) and discrete MOPO on CartPole,
-    /// MOPO's tuning grid, 2 seeds (about 80 minutes on 2 cores).
+    /// simglucose and Sales Promotion (SAC, CQL-SAC, TD3+BC, A2PR, SCQ, CPED, continuous ExID,
+    /// MOPO's tuning grid) and discrete MOPO on CartPole; 3 seeds, 168 cells (more than a day
+    /// on 2 cores: use --only, e.g. --only env=simglucose-adult001-v0).
     Continuous,
     /// ExID's loss forms × protocols × pause with CQL on every discrete environment, and λ ×
     /// warm start on CartPole and LunarLander; 5 seeds, 530 cells (days on 2 cores: use --only).

@@ -80,22 +80,33 @@ enum Recipe {
     ReactivationHeuristic { noisy_share: f64, mixed_random_share: f64 },
 }
 
+/// The registry's behaviour of `spec`: its name, and the fixed controller it is (None: the online DQN).
+fn behaviour_of(spec: &EnvSpec) -> Result<(&str, Option<controller::Behaviour>)> {
+    let behaviour = spec.collect.behaviour.as_deref().unwrap_or("online-dqn");
+    let fixed = controller::Behaviour::named(behaviour);
+    if behaviour != "online-dqn" && fixed.is_none() {
+        return Err(input_error!("{}: unknown behaviour '{behaviour}' in the registry (expected online-dqn, basal-controller or reactivation-heuristic)", spec.id));
+    }
+    Ok((behaviour, fixed))
+}
+
+/// The kinds one behaviour run of `spec` makes: all five for the online DQN, all but `replay`
+/// for a fixed controller (it learns nothing, so it has no replay buffer).
+pub fn kinds_made(spec: &EnvSpec) -> Result<Vec<Kind>> {
+    Ok(match behaviour_of(spec)?.1 {
+        Some(_) => Kind::ALL.into_iter().filter(|k| *k != Kind::Replay).collect(),
+        None => Kind::ALL.to_vec(),
+    })
+}
+
 pub fn collect(registry: &crate::envs::Registry, settings: &Settings, printer: &Printer) -> Result<Vec<Collected>> {
     let spec = registry.get(&settings.env)?;
     let steps = settings.steps.or(spec.collect.steps).unwrap_or(100_000);
     if steps < 10 {
         return Err(input_error!("--steps {steps} is too few: at least 10 transitions per kind"));
     }
-    let behaviour = spec.collect.behaviour.as_deref().unwrap_or("online-dqn");
-    let fixed = controller::Behaviour::named(behaviour);
-    if behaviour != "online-dqn" && fixed.is_none() {
-        return Err(input_error!("{}: unknown behaviour '{behaviour}' in the registry (expected online-dqn, basal-controller or reactivation-heuristic)", spec.id));
-    }
-    let kinds: Vec<Kind> = match (settings.kinds.is_empty(), fixed) {
-        (true, Some(_)) => Kind::ALL.into_iter().filter(|k| *k != Kind::Replay).collect(),
-        (true, None) => Kind::ALL.to_vec(),
-        (false, _) => settings.kinds.clone(),
-    };
+    let (behaviour, fixed) = behaviour_of(spec)?;
+    let kinds = if settings.kinds.is_empty() { kinds_made(spec)? } else { settings.kinds.clone() };
     if fixed.is_some() && kinds.contains(&Kind::Replay) {
         return Err(input_error!("{}: the {behaviour} behaviour learns nothing, so there is no `replay` kind (expected expert, noisy, random or mixed)", spec.id));
     }

@@ -57,12 +57,13 @@ pub struct Shipped<'a> {
 }
 
 /// Check what `make` would make of `spec` before anything is written: that it ships omission
-/// specs, that each is for it, and that each names the kind it reduces.
+/// specs, that each is for it, and that each names a kind its behaviour makes.
 pub fn shipped<'a>(registry: &Registry, spec: &'a EnvSpec) -> Result<Shipped<'a>> {
     if spec.omission.is_empty() {
         let shipping: Vec<&str> = registry.specs().filter(|s| !s.omission.is_empty()).map(|s| s.id.as_str()).collect();
         return Err(input_error!("{} ships no omission specs, so exid has no datasets of it to make (environments that do: {})", spec.id, shipping.join(", ")));
     }
+    let made = collect::kinds_made(spec)?;
     let omissions = spec
         .omission
         .iter()
@@ -71,7 +72,11 @@ pub fn shipped<'a>(registry: &Registry, spec: &'a EnvSpec) -> Result<Shipped<'a>
             if loaded.env != spec.id {
                 return Err(input_error!("{}: the registry lists it for {}, but it is for {}", file.display(), spec.id, loaded.env));
             }
-            Ok((reduced_kind(spec, file)?, loaded))
+            let kind = reduced_kind(spec, file)?;
+            if !made.contains(&kind) {
+                return Err(input_error!("{}: reduces {} data, which {}'s behaviour does not make", file.display(), kind.name(), spec.id));
+            }
+            Ok((kind, loaded))
         })
         .collect::<Result<_>>()?;
     Ok(Shipped { spec, omissions })
@@ -93,9 +98,7 @@ pub fn make(registry: &Registry, shipped: &Shipped, steps: Option<usize>, work: 
     full.sort();
     let mut reduced = Vec::new();
     for (kind, omission) in omissions {
-        let parent = collected.iter().find(|c| c.kind == *kind).ok_or_else(|| {
-            input_error!("{}: reduces {} data, which {}'s behaviour does not make", omission.path.display(), kind.name(), spec.id)
-        })?;
+        let parent = collected.iter().find(|c| c.kind == *kind).expect("shipped() checked that the behaviour makes this kind");
         let out = work.join(format!("reduced-{}", kind.name()));
         if let Some(made) = data::reduce::reduce_unless_current(&parent.dir, omission, &out)? {
             printer.note(format!("reduced {} to {} transitions in {}", parent.dir.display(), made.manifest.counts.transitions, out.display()));
