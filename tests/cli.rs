@@ -4,7 +4,7 @@ use std::path::Path;
 use std::process::Command;
 
 mod common;
-use common::{exid, text};
+use common::{exid, exid_ok, text};
 
 #[test]
 fn envs_list_shows_every_environment_of_the_mission() {
@@ -179,4 +179,23 @@ fn bve_and_mce_train_on_a_reduction_made_with_relative_paths() {
         let stdout = common::exid_ok(&["train", "--algo", algo, "--dataset", "reduced", "--config", "s.toml", "--out", algo], cwd);
         assert!(stdout.contains("after 100 gradient steps"), "{algo}: {stdout}");
     }
+}
+
+#[test]
+fn bench_learners_refuses_continuous_learners_without_continuous_data_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = dir.path();
+    exid_ok(&["collect", "--env", "CartPole-v1", "--steps", "200", "--kinds", "random", "--out", "cartpole", "-q"], base);
+    let bench = |extra: &[&str]| {
+        let mut args = vec!["bench", "learners", "--dataset", "cartpole/random", "--teacher", "no-teacher", "--algos", "cql,sac", "--bridge-steps", "0", "--out", "report"];
+        args.extend_from_slice(extra);
+        common::command().args(&args).current_dir(base).output().unwrap()
+    };
+    let missing = bench(&[]);
+    assert_eq!(missing.status.code(), Some(2), "{}", text(&missing.stderr));
+    assert!(text(&missing.stderr).contains("--algos sac: continuous learners need --continuous-dataset"), "{}", text(&missing.stderr));
+    let discrete = bench(&["--continuous-dataset", "cartpole/random"]);
+    assert_eq!(discrete.status.code(), Some(2), "{}", text(&discrete.stderr));
+    assert!(text(&discrete.stderr).contains("--continuous-dataset cartpole/random: holds discrete actions; expected continuous ones"), "{}", text(&discrete.stderr));
+    assert!(!base.join("report").exists(), "nothing written");
 }

@@ -10,8 +10,9 @@ at least `min_seconds` have passed, one torch thread):
   (the released code's: Q(s, a_t) keeps its gradient, factor 2), its coverage and teacher actions
   kept per dataset row; CRR's filtered cloning and
   expected TD target, R-BVE's SARSA and ranking terms, MCE's return regression, the last two on
-  the behaviour columns exid writes), starting from the weights
-  exid wrote, so `check` can compare their statistics step by step with exid's, and the ratio
+  the behaviour columns exid writes; and, in continuous_reference.py, SAC, TD3+BC, SCQ, A2PR and
+  CPED on continuous data, their Gaussian draws replayed from exid's streams for `check`),
+  starting from the weights exid wrote, so `check` can compare their statistics step by step with exid's, and the ratio
   measures the implementations, not different algorithms;
 - "authors": the structure of the ExID authors' CQL and ExID `learn` (sony/EXID, agent.py, class
   CQL), re-written here: a Python loop over the batch that tests the rule, runs the critic and the
@@ -36,6 +37,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from continuous_reference import CONTINUOUS, ContinuousData
 
 warnings.filterwarnings("ignore")
 torch.set_num_threads(1)
@@ -83,24 +86,25 @@ class Batch:
 
 
 class Mlp(nn.Module):
-    """Linear–SELU blocks and a linear output, as exid's `nets::Mlp`."""
+    """Linear–SELU (or ReLU) blocks and a linear output, as exid's `nets::Mlp`."""
 
-    def __init__(self, inputs, hidden, outputs):
+    def __init__(self, inputs, hidden, outputs, activation=F.selu):
         super().__init__()
         widths = [inputs] + list(hidden)
         self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths, widths[1:]))
         self.output = nn.Linear(widths[-1], outputs)
+        self.activation = activation
 
     def features(self, x):
         for layer in self.hidden:
-            x = F.selu(layer(x))
+            x = self.activation(layer(x))
         return x
 
     def forward(self, x):
         return self.output(self.features(x))
 
 
-def mlp_from(state, prefix):
+def mlp_from(state, prefix, activation=F.selu):
     """The network exid saved under `prefix.` (its shapes give the sizes)."""
     count = 0
     while f"{prefix}.hidden{count}.weight" in state:
@@ -109,7 +113,7 @@ def mlp_from(state, prefix):
         raise KeyError(f"the saved state has no network '{prefix}'")
     hidden = [state[f"{prefix}.hidden{i}.weight"].shape[0] for i in range(count)]
     output = state[f"{prefix}.output.weight"]
-    net = Mlp(output.shape[1] if count == 0 else state[f"{prefix}.hidden0.weight"].shape[1], hidden, output.shape[0])
+    net = Mlp(output.shape[1] if count == 0 else state[f"{prefix}.hidden0.weight"].shape[1], hidden, output.shape[0], activation)
     with torch.no_grad():
         for i, layer in enumerate(net.hidden):
             layer.weight.copy_(torch.from_numpy(state[f"{prefix}.hidden{i}.weight"]))
@@ -413,7 +417,7 @@ class Mce:
         return {"mc_loss": loss.detach(), "q_mean": q_data.mean().detach()}
 
 
-PYTORCH = {"dqn": Dqn, "cql": Cql, "bcq": Bcq, "qr-dqn": QrDqn, "rem": Rem, "exid": Exid, "crr": Crr, "bve": Bve, "mce": Mce}
+PYTORCH = {"dqn": Dqn, "cql": Cql, "bcq": Bcq, "qr-dqn": QrDqn, "rem": Rem, "exid": Exid, "crr": Crr, "bve": Bve, "mce": Mce, **CONTINUOUS}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -590,6 +594,16 @@ def build(kind, algo, state, actions, data, extra):
     return table[algo](state, actions=actions, data=data, **extra)
 
 
+def data_of(command, data, cache):
+    """The command's own (continuous) data, loaded once, or the worker's discrete data."""
+    path = command.get("data")
+    if not path:
+        return data
+    if ("data", path) not in cache:
+        cache[("data", path)] = ContinuousData(path)
+    return cache[("data", path)]
+
+
 def columns_of(command):
     path = command.get("columns")
     return {"columns": BehaviourColumns(path)} if path and os.path.exists(path) else {}
@@ -598,9 +612,13 @@ def columns_of(command):
 def handle(command, data, cache):
     op = command["op"]
     if op == "versions":
-        import d3rlpy
+        try:
+            import d3rlpy
 
-        return {"python": sys.version.split()[0], "torch": torch.__version__, "d3rlpy": d3rlpy.__version__, "numpy": np.__version__}
+            d3rlpy_version = d3rlpy.__version__
+        except ImportError:  # only its two learners need it
+            d3rlpy_version = None
+        return {"python": sys.version.split()[0], "torch": torch.__version__, "d3rlpy": d3rlpy_version, "numpy": np.__version__}
     if op == "time":
         kind, algo, batch = command["impl"], command["algo"], command["batch"]
         if kind == "d3rlpy":
@@ -610,9 +628,13 @@ def handle(command, data, cache):
             step = cache[key]
         else:
             state = dict(np.load(command["state"]))
-            learner = build(kind, algo, state, command["actions"], data, columns_of(command))
+            on = data_of(command, data, cache)
+            extra = columns_of(command)
+            if algo in CONTINUOUS:
+                extra["seed"] = command["seed"]
+            learner = build(kind, algo, state, command["actions"], on, extra)
             generator = torch.Generator().manual_seed(command["seed"])
-            step = lambda: learner.update(data.sample(generator, batch))
+            step = lambda: learner.update(on.sample(generator, batch))
         return timed(step, command["min_seconds"], command["warmup"])
     if op == "check":
         state = dict(np.load(command["state"]))
@@ -621,10 +643,13 @@ def handle(command, data, cache):
         for name in ("mixtures", "uniforms"):
             if name in check:
                 extra[name] = check[name]
-        learner = build("pytorch", command["algo"], state, command["actions"], data, extra)
+        if command["algo"] in CONTINUOUS:
+            extra["noise"] = {name: check[name] for name in check.files if name.startswith("noise.")}
+        on = data_of(command, data, cache)
+        learner = build("pytorch", command["algo"], state, command["actions"], on, extra)
         rows = []
         for index in check["indices"]:
-            stats = learner.update(data.rows(torch.from_numpy(index.astype(np.int64))))
+            stats = learner.update(on.rows(torch.from_numpy(index.astype(np.int64))))
             rows.append({k: float(v) for k, v in stats.items()})
         return {"stats": rows}
     raise ValueError(f"unknown op {op}")

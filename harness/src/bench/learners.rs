@@ -1,8 +1,10 @@
 //! `exid bench learners`: gradient updates per second of exid's learners, side by side with
 //!
 //! - the same updates written in PyTorch from Python ("pytorch", `scripts/reference/learners_reference.py`;
-//!   the discrete learners but BC),
-//!   started from the weights exid wrote and checked to give the same statistics step by step;
+//!   the discrete learners but BC on CartPole data, and `continuous_reference.py`: SAC, TD3+BC,
+//!   SCQ, A2PR and CPED on continuous data), started from the weights exid wrote and checked to
+//!   give the same statistics step by step (the continuous learners' Gaussian draws replayed from
+//!   exid's own streams);
 //! - the authors' per-sample structure of CQL and ExID ("authors", re-written there);
 //! - d3rlpy's DiscreteCQL and DiscreteBCQ ("d3rlpy") on the same data and network size.
 //!
@@ -36,6 +38,9 @@ pub struct Inputs {
     pub dataset: PathBuf,
     pub teacher: PathBuf,
     pub rules: Option<PathBuf>,
+    /// Continuous-action data for the continuous learners (`scripts/bench` collects Sales
+    /// Promotion's expert data).
+    pub continuous: Option<PathBuf>,
     /// The benchmark environment's interpreter (torch and d3rlpy).
     pub python: PathBuf,
 }
@@ -135,6 +140,8 @@ pub struct LearnersBench {
     pub dataset: String,
     pub transitions: i64,
     pub env: String,
+    /// The continuous learners' data, when any ran: (folder, transitions, environment).
+    pub continuous_dataset: Option<(String, i64, String)>,
     pub rates: Vec<Rates>,
     pub ratios: Vec<Ratio>,
     /// exid CQL updates/s over exid ExID updates/s, paired (the regulariser's cost).
@@ -145,8 +152,73 @@ pub struct LearnersBench {
     pub reference_versions: serde_json::Value,
 }
 
-/// The algorithms with a PyTorch reference (and an update shape for the matmul bound).
-const BENCHMARKED: [Algo; 9] = [Algo::Dqn, Algo::Cql, Algo::Bcq, Algo::QrDqn, Algo::Rem, Algo::Exid, Algo::Crr, Algo::Bve, Algo::Mce];
+/// The algorithms with a PyTorch reference: discrete ones (each with an update shape for the
+/// matmul bound), then continuous ones.
+const BENCHMARKED: [Algo; 14] = [
+    Algo::Dqn,
+    Algo::Cql,
+    Algo::Bcq,
+    Algo::QrDqn,
+    Algo::Rem,
+    Algo::Exid,
+    Algo::Crr,
+    Algo::Bve,
+    Algo::Mce,
+    Algo::Sac,
+    Algo::Td3Bc,
+    Algo::Scq,
+    Algo::A2pr,
+    Algo::Cped,
+];
+
+/// Gaussian draws replayed per check step and random stream, per batch row and action dimension:
+/// more than any continuous learner draws (SCQ's latent stream: 8 per row and dimension).
+const NOISE_PER_ROW_AND_DIMENSION: usize = 16;
+
+/// One dataset the learners train on, as the benchmark reads it.
+struct BenchData {
+    path: PathBuf,
+    tensors: TensorDataset,
+    env: String,
+    observation_dim: i64,
+    /// Discrete actions, or continuous action dimensions.
+    actions: i64,
+    continuous: Option<algos::ContinuousSpace>,
+}
+
+impl BenchData {
+    fn load(path: &Path, registry: &Registry) -> Result<BenchData> {
+        let data = Dataset::load(path)?;
+        let spec = registry.get(&data.manifest.env.id)?;
+        let continuous = match data.transitions.actions {
+            crate::data::Actions::Continuous { .. } => {
+                let env = crate::envs::Env::make(spec)?;
+                Some(crate::jobs::train::continuous_space(&data.transitions, spec, env.action_space())?)
+            }
+            crate::data::Actions::Discrete(_) => None,
+        };
+        Ok(BenchData {
+            path: path.to_path_buf(),
+            tensors: TensorDataset::new(&data.transitions),
+            env: spec.id.clone(),
+            observation_dim: spec.features.len() as i64,
+            actions: spec.actions.len() as i64,
+            continuous,
+        })
+    }
+
+    /// The learner's initial state and, for a continuous learner, the action box and the state
+    /// statistics it standardises with.
+    fn state_of(&self, learner: &dyn Learner) -> Vec<(String, Tensor)> {
+        let mut named = learner.state();
+        if let Some(space) = &self.continuous {
+            for (name, values) in [("low", &space.low), ("high", &space.high), ("mean", &space.observation_mean), ("std", &space.observation_std)] {
+                named.push((format!("space.{name}"), Tensor::from_slice(values)));
+            }
+        }
+        named
+    }
+}
 
 /// The tolerance of the agreement check: both sides run libtorch 2.13.0 on the same weights and
 /// batches; only the order of float reductions may differ.
@@ -163,6 +235,21 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
     let registry = Registry::load_default()?;
     let data = Dataset::load(&inputs.dataset)?;
     let spec = registry.get(&data.manifest.env.id)?;
+    let continuous_algos: Vec<Algo> = settings.algos.iter().copied().filter(|a| a.is_continuous()).collect();
+    let continuous = match (&inputs.continuous, continuous_algos.is_empty()) {
+        (_, true) => None,
+        (None, false) => {
+            let names: Vec<&str> = continuous_algos.iter().map(|a| a.name()).collect();
+            bail!(crate::error::InputError(format!("--algos {}: continuous learners need --continuous-dataset (continuous-action data)", names.join(","))));
+        }
+        (Some(path), false) => {
+            let loaded = BenchData::load(path, &registry)?;
+            if loaded.continuous.is_none() {
+                bail!(crate::error::InputError(format!("--continuous-dataset {}: holds discrete actions; expected continuous ones", path.display())));
+            }
+            Some(loaded)
+        }
+    };
     if spec.id != "CartPole-v1" {
         bail!(crate::error::InputError(format!(
             "{}: the learner benchmark runs on CartPole-v1 data (the reference writes its coverage rule), not {}",
@@ -170,7 +257,8 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
             spec.id
         )));
     }
-    let tensors = TensorDataset::new(&data.transitions);
+    let discrete = BenchData { path: inputs.dataset.clone(), tensors: TensorDataset::new(&data.transitions), env: spec.id.clone(), observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, continuous: None };
+    let data_of = |algo: Algo| -> &BenchData { if algo.is_continuous() { continuous.as_ref().expect("checked above") } else { &discrete } };
     let mut worker = Worker::start(&inputs.python, &inputs.dataset.join("transitions.npz"))?;
     let versions = worker.ask(serde_json::json!({ "op": "versions" }))?;
     let scratch = tempfile::tempdir()?;
@@ -196,7 +284,8 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
             None
         };
         let behaviour = behaviour.clone().filter(|_| algo.needs_behaviour());
-        let learner_spec = Spec { observation_dim: spec.features.len() as i64, actions, seed, config: toml::Table::new(), knowledge, continuous: None, dynamics: None, behaviour };
+        let on = data_of(algo);
+        let learner_spec = Spec { observation_dim: on.observation_dim, actions: on.actions, seed, config: toml::Table::new(), knowledge, continuous: on.continuous.clone(), dynamics: None, behaviour };
         Ok(algos::build(algo, learner_spec)?.0)
     };
 
@@ -206,10 +295,10 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
     for &algo in &settings.algos {
         let learner = make(algo, settings.seed)?;
         let path = scratch.path().join(format!("state-{}.npz", algo.name()));
-        let named: Vec<(String, Tensor)> = learner.state();
+        let named: Vec<(String, Tensor)> = data_of(algo).state_of(learner.as_ref());
         Tensor::write_npz(&named, &path).with_context(|| format!("writing {}", path.display()))?;
         states.insert(algo, path);
-        let check = check_agreement(algo, learner, &tensors, settings, (&states[&algo], &columns_path), scratch.path(), actions, &mut worker)?;
+        let check = check_agreement(algo, learner, data_of(algo), settings, (&states[&algo], &columns_path), scratch.path(), &mut worker)?;
         printer.note(format!(
             "{}: exid and PyTorch agree to {:.1e} over {} steps ({})",
             check.algo, check.max_relative_difference, check.steps, check.worst_statistic
@@ -222,13 +311,15 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
         for &batch in &settings.batches {
             for &algo in &settings.algos {
                 let seed = settings.seed + repeat as u64;
-                let own = time_exid(make(algo, seed)?, &tensors, batch, seed, settings)?;
+                let on = data_of(algo);
+                let own = time_exid(make(algo, seed)?, &on.tensors, batch, seed, settings)?;
                 measured.entry((algo, batch, Side::Exid)).or_default().push(own);
                 let mut line = format!("repeat {}/{} batch {batch} {}: exid {own:.0}/s", repeat + 1, settings.repeats, algo.name());
                 for side in Side::references(algo) {
                     let answer = worker.ask(serde_json::json!({
                         "op": "time", "impl": side.name(), "algo": algo.name(), "batch": batch, "seed": seed,
-                        "state": states[&algo], "columns": columns_path, "actions": actions, "min_seconds": settings.min_seconds, "warmup": settings.warmup,
+                        "state": states[&algo], "columns": columns_path, "actions": on.actions, "min_seconds": settings.min_seconds, "warmup": settings.warmup,
+                        "data": on.continuous.as_ref().map(|_| on.path.join("transitions.npz")),
                     }))?;
                     let rate = answer["updates_per_second"].as_f64().context("the reference answered no updates_per_second")?;
                     measured.entry((algo, batch, side)).or_default().push(rate);
@@ -258,7 +349,7 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
     }
     let mut bounds = Vec::new();
     for &batch in &settings.batches {
-        for &algo in &settings.algos {
+        for &algo in settings.algos.iter().filter(|a| !a.is_continuous()) {
             let shape = UpdateShape::of(algo, spec.features.len() as i64, actions);
             bounds.push(Bound { algo: algo.name().into(), batch, updates_per_second: 1.0 / shape.matmul_seconds(batch) });
         }
@@ -266,13 +357,14 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
     let mut exid_shares = Vec::new();
     if settings.algos.contains(&Algo::Exid) {
         for &batch in &settings.batches {
-            exid_shares.push(shares(make(Algo::Exid, settings.seed)?, &tensors, batch, settings.seed));
+            exid_shares.push(shares(make(Algo::Exid, settings.seed)?, &discrete.tensors, batch, settings.seed));
         }
     }
     Ok(LearnersBench {
         dataset: crate::paths::shown(&inputs.dataset),
-        transitions: tensors.len,
+        transitions: discrete.tensors.len,
         env: spec.id.clone(),
+        continuous_dataset: continuous.as_ref().map(|c| (crate::paths::shown(&c.path), c.tensors.len, c.env.clone())),
         rates,
         ratios,
         exid_over_cql_cost,
@@ -337,13 +429,13 @@ fn shares(mut learner: Box<dyn Learner>, data: &TensorDataset, batch: i64, seed:
 fn check_agreement(
     algo: Algo,
     mut learner: Box<dyn Learner>,
-    data: &TensorDataset,
+    on: &BenchData,
     settings: &Settings,
     (state, columns): (&Path, &Path),
     scratch: &Path,
-    actions: i64,
     worker: &mut Worker,
 ) -> Result<Agreement> {
+    let data = &on.tensors;
     let batch = settings.batches[0];
     let mut rng = crate::seed::rng(settings.seed, "bench-check");
     let indices: Vec<Tensor> = (0..settings.check_steps).map(|_| crate::nets::sample_indices(&mut rng, data.len, batch)).collect();
@@ -362,6 +454,18 @@ fn check_agreement(
         let draws: Vec<f32> = (0..settings.check_steps as i64 * samples * batch).map(|_| rand::RngExt::random::<f32>(&mut uniforms)).collect();
         check.push(("uniforms".into(), Tensor::from_slice(&draws).view([settings.check_steps as i64, samples, batch])));
     }
+    if algo.is_continuous() {
+        // Every Gaussian draw of a continuous learner comes from one of its named streams: replay
+        // each from the start, in order (the reference takes them as it goes).
+        let streams = learner.streams();
+        let names: Vec<String> = streams.as_object().map(|o| o.keys().cloned().collect()).unwrap_or_default();
+        for name in names {
+            let mut stream = algos::stream_from(&streams, &name)?;
+            let count = settings.check_steps * NOISE_PER_ROW_AND_DIMENSION * batch as usize * on.actions as usize;
+            let draws: Vec<f64> = (0..count).map(|_| rand::RngExt::sample::<f64, _>(&mut stream, rand_distr::StandardNormal)).collect();
+            check.push((format!("noise.{name}"), Tensor::from_slice(&draws)));
+        }
+    }
     let check_path = scratch.join(format!("check-{}.npz", algo.name()));
     Tensor::write_npz(&check, &check_path)?;
     let mut own: Vec<BTreeMap<String, f64>> = Vec::new();
@@ -369,7 +473,8 @@ fn check_agreement(
         let stats = learner.update(&data.rows(index), progress(step as u64));
         own.push(stats.iter().filter(|(_, value)| value.numel() > 0).map(|(name, value)| (name.to_string(), value.double_value(&[]))).collect());
     }
-    let answer = worker.ask(serde_json::json!({ "op": "check", "algo": algo.name(), "state": state, "columns": columns, "check": check_path, "actions": actions }))?;
+    let transitions = on.continuous.as_ref().map(|_| on.path.join("transitions.npz"));
+    let answer = worker.ask(serde_json::json!({ "op": "check", "algo": algo.name(), "state": state, "columns": columns, "check": check_path, "actions": on.actions, "data": transitions }))?;
     let theirs = answer["stats"].as_array().context("the reference's check answered no stats")?;
     let (mut worst, mut worst_name) = (0.0f64, String::from("-"));
     for (step, (mine, reference)) in own.iter().zip(theirs).enumerate() {
@@ -530,9 +635,17 @@ pub fn markdown(bench: &LearnersBench, settings: &Settings) -> String {
          fresh seeded learner timed after {} warm-up updates until {:.1} s have passed, minibatch \
          sampling included (d3rlpy's batches drawn beforehand); {} repeats alternating exid and the \
          references; medians with [min, max]; ratios paired by repeat. Networks 3×256 SELU \
-         everywhere. ExID runs in its warm start, the regulariser on every step.\n\n",
+         for the discrete learners. ExID runs in its warm start, the regulariser on every step.\n\n",
         bench.dataset, bench.transitions, settings.warmup, settings.min_seconds, settings.repeats
     ));
+    if let Some((dataset, transitions, env)) = &bench.continuous_dataset {
+        text.push_str(&format!(
+            "The continuous learners (below the line) train on {dataset} ({transitions} transitions of {env}) with their \
+             own networks (3×256 ReLU actors and twin critics; SCQ's and A2PR's VAEs 2×750, CPED's \
+             4 coupling networks 2×256), sampling their Gaussian noise as exid does (from a Rust \
+             stream) or PyTorch does (torch.randn). No matmul bound is computed for them.\n\n"
+        ));
+    }
     for &batch in &settings.batches {
         text.push_str(&format!("### Batch {batch}\n\n"));
         let goal = if batch <= 32 { 2.0 } else { 1.2 };
@@ -544,15 +657,16 @@ pub fn markdown(bench: &LearnersBench, settings: &Settings) -> String {
             let (Some(own), Some(reference), Some(paired)) = (rate(name, batch, Side::Exid), rate(name, batch, Side::Pytorch), ratio(name, batch, Side::Pytorch)) else {
                 continue;
             };
-            let limit = bound(name, batch).map(|b| b.updates_per_second).unwrap_or(f64::NAN);
-            text.push_str(&format!(
-                "| {name} | {} | {} | {} | {} | {limit:.0} | {:.0}% |\n",
-                own.summary.show(0),
-                reference.summary.show(0),
-                paired.summary.show(2),
-                verdict(paired.summary.median, goal),
-                100.0 * own.summary.median / limit
-            ));
+            let (limit, share) = match bound(name, batch) {
+                Some(b) => (format!("{:.0}", b.updates_per_second), format!("{:.0}%", 100.0 * own.summary.median / b.updates_per_second)),
+                None => ("–".to_string(), "–".to_string()),
+            };
+            if algo.is_continuous() && !settings.algos.iter().take_while(|a| *a != algo).any(|a| a.is_continuous()) {
+                text.push_str("| *continuous* | | | | | | |\n");
+            }
+            // The goals are the discrete learners' (the throughput issue's); none is set for the continuous ones.
+            let goal_met = if algo.is_continuous() { "–" } else { verdict(paired.summary.median, goal) };
+            text.push_str(&format!("| {name} | {} | {} | {} | {goal_met} | {limit} | {share} |\n", own.summary.show(0), reference.summary.show(0), paired.summary.show(2)));
         }
         text.push('\n');
         let mut others = String::new();
@@ -589,8 +703,8 @@ pub fn markdown(bench: &LearnersBench, settings: &Settings) -> String {
     }
     text.push_str(&format!(
         "### Same math\n\nexid and the PyTorch reference start from the same weights and take {} updates on the \
-         same batches (batch {}; REM's mixture weights and CRR's sampling uniforms replayed from exid's streams, BVE's next \
-         actions and MCE's returns-to-go from the same behaviour columns); every statistic the \
+         same batches (batch {}; REM's mixture weights, CRR's sampling uniforms and the continuous learners' Gaussian draws \
+         replayed from exid's streams, BVE's next actions and MCE's returns-to-go from the same behaviour columns); every statistic the \
          update reports is compared at every step (tolerance {AGREEMENT_TOLERANCE:.0e}, relative).\n\n\
          | algorithm | largest relative difference | where | verdict |\n|---|---|---|---|\n",
         settings.check_steps, settings.batches[0]

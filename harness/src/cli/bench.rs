@@ -64,8 +64,11 @@ pub enum BenchCommand {
         /// ExID's coverage rules (default: the teacher's own).
         #[arg(long)]
         rules: Option<PathBuf>,
-        /// Algorithms to time.
-        #[arg(long, value_enum, value_delimiter = ',', default_value = "dqn,cql,bcq,qr-dqn,rem,exid,crr,bve,mce")]
+        /// Continuous-action data for the continuous learners (sac, td3-bc, scq, a2pr, cped).
+        #[arg(long)]
+        continuous_dataset: Option<PathBuf>,
+        /// Algorithms to time (the continuous ones need --continuous-dataset).
+        #[arg(long, value_enum, value_delimiter = ',', default_value = "dqn,cql,bcq,qr-dqn,rem,exid,crr,bve,mce,sac,td3-bc,scq,a2pr,cped")]
         algos: Vec<Algo>,
         /// Batch sizes.
         #[arg(long, value_delimiter = ',', default_value = "32,256")]
@@ -168,7 +171,7 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
             printer.result(report.trim_end());
             Ok(())
         }
-        BenchCommand::Learners { dataset, teacher, rules, algos, batches, repeats, seconds, seed, python, bridge_steps, suite, jobs, out } => {
+        BenchCommand::Learners { dataset, teacher, rules, continuous_dataset, algos, batches, repeats, seconds, seed, python, bridge_steps, suite, jobs, out } => {
             if !(seconds > 0.0) || batches.iter().any(|&b| b < 1) {
                 return Err(crate::input_error!("--seconds must be positive and every --batches size at least 1"));
             }
@@ -176,6 +179,7 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
                 dataset,
                 teacher,
                 rules,
+                continuous: continuous_dataset,
                 python: python.unwrap_or_else(|| crate::paths::project_root().join(".bench-venv/bin/python")),
             };
             let settings = learners::Settings { algos, batches, repeats, min_seconds: seconds, warmup: 50, seed, check_steps: 5 };
