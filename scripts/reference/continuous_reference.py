@@ -1,6 +1,6 @@
 """exid's continuous learners written in PyTorch from Python for `exid bench learners`: SAC,
-TD3+BC, SCQ, A2PR and CPED, operation for operation as harness/src/algos/{sac,td3bc,scq,a2pr,
-cped,action_vae}.rs compute them, from the weights exid wrote. Imported by learners_reference.py.
+CQL-SAC, TD3+BC, SCQ, A2PR and CPED, operation for operation as harness/src/algos/{sac,cql_sac,
+td3bc,scq,a2pr,cped,action_vae}.rs compute them, from the weights exid wrote. Imported by learners_reference.py.
 
 Actions are in [-1, 1]^d inside a learner and states standardised, as exid's `sac::Space` does.
 Every Gaussian draw comes from a `Noise`: exid's own draws replayed in order (the agreement check)
@@ -37,21 +37,30 @@ class ContinuousData:
 
 
 class Noise:
-    """Standard normal draws times `std`, in f32: exid's replayed (f64 draws, scaled, then cast,
-    as `nets::normal`), or torch's."""
+    """One random stream: exid's draws replayed in order, or torch's generator."""
 
     def __init__(self, replay=None, generator=None):
         self.replay, self.at, self.generator = replay, 0, generator
 
-    def normal(self, shape, std=1.0):
-        if self.replay is None:
-            return torch.randn(shape, generator=self.generator) * std
+    def take(self, shape):
         count = math.prod(shape)
         if self.at + count > len(self.replay):
             raise ValueError(f"the replayed noise ran out after {self.at} draws")
         values = self.replay[self.at : self.at + count]
         self.at += count
-        return torch.from_numpy((values * std).astype(np.float32)).view(shape)
+        return values
+
+    def normal(self, shape, std=1.0):
+        """Standard normal draws times `std`, in f32 (exid's: f64 draws scaled, then cast)."""
+        if self.replay is None:
+            return torch.randn(shape, generator=self.generator) * std
+        return torch.from_numpy((self.take(shape) * std).astype(np.float32)).view(shape)
+
+    def uniform(self, shape):
+        """Uniform f32 draws in [0, 1)."""
+        if self.replay is None:
+            return torch.rand(shape, generator=self.generator)
+        return torch.from_numpy(self.take(shape).astype(np.float32)).view(shape)
 
 
 def noise_streams(names, noise, seed):
@@ -135,14 +144,14 @@ def squashed_log_prob(noise, log_std, action):
 
 
 class Sac:
-    def __init__(self, state, actions, noise=None, seed=0, gamma=0.99, tau=5e-3, lr=3e-4, **_):
+    def __init__(self, state, actions, noise=None, seed=0, gamma=0.99, tau=5e-3, actor_lr=3e-4, critic_lr=3e-4, alpha_lr=3e-4, **_):
         self.space = Space(state)
         self.dims = actions
         self.actor = relu_mlp(state, "actor.actor")
-        self.actor_optimizer = adam(self.actor, lr=lr)
-        self.critic = TwinCritic(state, lr, tau)
+        self.actor_optimizer = adam(self.actor, lr=actor_lr)
+        self.critic = TwinCritic(state, critic_lr, tau)
         self.log_alpha = torch.tensor(state["temperature.log_alpha"].astype(np.float32)).requires_grad_(True)
-        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=lr)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=alpha_lr)
         self.target_entropy = -float(actions)
         self.gamma = gamma
         self.streams = noise_streams(self.stream_names(), noise, seed)
@@ -172,18 +181,65 @@ class Sac:
             soft = self.critic.target_min(next_states, next_actions) - self.alpha() * next_log_prob
             target = b.rewards + (1.0 - b.terminated) * soft * self.gamma
         q1, q2 = self.critic.q(states, actions)
-        return states, q1, twin_td_loss(q1, q2, target)
+        return states, next_states, q1, q2, twin_td_loss(q1, q2, target)
 
-    def update(self, b):
-        states, q1, td = self.critic_terms(b)
-        backward_step(self.critic.optimizer, td)
-        self.critic.update_targets()
+    def actor_step(self, states):
         actions, log_prob = self.sample(states)
         p1, p2 = self.critic.q(states, actions)
         actor_loss = (self.alpha() * log_prob - p1.minimum(p2)).mean()
         backward_step(self.actor_optimizer, actor_loss)
         self.temperature_step(log_prob)
+        return actor_loss, log_prob
+
+    def stats(self, q1, td, actor_loss, log_prob):
         return {"td_loss": td.detach(), "actor_loss": actor_loss.detach(), "q_mean": q1.mean().detach(), "alpha": self.alpha().squeeze(), "log_prob": log_prob.mean().detach()}
+
+    def update(self, b):
+        states, _, q1, _, td = self.critic_terms(b)
+        backward_step(self.critic.optimizer, td)
+        self.critic.update_targets()
+        return self.stats(q1, td, *self.actor_step(states))
+
+
+class CqlSac(Sac):
+    """cql_sac.rs: SAC whose critic loss adds α_cql·(P_1 + P_2) over N proposals per state from
+    each of uniform, π(·|s) and π(·|s′), importance-weighted."""
+
+    def __init__(self, state, actions, noise=None, seed=0, actor_lr=3e-5, cql_alpha=5.0, cql_samples=10, **_):
+        super().__init__(state, actions, noise, seed, actor_lr=actor_lr)
+        self.proposals = self.streams["proposals"]
+        self.cql_alpha, self.samples = cql_alpha, cql_samples
+
+    def stream_names(self):
+        return ["policy_noise", "proposals"]
+
+    def penalty(self, states, next_states, q1, q2):
+        b, n, d = states.shape[0], self.samples, self.dims
+        repeat = lambda x: x.unsqueeze(1).expand(b, n, x.shape[1]).reshape(b * n, x.shape[1])
+        here_states, next_repeated = repeat(states), repeat(next_states)
+        uniform = self.proposals.uniform((b * n, d)) * 2.0 - 1.0
+        uniform_density = d * math.log(0.5)
+        with torch.no_grad():
+            here, here_log = self.sample(here_states)
+            there, there_log = self.sample(next_repeated)
+        u1, u2 = self.critic.q(here_states, uniform)
+        h1, h2 = self.critic.q(here_states, here)
+        t1, t2 = self.critic.q(here_states, there)
+
+        def per_critic(u, h, t, data):
+            weighted = torch.cat([(u - uniform_density).view(b, n), (h - here_log).view(b, n), (t - there_log).view(b, n)], 1)
+            return (weighted.logsumexp(1) - data).mean()
+
+        return per_critic(u1, h1, t1, q1) + per_critic(u2, h2, t2, q2)
+
+    def update(self, b):
+        states, next_states, q1, q2, td = self.critic_terms(b)
+        penalty = self.penalty(states, next_states, q1, q2)
+        backward_step(self.critic.optimizer, td + penalty * self.cql_alpha)
+        self.critic.update_targets()
+        stats = self.stats(q1, td, *self.actor_step(states))
+        stats["cql_penalty"] = penalty.detach()
+        return stats
 
 
 # ---------------------------------------------------------------------------------------------
@@ -433,4 +489,4 @@ class Cped:
         return stats
 
 
-CONTINUOUS = {"sac": Sac, "td3-bc": Td3Bc, "scq": Scq, "a2pr": A2pr, "cped": Cped}
+CONTINUOUS = {"sac": Sac, "cql-sac": CqlSac, "td3-bc": Td3Bc, "scq": Scq, "a2pr": A2pr, "cped": Cped}

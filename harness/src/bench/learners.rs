@@ -1,8 +1,8 @@
 //! `exid bench learners`: gradient updates per second of exid's learners, side by side with
 //!
 //! - the same updates written in PyTorch from Python ("pytorch", `scripts/reference/learners_reference.py`;
-//!   the discrete learners but BC on CartPole data, and `continuous_reference.py`: SAC, TD3+BC,
-//!   SCQ, A2PR and CPED on continuous data), started from the weights exid wrote and checked to
+//!   the discrete learners but BC on CartPole data, and `continuous_reference.py`: SAC, CQL-SAC,
+//!   TD3+BC, SCQ, A2PR and CPED on continuous data), started from the weights exid wrote and checked to
 //!   give the same statistics step by step (the continuous learners' Gaussian draws replayed from
 //!   exid's own streams);
 //! - the authors' per-sample structure of CQL and ExID ("authors", re-written there);
@@ -154,7 +154,7 @@ pub struct LearnersBench {
 
 /// The algorithms with a PyTorch reference: discrete ones (each with an update shape for the
 /// matmul bound), then continuous ones.
-const BENCHMARKED: [Algo; 14] = [
+const BENCHMARKED: [Algo; 15] = [
     Algo::Dqn,
     Algo::Cql,
     Algo::Bcq,
@@ -165,15 +165,16 @@ const BENCHMARKED: [Algo; 14] = [
     Algo::Bve,
     Algo::Mce,
     Algo::Sac,
+    Algo::CqlSac,
     Algo::Td3Bc,
     Algo::Scq,
     Algo::A2pr,
     Algo::Cped,
 ];
 
-/// Gaussian draws replayed per check step and random stream, per batch row and action dimension:
-/// more than any continuous learner draws (SCQ's latent stream: 8 per row and dimension).
-const NOISE_PER_ROW_AND_DIMENSION: usize = 16;
+/// Draws replayed per check step and random stream, per batch row and action dimension: more
+/// than any continuous learner takes (CQL-SAC's policy stream: 2 + 2·N with its N = 10 proposals).
+const NOISE_PER_ROW_AND_DIMENSION: usize = 32;
 
 /// One dataset the learners train on, as the benchmark reads it.
 struct BenchData {
@@ -455,15 +456,20 @@ fn check_agreement(
         check.push(("uniforms".into(), Tensor::from_slice(&draws).view([settings.check_steps as i64, samples, batch])));
     }
     if algo.is_continuous() {
-        // Every Gaussian draw of a continuous learner comes from one of its named streams: replay
-        // each from the start, in order (the reference takes them as it goes).
+        // Every random draw of a continuous learner comes from one of its named streams: replay
+        // each from the start, in order (the reference takes them as it goes). CQL-SAC's
+        // proposals are uniform f32, every other stream standard normal f64 (`nets::normal`).
         let streams = learner.streams();
         let names: Vec<String> = streams.as_object().map(|o| o.keys().cloned().collect()).unwrap_or_default();
         for name in names {
             let mut stream = algos::stream_from(&streams, &name)?;
             let count = settings.check_steps * NOISE_PER_ROW_AND_DIMENSION * batch as usize * on.actions as usize;
-            let draws: Vec<f64> = (0..count).map(|_| rand::RngExt::sample::<f64, _>(&mut stream, rand_distr::StandardNormal)).collect();
-            check.push((format!("noise.{name}"), Tensor::from_slice(&draws)));
+            let draws = if name == "proposals" {
+                Tensor::from_slice(&(0..count).map(|_| rand::RngExt::random::<f32>(&mut stream)).collect::<Vec<f32>>())
+            } else {
+                Tensor::from_slice(&(0..count).map(|_| rand::RngExt::sample::<f64, _>(&mut stream, rand_distr::StandardNormal)).collect::<Vec<f64>>())
+            };
+            check.push((format!("noise.{name}"), draws));
         }
     }
     let check_path = scratch.join(format!("check-{}.npz", algo.name()));

@@ -64,11 +64,11 @@ pub enum BenchCommand {
         /// ExID's coverage rules (default: the teacher's own).
         #[arg(long)]
         rules: Option<PathBuf>,
-        /// Continuous-action data for the continuous learners (sac, td3-bc, scq, a2pr, cped).
+        /// Continuous-action data for the continuous learners (sac, cql-sac, td3-bc, scq, a2pr, cped).
         #[arg(long)]
         continuous_dataset: Option<PathBuf>,
         /// Algorithms to time (the continuous ones need --continuous-dataset).
-        #[arg(long, value_enum, value_delimiter = ',', default_value = "dqn,cql,bcq,qr-dqn,rem,exid,crr,bve,mce,sac,td3-bc,scq,a2pr,cped")]
+        #[arg(long, value_enum, value_delimiter = ',', default_value = "dqn,cql,bcq,qr-dqn,rem,exid,crr,bve,mce,sac,cql-sac,td3-bc,scq,a2pr,cped")]
         algos: Vec<Algo>,
         /// Batch sizes.
         #[arg(long, value_delimiter = ',', default_value = "32,256")]
