@@ -388,4 +388,20 @@ name = "td3-bc"
     let chart = "figures/in-range-simglucose-adult001-v0-fair.png";
     assert!(markdown.contains(chart), "{markdown}");
     assert!(std::fs::metadata(sweep_dir.with_extension("report").join(chart)).unwrap().len() > 1000);
+
+    // The report says who made its cells' bits, and warns when they come from different CPUs.
+    let made_by = report["made_by"].as_array().unwrap();
+    assert_eq!(made_by.len(), 1, "{made_by:?}");
+    assert_eq!(made_by[0]["cells"], 4);
+    assert_eq!(made_by[0]["numerics"], "portable");
+    assert!(markdown.contains(&format!("Every cell made by exid `{}` on {}", &made_by[0]["commit"].as_str().unwrap()[..12], made_by[0]["cpu"].as_str().unwrap())), "{markdown}");
+    let cell = std::fs::read_dir(sweep_dir.join("cells")).unwrap().next().unwrap().unwrap().path();
+    let run_json = cell.join("run/run.json");
+    let mut record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&run_json).unwrap()).unwrap();
+    record["provenance"]["machine"]["cpu"] = serde_json::json!("Another CPU");
+    std::fs::write(&run_json, serde_json::to_string(&record).unwrap()).unwrap();
+    let mixed = report_tables(&sweep_dir);
+    assert_eq!(mixed["made_by"].as_array().unwrap().iter().map(|m| m["cells"].as_u64().unwrap()).collect::<Vec<_>>(), [3, 1]);
+    let markdown = std::fs::read_to_string(sweep_dir.with_extension("report").join("report.md")).unwrap();
+    assert!(markdown.contains("on Another CPU (portable): 1") && markdown.contains("**Its cells come from different CPUs or numerical paths"), "{markdown}");
 }

@@ -15,7 +15,7 @@ pub struct Provenance {
     pub numerics: crate::numerics::Numerics,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct Machine {
     pub cpu: String,
     pub cores: usize,

@@ -1,12 +1,13 @@
 //! The report's input: a sweep folder's finished cells (cell.json, final.json, the evaluation
-//! CSVs) read into [`Run`]s, with their "+DK" evaluations and behaviour controllers.
+//! CSVs) read into [`Run`]s, with their "+DK" evaluations and behaviour controllers, and who
+//! made each cell's bits (run.json's commit, CPU and numerical path).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
-use super::{BEHAVIOUR, BrokenRun, Run};
+use super::{BEHAVIOUR, BrokenRun, MadeBy, Run};
 use crate::run::settings::Protocol;
 
 /// cell.json as the report reads it: the sweep's record with the part of its cell the report uses.
@@ -34,6 +35,40 @@ struct CellProtocol {
     protocol: Protocol,
 }
 
+/// run.json as the report reads it: what made the run's bits.
+#[derive(Debug, serde::Deserialize)]
+struct RunMadeBy {
+    provenance: ProvenanceView,
+}
+
+#[derive(Debug, serde::Deserialize)]
+struct ProvenanceView {
+    git_commit: String,
+    machine: crate::provenance::Machine,
+    /// Absent from records older than the portable numerical path.
+    numerics: Option<crate::numerics::Numerics>,
+}
+
+impl ProvenanceView {
+    fn made_by(&self) -> (String, String, String) {
+        let numerics = match &self.numerics {
+            Some(n) => format!("{:?}", n.mode).to_lowercase(),
+            None => "unrecorded".to_string(),
+        };
+        (self.git_commit.clone(), self.machine.cpu.clone(), numerics)
+    }
+}
+
+/// What a sweep folder holds for the report.
+pub(super) struct Loaded {
+    pub found: usize,
+    pub finished: usize,
+    pub runs: Vec<Run>,
+    pub broke_down: Vec<BrokenRun>,
+    /// Finished cells per (commit, CPU, numerical path), most first.
+    pub made_by: Vec<MadeBy>,
+}
+
 /// Rows of a CSV as (first column, column `name`).
 fn csv_column(path: &Path, name: &str) -> Result<Vec<(f64, f64)>> {
     let Ok(text) = std::fs::read_to_string(path) else { return Ok(Vec::new()) };
@@ -52,7 +87,7 @@ fn csv_column(path: &Path, name: &str) -> Result<Vec<(f64, f64)>> {
 
 /// The finished cells under `dir` (of `keys`, if given): how many cells were found, how many
 /// finished, their runs, and those of them whose learner broke down (no return to report).
-pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> Result<(usize, usize, Vec<Run>, Vec<BrokenRun>)> {
+pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> Result<Loaded> {
     let cells_dir = dir.join("cells");
     let entries = std::fs::read_dir(&cells_dir).map_err(|e| crate::input_error!("{}: not a sweep folder ({e}); `exid sweep SPEC --out DIR` makes one", dir.display()))?;
     let mut cell_dirs: Vec<PathBuf> = entries
@@ -67,12 +102,15 @@ pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<Str
     let mut behaviour: BTreeMap<(String, String, String), Run> = BTreeMap::new();
     let found = cell_dirs.len();
     let mut finished = 0;
+    let mut made_by: BTreeMap<(String, String, String), usize> = BTreeMap::new();
     for cell_dir in cell_dirs {
         let final_file = cell_dir.join("run/final.json");
         if !final_file.is_file() {
             continue;
         }
         finished += 1;
+        let maker: RunMadeBy = crate::jobs::records::read(&cell_dir.join("run/run.json"), "run record")?;
+        *made_by.entry(maker.provenance.made_by()).or_default() += 1;
         let record: CellView = crate::jobs::records::read(&cell_dir.join("cell.json"), "sweep cell record")?;
         let summary: crate::run::Summary = crate::jobs::records::read(&final_file, "run summary")?;
         let cell = &record.cell;
@@ -165,5 +203,7 @@ pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<Str
             }
         }
     }
-    Ok((found, finished, runs, broke_down))
+    let mut made_by: Vec<MadeBy> = made_by.into_iter().map(|((commit, cpu, numerics), cells)| MadeBy { commit, cpu, numerics, cells }).collect();
+    made_by.sort_by(|a, b| b.cells.cmp(&a.cells));
+    Ok(Loaded { found, finished, runs, broke_down, made_by })
 }

@@ -13,6 +13,27 @@ pub(super) fn published_scores() -> BTreeMap<String, crate::envs::Score> {
     registry.specs().filter_map(|s| s.score.clone().map(|score| (s.id.clone(), score))).collect()
 }
 
+/// Who made the cells' bits, in a sentence; a warning where CPUs or numerical paths differ, whose
+/// bits differ (the README's Numerics), or where commits differ.
+fn made_by(made_by: &[super::MadeBy]) -> String {
+    let short = |commit: &str| commit.chars().take(12).collect::<String>();
+    match made_by {
+        [] => String::new(),
+        [one] => format!(" Every cell made by exid `{}` on {} ({} numerics).", short(&one.commit), one.cpu, one.numerics),
+        several => {
+            let parts: Vec<String> = several.iter().map(|m| format!("`{}` on {} ({}): {}", short(&m.commit), m.cpu, m.numerics, m.cells)).collect();
+            let mut text = format!(" Cells made by exid {}.", parts.join("; "));
+            let machines: std::collections::BTreeSet<(&str, &str)> = several.iter().map(|m| (m.cpu.as_str(), m.numerics.as_str())).collect();
+            if machines.len() > 1 {
+                text.push_str(" **Its cells come from different CPUs or numerical paths, which compute different bits: a rerun on one machine would not reproduce every figure.**");
+            } else {
+                text.push_str(" Its cells come from different commits: where one changed what a learner computes, the groups mix the two.");
+            }
+            text
+        }
+    }
+}
+
 fn fmt(value: f64) -> String {
     if value.is_finite() { format!("{value:.1}") } else { "–".to_string() }
 }
@@ -24,6 +45,7 @@ pub(super) fn markdown(report: &Report, dir: &Path, scope: &str, contrast_sectio
         md.push_str(&format!("{scope} "));
     }
     md.push_str(&format!("{} of {} cells finished and reported.", report.cells_finished, report.cells_found));
+    md.push_str(&made_by(&report.made_by));
     if !report.broke_down.is_empty() {
         md.push_str(&format!(
             " **{} of them broke down** (their values became non-finite; [listed below](#runs-that-broke-down)): they have no return, and no figure includes them.",

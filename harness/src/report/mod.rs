@@ -143,10 +143,22 @@ pub struct Improvement {
     pub baseline_diverged: usize,
 }
 
+/// Finished cells made by one commit on one CPU under one numerical path (their run.json).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct MadeBy {
+    pub commit: String,
+    pub cpu: String,
+    pub numerics: String,
+    pub cells: usize,
+}
+
 #[derive(Debug, Serialize)]
 pub struct Report {
     pub cells_found: usize,
     pub cells_finished: usize,
+    /// Who made the finished cells' bits: one entry unless a sweep was resumed by another commit,
+    /// on another machine or numerical path (a cluster's mixed nodes, a later session).
+    pub made_by: Vec<MadeBy>,
     pub groups: Vec<Group>,
     /// Finished cells that broke down, apart from every group's figures.
     pub broke_down: Vec<BrokenRun>,
@@ -183,7 +195,7 @@ fn protocol_caption(mode: Protocol) -> &'static str {
 /// with `keys`, only those cells (one spec's, when the folder holds several), which `scope` says
 /// in words under the title.
 pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<String>>, scope: &str, extra_markdown: &str, printer: &Printer) -> Result<Report> {
-    let (found, finished, runs, broke_down) = load_runs(dir, keys)?;
+    let load::Loaded { found, finished, runs, broke_down, made_by } = load_runs(dir, keys)?;
     if runs.is_empty() && broke_down.is_empty() {
         return Err(crate::input_error!("{}: no finished cell to report ({found} cells found)", dir.display()));
     }
@@ -205,7 +217,7 @@ pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<St
     let figures = figures(&runs, &groups, &tasks, out)?;
     let contrasts = contrast::contrasts(&grouped);
     let contrast_section = contrast::markdown(&contrasts, &grouped);
-    let report = Report { cells_found: found, cells_finished: finished, broke_down, aggregate: aggregate(&tasks, &diverged_normalised(&runs)), improvement: improvements(&groups), contrasts, unnormalised: unnormalised_tasks(&runs), groups, figures };
+    let report = Report { cells_found: found, cells_finished: finished, made_by, broke_down, aggregate: aggregate(&tasks, &diverged_normalised(&runs)), improvement: improvements(&groups), contrasts, unnormalised: unnormalised_tasks(&runs), groups, figures };
     let provenance = crate::provenance::Provenance::collect();
     let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, dir, scope, &contrast_section, &scores), provenance.markdown());
     crate::fsio::write_atomic(&out.join("report.md"), md.as_bytes())?;
