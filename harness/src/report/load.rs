@@ -35,6 +35,9 @@ struct CellProtocol {
     protocol: Protocol,
 }
 
+/// The maker of a cell that has no run.json.
+pub(super) const UNRECORDED: &str = "unrecorded";
+
 /// run.json as the report reads it: what made the run's bits.
 #[derive(Debug, serde::Deserialize)]
 struct RunMadeBy {
@@ -109,8 +112,13 @@ pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<Str
             continue;
         }
         finished += 1;
-        let maker: RunMadeBy = crate::jobs::records::read(&cell_dir.join("run/run.json"), "run record")?;
-        *made_by.entry(maker.provenance.made_by()).or_default() += 1;
+        // A cell folder without run.json (made by hand, or by other tools) has no maker to name.
+        let run_record = cell_dir.join("run/run.json");
+        let maker = match run_record.is_file() {
+            true => crate::jobs::records::read::<RunMadeBy>(&run_record, "run record")?.provenance.made_by(),
+            false => (UNRECORDED.to_string(), UNRECORDED.to_string(), UNRECORDED.to_string()),
+        };
+        *made_by.entry(maker).or_default() += 1;
         let record: CellView = crate::jobs::records::read(&cell_dir.join("cell.json"), "sweep cell record")?;
         let summary: crate::run::Summary = crate::jobs::records::read(&final_file, "run summary")?;
         let cell = &record.cell;

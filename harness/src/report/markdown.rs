@@ -17,11 +17,16 @@ pub(super) fn published_scores() -> BTreeMap<String, crate::envs::Score> {
 /// bits differ (the README's Numerics), or where commits differ.
 fn made_by(made_by: &[super::MadeBy]) -> String {
     let short = |commit: &str| commit.chars().take(12).collect::<String>();
+    let unrecorded = |m: &super::MadeBy| m.commit == super::load::UNRECORDED;
     match made_by {
         [] => String::new(),
+        [one] if unrecorded(one) => " No cell has a run record (run.json): who made their bits is not known.".to_string(),
         [one] => format!(" Every cell made by exid `{}` on {} ({} numerics).", short(&one.commit), one.cpu, one.numerics),
         several => {
-            let parts: Vec<String> = several.iter().map(|m| format!("`{}` on {} ({}): {}", short(&m.commit), m.cpu, m.numerics, m.cells)).collect();
+            let parts: Vec<String> = several
+                .iter()
+                .map(|m| if unrecorded(m) { format!("no run record: {}", m.cells) } else { format!("`{}` on {} ({}): {}", short(&m.commit), m.cpu, m.numerics, m.cells) })
+                .collect();
             let mut text = format!(" Cells made by exid {}.", parts.join("; "));
             let machines: std::collections::BTreeSet<(&str, &str)> = several.iter().map(|m| (m.cpu.as_str(), m.numerics.as_str())).collect();
             if machines.len() > 1 {
@@ -45,13 +50,13 @@ pub(super) fn markdown(report: &Report, dir: &Path, scope: &str, contrast_sectio
         md.push_str(&format!("{scope} "));
     }
     md.push_str(&format!("{} of {} cells finished and reported.", report.cells_finished, report.cells_found));
-    md.push_str(&made_by(&report.made_by));
     if !report.broke_down.is_empty() {
         md.push_str(&format!(
             " **{} of them broke down** (their values became non-finite; [listed below](#runs-that-broke-down)): they have no return, and no figure includes them.",
             report.broke_down.len()
         ));
     }
+    md.push_str(&made_by(&report.made_by));
     md.push_str("\n\n");
     md.push_str(
         "Per group: *final* is the last frozen-policy evaluation (fair protocol) or the average of the last 10 episodes \
