@@ -14,28 +14,6 @@ import torch
 import torch.nn.functional as F
 
 
-class ContinuousData:
-    """A continuous dataset's columns as tensors, and minibatches by row index."""
-
-    def __init__(self, path):
-        arrays = np.load(path)
-        self.observations = torch.from_numpy(arrays["observations"].astype(np.float32))
-        self.actions = torch.from_numpy(arrays["actions"].astype(np.float32))
-        self.rewards = torch.from_numpy(arrays["rewards"].astype(np.float32))
-        self.next_observations = torch.from_numpy(arrays["next_observations"].astype(np.float32))
-        self.terminated = torch.from_numpy(arrays["terminated"].astype(np.float32))
-        self.len = self.observations.shape[0]
-
-    def rows(self, index):
-        from learners_reference import Batch
-
-        pick = lambda column: column.index_select(0, index)
-        return Batch(pick(self.observations), pick(self.actions), pick(self.rewards), pick(self.next_observations), pick(self.terminated), index)
-
-    def sample(self, generator, size):
-        return self.rows(torch.randint(self.len, (size,), generator=generator))
-
-
 class Noise:
     """One random stream: exid's draws replayed in order, or torch's generator."""
 

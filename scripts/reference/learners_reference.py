@@ -38,7 +38,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from continuous_reference import CONTINUOUS, ContinuousData
+from continuous_reference import CONTINUOUS
 
 warnings.filterwarnings("ignore")
 torch.set_num_threads(1)
@@ -49,13 +49,14 @@ torch.set_num_threads(1)
 
 
 class Data:
-    """The dataset's columns as tensors, and minibatches by row index."""
+    """The dataset's columns as tensors, and minibatches by row index; actions as int64 indices
+    (discrete) or float32 vectors (continuous)."""
 
-    def __init__(self, path):
+    def __init__(self, path, action_type=np.int64):
         arrays = np.load(path)
         self.arrays = arrays
         self.observations = torch.from_numpy(arrays["observations"].astype(np.float32))
-        self.actions = torch.from_numpy(arrays["actions"].astype(np.int64))
+        self.actions = torch.from_numpy(arrays["actions"].astype(action_type))
         self.rewards = torch.from_numpy(arrays["rewards"].astype(np.float32))
         self.next_observations = torch.from_numpy(arrays["next_observations"].astype(np.float32))
         self.terminated = torch.from_numpy(arrays["terminated"].astype(np.float32))
@@ -600,7 +601,7 @@ def data_of(command, data, cache):
     if not path:
         return data
     if ("data", path) not in cache:
-        cache[("data", path)] = ContinuousData(path)
+        cache[("data", path)] = Data(path, action_type=np.float32)
     return cache[("data", path)]
 
 

@@ -188,8 +188,9 @@ struct BenchData {
 }
 
 impl BenchData {
-    fn load(path: &Path, registry: &Registry) -> Result<BenchData> {
-        let data = Dataset::load(path)?;
+    /// The loaded dataset at `path`; a continuous one with its action box and state statistics
+    /// (from the environment's action space, as `exid train` computes them).
+    fn of(path: &Path, data: &Dataset, registry: &Registry) -> Result<BenchData> {
         let spec = registry.get(&data.manifest.env.id)?;
         let continuous = match data.transitions.actions {
             crate::data::Actions::Continuous { .. } => {
@@ -206,6 +207,12 @@ impl BenchData {
             actions: spec.actions.len() as i64,
             continuous,
         })
+    }
+
+    /// The transitions the reference worker loads for this data: its own for continuous data,
+    /// none for the discrete data it started with.
+    fn reference_transitions(&self) -> Option<PathBuf> {
+        self.continuous.as_ref().map(|_| self.path.join("transitions.npz"))
     }
 
     /// The learner's initial state and, for a continuous learner, the action box and the state
@@ -244,7 +251,7 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
             bail!(crate::error::InputError(format!("--algos {}: continuous learners need --continuous-dataset (continuous-action data)", names.join(","))));
         }
         (Some(path), false) => {
-            let loaded = BenchData::load(path, &registry)?;
+            let loaded = BenchData::of(path, &Dataset::load(path)?, &registry)?;
             if loaded.continuous.is_none() {
                 bail!(crate::error::InputError(format!("--continuous-dataset {}: holds discrete actions; expected continuous ones", path.display())));
             }
@@ -258,7 +265,7 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
             spec.id
         )));
     }
-    let discrete = BenchData { path: inputs.dataset.clone(), tensors: TensorDataset::new(&data.transitions), env: spec.id.clone(), observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, continuous: None };
+    let discrete = BenchData::of(&inputs.dataset, &data, &registry)?;
     let data_of = |algo: Algo| -> &BenchData { if algo.is_continuous() { continuous.as_ref().expect("checked above") } else { &discrete } };
     let mut worker = Worker::start(&inputs.python, &inputs.dataset.join("transitions.npz"))?;
     let versions = worker.ask(serde_json::json!({ "op": "versions" }))?;
@@ -320,7 +327,7 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
                     let answer = worker.ask(serde_json::json!({
                         "op": "time", "impl": side.name(), "algo": algo.name(), "batch": batch, "seed": seed,
                         "state": states[&algo], "columns": columns_path, "actions": on.actions, "min_seconds": settings.min_seconds, "warmup": settings.warmup,
-                        "data": on.continuous.as_ref().map(|_| on.path.join("transitions.npz")),
+                        "data": on.reference_transitions(),
                     }))?;
                     let rate = answer["updates_per_second"].as_f64().context("the reference answered no updates_per_second")?;
                     measured.entry((algo, batch, side)).or_default().push(rate);
@@ -479,8 +486,7 @@ fn check_agreement(
         let stats = learner.update(&data.rows(index), progress(step as u64));
         own.push(stats.iter().filter(|(_, value)| value.numel() > 0).map(|(name, value)| (name.to_string(), value.double_value(&[]))).collect());
     }
-    let transitions = on.continuous.as_ref().map(|_| on.path.join("transitions.npz"));
-    let answer = worker.ask(serde_json::json!({ "op": "check", "algo": algo.name(), "state": state, "columns": columns, "check": check_path, "actions": on.actions, "data": transitions }))?;
+    let answer = worker.ask(serde_json::json!({ "op": "check", "algo": algo.name(), "state": state, "columns": columns, "check": check_path, "actions": on.actions, "data": on.reference_transitions() }))?;
     let theirs = answer["stats"].as_array().context("the reference's check answered no stats")?;
     let (mut worst, mut worst_name) = (0.0f64, String::from("-"));
     for (step, (mine, reference)) in own.iter().zip(theirs).enumerate() {

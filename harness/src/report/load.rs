@@ -56,7 +56,7 @@ impl ProvenanceView {
     fn made_by(&self) -> (String, String, String) {
         let numerics = match &self.numerics {
             Some(n) => format!("{:?}", n.mode).to_lowercase(),
-            None => "unrecorded".to_string(),
+            None => UNRECORDED.to_string(),
         };
         (self.git_commit.clone(), self.machine.cpu.clone(), numerics)
     }
