@@ -105,3 +105,16 @@ impl Numerics {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn cargo_runs_the_tests_on_the_portable_path() {
+        let file = concat!(env!("CARGO_MANIFEST_DIR"), "/../.cargo/config.toml");
+        let config: toml::Table = toml::from_str(&std::fs::read_to_string(file).unwrap()).unwrap();
+        let env = config["env"].as_table().expect("an [env] table");
+        for (name, value) in super::PORTABLE {
+            assert_eq!(env.get(*name).and_then(|v| v.as_str()), Some(*value), "{file}: [env] {name}");
+        }
+    }
+}

@@ -7,12 +7,14 @@
 //! code uses QR-DQN); 2. α 0.1 (ExID) rather than the Atari 1.0–4.0.
 
 use serde::{Deserialize, Serialize};
-use tch::{Kind, Tensor};
+use tch::nn::Module;
+use tch::Tensor;
 
 use super::dqn::{QCritic, QCriticConfig};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
-use crate::nets;
+use crate::nets::stack::StackedMlp;
+use crate::nets::{self, Mlp};
 
 /// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -33,19 +35,19 @@ impl Default for CqlConfig {
 
 /// mean_s [ logsumexp_a Q(s,a) − Q(s, a_data) ]
 pub fn conservative_penalty(q: &Tensor, actions: &Tensor) -> Tensor {
-    (q.logsumexp([1], false) - nets::q_taken(q, actions)).mean(Kind::Float)
+    nets::batch_mean(&(q.logsumexp([-1], false) - nets::q_taken(q, actions)))
 }
 
 /// The pieces of one CQL step, from a single forward of Q(s,·) (ExID adds its regulariser to them).
 pub struct CqlTerms {
-    /// Q(s,·) of the batch, [B, |A|], with gradient.
+    /// Q(s,·) of the batch, [B, |A|] (a stack's: [K, B, |A|]), with gradient.
     pub q: Tensor,
     pub td: Tensor,
     pub penalty: Tensor,
 }
 
-pub struct Cql {
-    pub critic: QCritic,
+pub struct Cql<N: Module = Mlp> {
+    pub critic: QCritic<N>,
     pub alpha: f64,
 }
 
@@ -53,7 +55,17 @@ impl Cql {
     pub fn new(spec: &Spec, config: &CqlConfig) -> Cql {
         Cql { critic: QCritic::new(spec, &config.critic, true), alpha: config.alpha }
     }
+}
 
+impl super::pack::Stack for Cql {
+    type Stacked = Cql<StackedMlp>;
+
+    fn stacked(&self, seeds: i64) -> Cql<StackedMlp> {
+        Cql { critic: self.critic.stacked(seeds), alpha: self.alpha }
+    }
+}
+
+impl<N: Module> Cql<N> {
     pub fn terms(&self, batch: &Batch) -> CqlTerms {
         let q = self.critic.q(&batch.observations);
         let td = nets::huber(&nets::q_taken(&q, &batch.actions), &self.critic.target_of(batch));
@@ -64,24 +76,25 @@ impl Cql {
     pub fn loss(&self, terms: &CqlTerms) -> Tensor {
         &terms.td + &terms.penalty * self.alpha
     }
-
-    pub fn stats(terms: &CqlTerms, batch: &Batch) -> Stats {
-        vec![
-            ("td_loss", terms.td.detach()),
-            ("cql_penalty", terms.penalty.detach()),
-            ("q_mean", nets::q_taken(&terms.q, &batch.actions).mean(Kind::Float).detach()),
-            // The batch's largest |Q(s,·)|: what the run's divergence check reads beside q_mean.
-            ("q_abs_max", terms.q.detach().abs().max()),
-        ]
-    }
 }
 
-impl Learner for Cql {
+/// The statistics a CQL step logs (ExID's too).
+pub fn stats(terms: &CqlTerms, batch: &Batch) -> Stats {
+    vec![
+        ("td_loss", terms.td.detach()),
+        ("cql_penalty", terms.penalty.detach()),
+        ("q_mean", nets::batch_mean(&nets::q_taken(&terms.q, &batch.actions)).detach()),
+        // The batch's largest |Q(s,·)|: what the run's divergence check reads beside q_mean.
+        ("q_abs_max", nets::batch_max(&terms.q.detach().abs())),
+    ]
+}
+
+impl<N: Module> Learner for Cql<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
         let terms = self.terms(batch);
         let loss = self.loss(&terms);
         self.critic.step(&loss);
-        Cql::stats(&terms, batch)
+        stats(&terms, batch)
     }
 
     super::checkpoint_is_the_critic!(scores);

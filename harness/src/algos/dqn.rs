@@ -19,6 +19,7 @@ use tch::{Device, Tensor};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::nets::adam::Adam;
+use crate::nets::stack::StackedMlp;
 use crate::nets::{self, Mlp};
 
 /// The Q-critic's settings, shared by every learner built on [`QCritic`] (DQN, CQL and ExID,
@@ -66,12 +67,13 @@ pub fn td_target(rewards: &Tensor, terminated: &Tensor, next_online: Option<&Ten
     rewards + (1.0 - terminated) * bootstrap * gamma
 }
 
-/// An online Q-network, its target copy and their optimizer.
-pub struct QCritic {
+/// An online Q-network, its target copy and their optimizer; `N` is one seed's [`Mlp`] or a
+/// stack of seeds' ([`StackedMlp`], see [`QCritic::stacked`]).
+pub struct QCritic<N: Module = Mlp> {
     pub store: nn::VarStore,
-    pub net: Mlp,
+    pub net: N,
     target_store: nn::VarStore,
-    pub target: Mlp,
+    pub target: N,
     pub optimizer: Adam,
     pub updates: u64,
     target_every: u64,
@@ -99,6 +101,19 @@ impl QCritic {
         QCritic { store, net, target_store, target, optimizer, updates: 0, target_every, gamma: config.gamma, double }
     }
 
+    /// A critic of `seeds` stacked copies of this one's shape (its values are set from the
+    /// members' states, `algos::pack`).
+    pub fn stacked(&self, seeds: i64) -> QCritic<StackedMlp> {
+        let store = nn::VarStore::new(Device::Cpu);
+        let net = StackedMlp::like(&(store.root() / "q"), &self.net, seeds);
+        let target_store = nn::VarStore::new(Device::Cpu);
+        let target = StackedMlp::like(&(target_store.root() / "q"), &self.target, seeds);
+        let optimizer = Adam::new(&store, self.optimizer.lr);
+        QCritic { store, net, target_store, target, optimizer, updates: 0, target_every: self.target_every, gamma: self.gamma, double: self.double }
+    }
+}
+
+impl<N: Module> QCritic<N> {
     pub fn q(&self, states: &Tensor) -> Tensor {
         self.net.forward(states)
     }
@@ -112,9 +127,10 @@ impl QCritic {
         })
     }
 
-    /// Backward, Adam step, and the target copy when due.
+    /// Backward, Adam step, and the target copy when due. A stack's loss holds one value per seed;
+    /// their sum gives each seed's parameters its own loss's gradient.
     pub fn step(&mut self, loss: &Tensor) {
-        self.optimizer.backward_step(loss);
+        self.optimizer.backward_step(&loss.sum(tch::Kind::Float));
         self.updates += 1;
         if self.updates % self.target_every == 0 {
             nets::hard_update(&mut self.target_store, &self.store);
@@ -138,8 +154,8 @@ impl QCritic {
     }
 }
 
-pub struct Dqn {
-    critic: QCritic,
+pub struct Dqn<N: Module = Mlp> {
+    critic: QCritic<N>,
 }
 
 impl Dqn {
@@ -148,13 +164,21 @@ impl Dqn {
     }
 }
 
-impl Learner for Dqn {
+impl super::pack::Stack for Dqn {
+    type Stacked = Dqn<StackedMlp>;
+
+    fn stacked(&self, seeds: i64) -> Dqn<StackedMlp> {
+        Dqn { critic: self.critic.stacked(seeds) }
+    }
+}
+
+impl<N: Module> Learner for Dqn<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
         let q = self.critic.q(&batch.observations);
         let q_data = nets::q_taken(&q, &batch.actions);
         let td = nets::huber(&q_data, &self.critic.target_of(batch));
         self.critic.step(&td);
-        vec![("td_loss", td.detach()), ("q_mean", q_data.mean(tch::Kind::Float).detach())]
+        vec![("td_loss", td.detach()), ("q_mean", nets::batch_mean(&q_data).detach())]
     }
 
     super::checkpoint_is_the_critic!(scores);

@@ -267,7 +267,7 @@ impl Learner for Exid {
             loss = loss + &reg.value * self.config.lambda;
         }
         self.cql.critic.step(&loss);
-        let mut stats = Cql::stats(&terms, batch);
+        let mut stats = super::cql::stats(&terms, batch);
         stats.push(("regularizer", reg.value.detach()));
         stats.push(("regularizer_applied", Tensor::from(if apply { 1.0f32 } else { 0.0 })));
         stats.push(("covered_share", covered.to_kind(Kind::Float).mean(Kind::Float)));

@@ -21,6 +21,7 @@ pub mod exid_sac;
 pub mod gate;
 pub mod mce;
 pub mod mopo;
+pub mod pack;
 pub mod qrdqn;
 pub mod rem;
 pub mod sac;
@@ -233,6 +234,12 @@ impl Algo {
     /// Whether the algorithm acts in a continuous action space.
     pub fn is_continuous(self) -> bool {
         matches!(self, Algo::Sac | Algo::CqlSac | Algo::Td3Bc | Algo::A2pr | Algo::Scq | Algo::Cped | Algo::ExidSac)
+    }
+
+    /// Whether the seeds of a cell can train as one stacked learner ([`build_pack`]); the others
+    /// train their seeds one after another.
+    pub fn stacks(self) -> bool {
+        matches!(self, Algo::Dqn | Algo::Cql)
     }
 
     /// Whether the algorithm learns with a teacher distilled from rules (ExID and ExID-SAC).
@@ -538,6 +545,29 @@ pub fn build(algo: Algo, spec: Spec) -> Result<(Box<dyn Learner>, serde_json::Va
             let learner = mopo::Mopo::new(spec, &config)?;
             boxed(learner, &config)
         }
+    }
+}
+
+/// The learners of `specs` (one per seed, alike but for the seed) as one stacked pack, when
+/// `algo` stacks (see [`Algo::stacks`]); None otherwise: those seeds train one after another.
+pub fn build_pack(algo: Algo, specs: &[Spec]) -> Result<Option<Box<dyn pack::Pack>>> {
+    fn stacked<L: pack::Stack + 'static>(members: Vec<L>) -> Result<Option<Box<dyn pack::Pack>>>
+    where
+        L::Stacked: 'static,
+    {
+        Ok(Some(Box::new(pack::Stacked::new(members)?)))
+    }
+    let table = &specs.first().context("a pack needs at least one seed")?.config;
+    match algo {
+        Algo::Dqn => {
+            let config: dqn::DqnConfig = parse_config(algo, table)?;
+            stacked(specs.iter().map(|spec| dqn::Dqn::new(spec, &config)).collect())
+        }
+        Algo::Cql => {
+            let config: cql::CqlConfig = parse_config(algo, table)?;
+            stacked(specs.iter().map(|spec| cql::Cql::new(spec, &config)).collect())
+        }
+        _ => Ok(None),
     }
 }
 

@@ -3,6 +3,7 @@
 pub mod bridge;
 pub mod learners;
 pub mod numerics;
+pub mod pack;
 pub mod reduce;
 pub mod rules;
 pub mod suite;

@@ -98,6 +98,31 @@ pub enum BenchCommand {
         #[arg(long, default_value = "results")]
         out: PathBuf,
     },
+    /// Per-seed updates per second of K seeds trained as one stacked pack beside the same seeds
+    /// as single learners, alternated; writes pack-bench.md and pack-bench.json.
+    Pack {
+        /// Discrete-action data (CartPole-v1's reduced replay data for the published figures).
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Algorithms that stack.
+        #[arg(long, value_enum, value_delimiter = ',', default_value = "dqn,cql")]
+        algos: Vec<Algo>,
+        /// Seeds per pack (K).
+        #[arg(long, value_delimiter = ',', default_value = "1,2,5,10")]
+        packs: Vec<usize>,
+        /// Batch sizes.
+        #[arg(long, value_delimiter = ',', default_value = "32,256")]
+        batches: Vec<i64>,
+        /// Measurements per side and setting (medians are reported).
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+        /// Seconds each measurement runs at least.
+        #[arg(long, default_value_t = 1.5)]
+        seconds: f64,
+        /// Folder for the report.
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+    },
     /// What the portable numerical path (kernels pinned for the same bits on other CPUs) costs
     /// beside the libraries' own kernels (EXID_NUMERICS=native): a collection and a CQL training
     /// run under each, alternated; writes numerics.md and numerics.json.
@@ -215,6 +240,24 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
             write_atomic(&out.join("bench.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
             printer.result(report.trim_end());
             printer.note(format!("wrote {} and {}", out.join("bench.md").display(), out.join("bench.json").display()));
+            Ok(())
+        }
+        BenchCommand::Pack { dataset, algos, packs, batches, repeats, seconds, out } => {
+            if !(seconds > 0.0) || repeats == 0 || packs.iter().any(|&k| k < 1) || batches.iter().any(|&b| b < 1) {
+                return Err(crate::input_error!("--seconds must be positive, and --repeats, every --packs size and every --batches size at least 1"));
+            }
+            let settings = crate::bench::pack::Settings { algos, packs, batches, repeats, min_seconds: seconds, warmup: 20 };
+            let rows = crate::bench::pack::run(&dataset, &settings, printer)?;
+            let provenance = Provenance::collect();
+            let mut report = String::from("# Packs: K seeds as one stacked learner beside K single learners\n\n");
+            report.push_str(&crate::bench::pack::table(&rows, &settings, threads));
+            report.push_str("\n## Made by\n\n");
+            report.push_str(&provenance.markdown());
+            let json = serde_json::json!({ "rows": rows, "settings": settings, "threads": threads, "provenance": provenance });
+            write_atomic(&out.join("pack-bench.md"), report.as_bytes())?;
+            write_atomic(&out.join("pack-bench.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
+            printer.result(report.trim_end());
+            printer.note(format!("wrote {} and {}", out.join("pack-bench.md").display(), out.join("pack-bench.json").display()));
             Ok(())
         }
         BenchCommand::Numerics { collect_steps, train_steps, repeats, out } => {

@@ -56,115 +56,207 @@ pub fn load_knowledge(teacher_dir: &Path, rules: Option<&Path>, spec: &EnvSpec) 
     Ok((algos::exid::Knowledge { rules: rule_set.program, teacher }, identity))
 }
 
+/// What every seed of a job shares, checked and loaded once: the dataset, the environment, the
+/// settings as the learner acts on them, and the knowledge, rules and models the job names.
+struct Prepared {
+    data: Dataset,
+    spec: EnvSpec,
+    settings: TrainSettings,
+    pauses: bool,
+    /// Moved into the first learner built ([`Prepared::learner_spec`]); their records stay.
+    knowledge: Option<algos::exid::Knowledge>,
+    knowledge_identity: Option<KnowledgeRef>,
+    dynamics: Option<algos::dynamics::Ensemble>,
+    dynamics_identity: Option<DynamicsRef>,
+    dk_rules: Option<RuleSet>,
+    dk_identity: Option<FileRef>,
+    continuous: Option<algos::ContinuousSpace>,
+}
+
+impl Prepared {
+    /// Check `job` (the run folder aside) and load what it trains on, and the environment that
+    /// evaluates it.
+    fn of(job: &TrainJob) -> Result<(Prepared, Env)> {
+        let registry = Registry::load_default()?;
+        let data = Dataset::load(&job.dataset)?;
+        if job.settings.batch as usize > data.transitions.len() {
+            return Err(input_error!(
+                "[train] batch = {} is more than the {} transitions of {}: a minibatch samples the dataset, so it can be at most that large",
+                job.settings.batch,
+                data.transitions.len(),
+                job.dataset.display()
+            ));
+        }
+        let spec = registry.get(&data.manifest.env.id)?.clone();
+        let continuous_env = spec.action_type == crate::envs::ActionType::Continuous;
+        if !job.algo.fits(continuous_env) {
+            return Err(input_error!(
+                "{} has {} actions and --algo {} is for {} ones (continuous: {})",
+                spec.id,
+                if continuous_env { "continuous" } else { "discrete" },
+                job.algo.name(),
+                if continuous_env { "discrete" } else { "continuous" },
+                Algo::all().iter().filter(|algo| algo.is_continuous()).map(|algo| algo.name()).collect::<Vec<_>>().join(", ")
+            ));
+        }
+        let env = Env::make(&spec)?;
+        let continuous = if continuous_env { Some(continuous_space(&data.transitions, &spec, env.action_space())?) } else { None };
+        let mut settings = job.settings.clone();
+        let uses_teacher = job.algo.needs_teacher();
+        if !uses_teacher && job.teacher.is_some() {
+            return Err(input_error!("--teacher is for --algo exid and exid-sac only (for rules at evaluation, use --with-rules FILE)"));
+        }
+        let pauses = match settings.pause {
+            Pause::TeacherLearners => uses_teacher,
+            Pause::All => true,
+            Pause::None => false,
+        };
+        if !pauses {
+            settings.pause_above = None; // recorded as it acts: this learner does not pause
+        }
+        settings.validate()?;
+        let (knowledge, knowledge_identity) = match (uses_teacher, &job.teacher) {
+            (true, Some(dir)) => {
+                let (knowledge, identity) = load_knowledge(dir, job.rules.as_deref(), &spec)?;
+                (Some(knowledge), Some(identity))
+            }
+            (true, None) => return Err(input_error!("--algo {} needs --teacher DIR (made by `exid teacher`)", job.algo.name())),
+            _ => (None, None),
+        };
+        let dk_rules = job.with_rules.as_deref().map(|file| RuleSet::load(file, &spec)).transpose()?;
+        let dk_identity = match &job.with_rules {
+            Some(file) => Some(FileRef { file: file.clone(), sha256: sha256_file(file)? }),
+            None => None,
+        };
+        let (dynamics, dynamics_identity) = match (job.algo, &job.dynamics) {
+            (Algo::Mopo, Some(dir)) => {
+                let (model, identity) = load_dynamics(dir, &data.manifest.key, &spec)?;
+                (Some(model), Some(identity))
+            }
+            (Algo::Mopo, None) => return Err(input_error!("--algo mopo needs --dynamics DIR (made by `exid dynamics --dataset {}`)", job.dataset.display())),
+            (_, Some(_)) => return Err(input_error!("--dynamics is for --algo mopo only")),
+            _ => (None, None),
+        };
+        Ok((Prepared { data, spec, settings, pauses, knowledge, knowledge_identity, dynamics, dynamics_identity, dk_rules, dk_identity, continuous }, env))
+    }
+
+    /// The learner's spec for `seed`; the knowledge and the dynamics model move into it.
+    fn learner_spec(&mut self, job: &TrainJob, seed: u64) -> Result<Spec> {
+        let behaviour = job.algo.needs_behaviour().then(|| crate::data::behaviour::BehaviourEpisodes::of(&self.data)).transpose()?;
+        Ok(Spec {
+            observation_dim: self.spec.features.len() as i64,
+            actions: self.spec.actions.len() as i64,
+            seed,
+            config: job.algo_table.clone(),
+            knowledge: self.knowledge.take(),
+            continuous: self.continuous.clone(),
+            dynamics: self.dynamics.take(),
+            behaviour,
+        })
+    }
+
+    /// Open `job`'s run folder for `config` (the learner's resolved settings): lock it, and write
+    /// its run.json, or check that the one there is this run's.
+    fn open_run(&self, job: &TrainJob, config: &serde_json::Value) -> Result<std::fs::File> {
+        let identity = RunIdentity {
+            algo: job.algo,
+            config: config.clone(),
+            settings: self.settings.clone(),
+            seed: job.seed,
+            dataset: DatasetRef { dir: job.dataset.clone(), key: self.data.manifest.key.clone() },
+            env: self.spec.id.clone(),
+            knowledge: self.knowledge_identity.clone(),
+            protocol_note: match self.settings.protocol {
+                Protocol::Fair => "fair: fixed gradient budget, frozen-policy evaluations",
+                Protocol::Interleaved => "interleaved (authors' code): one gradient step per evaluation step; online information leaks into training",
+            }
+            .to_string(),
+            with_rules: self.dk_identity.clone(),
+            continuous: self.continuous.clone(),
+            dynamics: self.dynamics_identity.clone(),
+        };
+        std::fs::create_dir_all(&job.out).with_context(|| format!("creating {}", job.out.display()))?;
+        // Two trainings in one folder would write every metrics row twice: a second one is refused at once.
+        let lock = crate::fsio::lock_folder(&job.out.join(RUN_LOCK), "run folder")?;
+        let run_file = job.out.join("run.json");
+        if run_file.is_file() {
+            let existing: RunRecord = records::read(&run_file, "run record")?;
+            if existing.identity != identity {
+                return Err(input_error!("{} holds a different run (algorithm, settings, dataset, seed or knowledge differ); choose another --out", job.out.display()));
+            }
+        } else {
+            let record = RunRecord { identity, provenance: records::provenance() };
+            crate::fsio::write_atomic(&run_file, serde_json::to_string_pretty(&record)?.as_bytes())?;
+        }
+        Ok(lock)
+    }
+
+    /// What the runs watch: the "+DK" rules, the data's value bound for the learner's discount,
+    /// whether the learner pauses.
+    fn watch(&self, config: &serde_json::Value) -> crate::run::Watch<'_> {
+        let max_abs_reward = self.data.transitions.rewards.iter().fold(0f64, |m, r| m.max(r.abs() as f64));
+        crate::run::Watch {
+            rules: self.dk_rules.as_ref().map(|r| &r.program),
+            value_bound: config["gamma"].as_f64().and_then(|gamma| crate::run::ValueBound::of(max_abs_reward, gamma)),
+            pauses: self.pauses,
+        }
+    }
+}
+
 /// Train (or resume) one run folder.
 pub fn execute(job: &TrainJob, printer: &Printer) -> Result<crate::run::Summary> {
     check_run_folder(&job.out)?;
     crate::fsio::ensure_distinct(&job.out, &[&job.dataset])?;
-    let registry = Registry::load_default()?;
-    let data = Dataset::load(&job.dataset)?;
-    if job.settings.batch as usize > data.transitions.len() {
-        return Err(input_error!(
-            "[train] batch = {} is more than the {} transitions of {}: a minibatch samples the dataset, so it can be at most that large",
-            job.settings.batch,
-            data.transitions.len(),
-            job.dataset.display()
-        ));
-    }
-    let spec = registry.get(&data.manifest.env.id)?;
-    let continuous_env = spec.action_type == crate::envs::ActionType::Continuous;
-    if !job.algo.fits(continuous_env) {
-        return Err(input_error!(
-            "{} has {} actions and --algo {} is for {} ones (continuous: {})",
-            spec.id,
-            if continuous_env { "continuous" } else { "discrete" },
-            job.algo.name(),
-            if continuous_env { "discrete" } else { "continuous" },
-            Algo::all().iter().filter(|algo| algo.is_continuous()).map(|algo| algo.name()).collect::<Vec<_>>().join(", ")
-        ));
-    }
-    let mut env = Env::make(spec)?;
-    let continuous = if continuous_env { Some(continuous_space(&data.transitions, spec, env.action_space())?) } else { None };
-    let mut settings = job.settings.clone();
-    let uses_teacher = job.algo.needs_teacher();
-    if !uses_teacher && job.teacher.is_some() {
-        return Err(input_error!("--teacher is for --algo exid and exid-sac only (for rules at evaluation, use --with-rules FILE)"));
-    }
-    let pauses = match settings.pause {
-        Pause::TeacherLearners => uses_teacher,
-        Pause::All => true,
-        Pause::None => false,
-    };
-    if !pauses {
-        settings.pause_above = None; // recorded as it acts: this learner does not pause
-    }
-    settings.validate()?;
-    let (knowledge, knowledge_identity) = match (uses_teacher, &job.teacher) {
-        (true, Some(dir)) => {
-            let (knowledge, identity) = load_knowledge(dir, job.rules.as_deref(), spec)?;
-            (Some(knowledge), Some(identity))
-        }
-        (true, None) => return Err(input_error!("--algo {} needs --teacher DIR (made by `exid teacher`)", job.algo.name())),
-        _ => (None, None),
-    };
-    let dk_rules = job.with_rules.as_deref().map(|file| RuleSet::load(file, spec)).transpose()?;
-    let dk_identity = match &job.with_rules {
-        Some(file) => Some(FileRef { file: file.clone(), sha256: sha256_file(file)? }),
-        None => None,
-    };
-    let (dynamics, dynamics_identity) = match (job.algo, &job.dynamics) {
-        (Algo::Mopo, Some(dir)) => {
-            let (model, identity) = load_dynamics(dir, &data.manifest.key, spec)?;
-            (Some(model), Some(identity))
-        }
-        (Algo::Mopo, None) => return Err(input_error!("--algo mopo needs --dynamics DIR (made by `exid dynamics --dataset {}`)", job.dataset.display())),
-        (_, Some(_)) => return Err(input_error!("--dynamics is for --algo mopo only")),
-        _ => (None, None),
-    };
-    let continuous_identity = continuous.clone();
-    let behaviour = job.algo.needs_behaviour().then(|| crate::data::behaviour::BehaviourEpisodes::of(&data)).transpose()?;
-    let spec_for_learner =
-        Spec { observation_dim: spec.features.len() as i64, actions: spec.actions.len() as i64, seed: job.seed, config: job.algo_table.clone(), knowledge, continuous, dynamics, behaviour };
-    let (mut learner, config) = algos::build(job.algo, spec_for_learner).with_context(|| job.config_source.clone())?;
-
-    let identity = RunIdentity {
-        algo: job.algo,
-        config: config.clone(),
-        settings: settings.clone(),
-        seed: job.seed,
-        dataset: DatasetRef { dir: job.dataset.clone(), key: data.manifest.key.clone() },
-        env: spec.id.clone(),
-        knowledge: knowledge_identity,
-        protocol_note: match settings.protocol {
-            Protocol::Fair => "fair: fixed gradient budget, frozen-policy evaluations",
-            Protocol::Interleaved => "interleaved (authors' code): one gradient step per evaluation step; online information leaks into training",
-        }
-        .to_string(),
-        with_rules: dk_identity,
-        continuous: continuous_identity,
-        dynamics: dynamics_identity,
-    };
-    std::fs::create_dir_all(&job.out).with_context(|| format!("creating {}", job.out.display()))?;
-    // Two trainings in one folder would write every metrics row twice: a second one is refused at once.
-    let _lock = crate::fsio::lock_folder(&job.out.join(RUN_LOCK), "run folder")?;
-    let run_file = job.out.join("run.json");
-    if run_file.is_file() {
-        let existing: RunRecord = records::read(&run_file, "run record")?;
-        if existing.identity != identity {
-            return Err(input_error!("{} holds a different run (algorithm, settings, dataset, seed or knowledge differ); choose another --out", job.out.display()));
-        }
-    } else {
-        let record = RunRecord { identity, provenance: records::provenance() };
-        crate::fsio::write_atomic(&run_file, serde_json::to_string_pretty(&record)?.as_bytes())?;
-    }
-    let tensors = TensorDataset::new(&data.transitions);
-    let max_abs_reward = data.transitions.rewards.iter().fold(0f64, |m, r| m.max(r.abs() as f64));
-    let watch = crate::run::Watch {
-        rules: dk_rules.as_ref().map(|r| &r.program),
-        value_bound: config["gamma"].as_f64().and_then(|gamma| crate::run::ValueBound::of(max_abs_reward, gamma)),
-        pauses,
-    };
+    let (mut prepared, mut env) = Prepared::of(job)?;
+    let (mut learner, config) = algos::build(job.algo, prepared.learner_spec(job, job.seed)?).with_context(|| job.config_source.clone())?;
+    let _lock = prepared.open_run(job, &config)?;
+    let tensors = TensorDataset::new(&prepared.data.transitions);
+    let watch = prepared.watch(&config);
     let training = crate::run::Training { dir: &job.out, learner: learner.as_mut() as &mut dyn Learner, data: &tensors, env: &mut env, printer };
-    crate::run::train(training, &settings, job.seed, &watch)
+    crate::run::train(training, &prepared.settings, job.seed, &watch)
+}
+/// Train (or resume) the runs of `jobs`, alike but for their seeds and folders: as one stacked
+/// pack when the algorithm stacks and the protocol is the fair one (every run then ends bit for
+/// bit as it would alone, `algos::pack`), otherwise one after another. Runs whose checkpoints
+/// stand at different steps (a pack stopped while it wrote them) train as separate packs.
+/// Summaries in the order of `jobs`.
+pub fn execute_pack(jobs: &[TrainJob], printer: &Printer) -> Result<Vec<crate::run::Summary>> {
+    let Some(first) = jobs.first() else { return Ok(Vec::new()) };
+    let alike = |job: &TrainJob| {
+        (job.algo, &job.dataset, &job.teacher, &job.dynamics, &job.rules, &job.with_rules, &job.settings, &job.algo_table)
+            == (first.algo, &first.dataset, &first.teacher, &first.dynamics, &first.rules, &first.with_rules, &first.settings, &first.algo_table)
+    };
+    anyhow::ensure!(jobs.iter().all(alike), "the runs of a pack differ only in their seeds and folders");
+    if jobs.len() == 1 || !first.algo.stacks() || first.settings.protocol != Protocol::Fair {
+        return jobs.iter().map(|job| execute(job, printer)).collect();
+    }
+    for (index, job) in jobs.iter().enumerate() {
+        check_run_folder(&job.out)?;
+        crate::fsio::ensure_distinct(&job.out, &[&job.dataset])?;
+        if jobs[..index].iter().any(|other| other.out == job.out) {
+            return Err(input_error!("two seeds of one pack would train in {}", job.out.display()));
+        }
+    }
+    let (mut prepared, mut env) = Prepared::of(first)?;
+    let config = algos::check_config(first.algo, &first.algo_table).with_context(|| first.config_source.clone())?;
+    let _locks = jobs.iter().map(|job| prepared.open_run(job, &config)).collect::<Result<Vec<_>>>()?;
+    let tensors = TensorDataset::new(&prepared.data.transitions);
+    let mut groups: std::collections::BTreeMap<Option<u64>, Vec<usize>> = std::collections::BTreeMap::new();
+    for (index, job) in jobs.iter().enumerate() {
+        groups.entry(crate::run::checkpointed_step(&job.out)).or_default().push(index);
+    }
+    let mut summaries: Vec<Option<crate::run::Summary>> = jobs.iter().map(|_| None).collect();
+    for members in groups.into_values() {
+        let specs = members.iter().map(|&index| prepared.learner_spec(&jobs[index], jobs[index].seed)).collect::<Result<Vec<_>>>()?;
+        let mut pack = algos::build_pack(first.algo, &specs)?.context("an algorithm that stacks builds a pack")?;
+        let runs: Vec<(&Path, u64)> = members.iter().map(|&index| (jobs[index].out.as_path(), jobs[index].seed)).collect();
+        let watch = prepared.watch(&config);
+        let training = crate::run::PackTraining { runs: &runs, pack: pack.as_mut(), data: &tensors, env: &mut env, printer };
+        for (index, summary) in members.iter().zip(crate::run::train_pack(training, &prepared.settings, &watch)?) {
+            summaries[*index] = Some(summary);
+        }
+    }
+    summaries.into_iter().map(|summary| summary.context("every run of a pack is trained")).collect()
 }
 
 /// `--out` of a run is a new or empty folder, or a run folder (its run.json) to resume: never a

@@ -7,6 +7,7 @@
 //! stream, so two learners in one process (tests, a library user) stay reproducible.
 
 pub mod adam;
+pub mod stack;
 
 use rand::{Rng, RngExt};
 use rand_distr::StandardNormal;
@@ -137,19 +138,33 @@ pub fn soft_update(target: &mut nn::VarStore, source: &nn::VarStore, tau: f64) {
     });
 }
 
-/// Huber loss (δ = 1), mean over the batch: smooth L1, as DQN uses.
+// The helpers below work on the last axes, so that the same loss code serves one learner ([B]
+// rows) and a stack of K seeds ([K, B] rows, see `stack`): reductions stay within a seed.
+
+/// Huber loss (δ = 1), the mean over the batch (the last axis): smooth L1, as DQN uses. The
+/// same bits as libtorch's mean reduction, its gradient included (tested in `stack`).
 pub fn huber(prediction: &Tensor, target: &Tensor) -> Tensor {
-    prediction.smooth_l1_loss(target, tch::Reduction::Mean, 1.0)
+    prediction.smooth_l1_loss(target, tch::Reduction::None, 1.0).mean_dim([-1i64].as_slice(), false, Kind::Float)
+}
+
+/// The mean over the batch (the last axis): one value per seed of a stack.
+pub fn batch_mean(values: &Tensor) -> Tensor {
+    values.mean_dim([-1i64].as_slice(), false, Kind::Float)
+}
+
+/// The largest entry of a batch of rows ([B, n] → a scalar, [K, B, n] → [K]).
+pub fn batch_max(values: &Tensor) -> Tensor {
+    values.flatten(-2, -1).amax([-1i64].as_slice(), false)
 }
 
 /// Q(s, a) for the actions taken: gather along the action axis.
 pub fn q_taken(q: &Tensor, actions: &Tensor) -> Tensor {
-    q.gather(1, &actions.unsqueeze(1), false).squeeze_dim(1)
+    q.gather(-1, &actions.unsqueeze(-1), false).squeeze_dim(-1)
 }
 
 /// Greedy actions (i64 [B]).
 pub fn greedy(q: &Tensor) -> Tensor {
-    q.argmax(1, false)
+    q.argmax(-1, false)
 }
 
 /// f32 states [B, d] from a slice of rows (boundary code: shapes checked here, not on the hot path).

@@ -29,6 +29,7 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
+use crate::algos::pack::{Pack, Solo};
 use crate::algos::{Learner, Progress, Stats};
 use crate::data::batch::TensorDataset;
 use crate::envs::Env;
@@ -332,13 +333,12 @@ pub fn checkpointed_step(dir: &Path) -> Option<u64> {
     read_position(dir).ok().flatten().map(|position| position.step)
 }
 
-fn log_events(dir: &Path, learner: &mut dyn Learner) -> Result<u64> {
-    let events = learner.take_events();
+fn log_events(dir: &Path, events: Vec<serde_json::Value>) -> Result<()> {
     for event in &events {
         let mut file = std::fs::OpenOptions::new().create(true).append(true).open(dir.join("events.jsonl"))?;
         writeln!(file, "{event}")?;
     }
-    Ok(events.len() as u64)
+    Ok(())
 }
 
 fn broke_down(what: &str, value: f64, step: u64) -> Breakdown {
@@ -354,25 +354,19 @@ fn state_breakdown(state: &[(String, Tensor)], step: u64) -> Result<Option<Break
     Ok(non_finite_tensor(state)?.map(|name| Breakdown { step, what: name, value: "non-finite entries".to_string() }))
 }
 
-/// The end of a stretch of training (a step of the fair loop, an episode of the interleaved one):
-/// checkpoint when one is `due` or a stop was asked for, unless the learner's state is no longer
-/// finite; then the run broke down at `step` (recorded in `position`; the last good checkpoint
-/// stays) and `true` ends the loop. A stop, once checkpointed, is the `Interrupted` error.
-fn checkpoint_or_stop(dir: &Path, learner: &dyn Learner, sampler: &rand_pcg::Pcg64, position: &mut Position, step: u64, due: bool, stop: bool) -> Result<bool> {
-    if due || stop {
-        let state = learner.state();
-        if let Some(breakdown) = state_breakdown(&state, step)? {
-            position.broke_down = Some(breakdown);
-            return Ok(true);
-        }
-        position.sampler = crate::algos::stream_json(sampler);
-        position.learner = learner.streams();
-        save_checkpoint(dir, &state, position)?;
+/// Checkpoint a run at the end of a stretch of training (a step of the fair loop, an episode of
+/// the interleaved one), unless the learner's state is no longer finite: then the run broke down
+/// at `step` (recorded in `position`; the last good checkpoint stays) and `true` ends its loop.
+fn checkpoint(dir: &Path, learner: &dyn Learner, sampler: &rand_pcg::Pcg64, position: &mut Position, step: u64) -> Result<bool> {
+    let state = learner.state();
+    if let Some(breakdown) = state_breakdown(&state, step)? {
+        position.broke_down = Some(breakdown);
+        return Ok(true);
     }
-    match stop {
-        true => Err(interrupted(dir, position)),
-        false => Ok(false),
-    }
+    position.sampler = crate::algos::stream_json(sampler);
+    position.learner = learner.streams();
+    save_checkpoint(dir, &state, position)?;
+    Ok(false)
 }
 
 fn interrupted(dir: &Path, position: &Position) -> anyhow::Error {
@@ -399,6 +393,16 @@ pub struct Training<'a> {
     pub printer: &'a Printer,
 }
 
+/// What a pack of runs works on (see `algos::pack`): each seed's folder and seed, the seeds'
+/// learners as one pack, and the data, environment and printer they share.
+pub struct PackTraining<'a> {
+    pub runs: &'a [(&'a Path, u64)],
+    pub pack: &'a mut dyn Pack,
+    pub data: &'a TensorDataset,
+    pub env: &'a mut Env,
+    pub printer: &'a Printer,
+}
+
 /// How a run trains and evaluates: its settings, the evaluations' episodes, what it watches.
 struct Plan<'a> {
     settings: &'a TrainSettings,
@@ -412,17 +416,61 @@ struct Cursor {
     position: Position,
 }
 
+/// One run of a pack: its folder, where it stands, its log interval's statistics so far, and
+/// whether it still trains (a run that broke down stops; its seed's slice of a stack trains on,
+/// unrecorded).
+struct Lane<'a> {
+    dir: &'a Path,
+    cursor: Cursor,
+    accumulator: Accumulator,
+    active: bool,
+}
+
 /// Train `training.learner` on its data under `settings`, in its run folder (resuming if that
 /// holds a checkpoint); `seed` starts the minibatch stream of a fresh run.
 pub fn train(training: Training, settings: &TrainSettings, seed: u64, watch: &Watch) -> Result<Summary> {
     let Training { dir, learner, data, env, printer } = training;
-    let rules = watch.rules;
+    let mut solo = Solo(learner);
+    let summaries = train_pack(PackTraining { runs: &[(dir, seed)], pack: &mut solo, data, env, printer }, settings, watch)?;
+    summaries.into_iter().next().context("a run of one seed has one summary")
+}
+
+/// Train every run of a pack under `settings`, each in its folder (resuming those that hold a
+/// checkpoint; every run of a pack must stand at the same step), each seed's minibatches from its
+/// own stream: every run ends as it would alone. The interleaved protocol trains one run at a
+/// time (its episodes' lengths differ from seed to seed).
+pub fn train_pack(training: PackTraining, settings: &TrainSettings, watch: &Watch) -> Result<Vec<Summary>> {
+    let PackTraining { runs, pack, data, env, printer } = training;
     settings.validate()?;
-    if rules.is_some() && settings.protocol == Protocol::Interleaved {
+    if watch.rules.is_some() && settings.protocol == Protocol::Interleaved {
         return Err(crate::input_error!("the \"+DK\" evaluation (rules at evaluation) is made under the fair protocol; the interleaved one evaluates while it trains"));
     }
+    anyhow::ensure!(runs.len() == pack.len(), "a pack of {} learners for {} runs", pack.len(), runs.len());
+    anyhow::ensure!(runs.len() == 1 || settings.protocol == Protocol::Fair, "the interleaved protocol trains one run at a time");
     crate::interrupt::install();
     let started = std::time::Instant::now();
+    let mut lanes = Vec::new();
+    for (k, &(dir, seed)) in runs.iter().enumerate() {
+        lanes.push(open_lane(dir, seed, pack.member(k)?, settings, printer)?);
+    }
+    pack.restack()?;
+    let step = lanes[0].cursor.position.step;
+    anyhow::ensure!(lanes.iter().all(|lane| lane.cursor.position.step == step), "the runs of a pack stand at different steps (pack only runs whose checkpoints agree)");
+    let plan = Plan { settings, eval: EvalSettings { episodes: settings.eval_episodes, seed: settings.eval_seed }, watch };
+    match settings.protocol {
+        Protocol::Fair => train_fair(pack, &mut lanes, data, env, printer, &plan)?,
+        Protocol::Interleaved => train_interleaved(&mut lanes[0], pack.member(0)?, data, env, printer, &plan)?,
+    }
+    let mut summaries = Vec::new();
+    for (k, lane) in lanes.into_iter().enumerate() {
+        summaries.push(finish_lane(lane, pack.member(k)?, env, printer, &plan, started)?);
+    }
+    Ok(summaries)
+}
+
+/// A run's folder made ready to train: its checkpoint (if any) restored into `learner`, the rows
+/// logged after it dropped, its minibatch stream where the checkpoint left it.
+fn open_lane<'a>(dir: &'a Path, seed: u64, learner: &mut dyn Learner, settings: &TrainSettings, printer: &Printer) -> Result<Lane<'a>> {
     let position = match load_checkpoint(dir, learner)? {
         Some(position) => {
             printer.note(format!("resuming {} from step {} (episode {})", dir.display(), position.step, position.episode));
@@ -452,22 +500,20 @@ pub fn train(training: Training, settings: &TrainSettings, seed: u64, watch: &Wa
     truncate_after(&dir.join("in-range.csv"), mark)?;
     truncate_events(&dir.join("events.jsonl"), position.step)?;
     let sampler: rand_pcg::Pcg64 = crate::algos::stream_from(&serde_json::json!({ "s": position.sampler }), "s")?;
-    let plan = Plan { settings, eval: EvalSettings { episodes: settings.eval_episodes, seed: settings.eval_seed }, watch };
-    let mut cursor = Cursor { sampler, position };
-    let mut training = Training { dir, learner, data, env, printer };
-    match settings.protocol {
-        Protocol::Fair => train_fair(&mut training, &plan, &mut cursor)?,
-        Protocol::Interleaved => train_interleaved(&mut training, &plan, &mut cursor)?,
-    }
-    let Training { learner, env, .. } = training;
-    let (eval, position) = (plan.eval, cursor.position);
+    Ok(Lane { dir, cursor: Cursor { sampler, position }, accumulator: Accumulator::default(), active: true })
+}
+
+/// A trained run's summary, written to its final.json.
+fn finish_lane(lane: Lane, learner: &mut dyn Learner, env: &mut Env, printer: &Printer, plan: &Plan, started: std::time::Instant) -> Result<Summary> {
+    let (dir, settings, eval, rules) = (lane.dir, plan.settings, &plan.eval, plan.watch.rules);
+    let position = lane.cursor.position;
     // The interleaved run's final policy on the fair protocol's fixed episodes: greedy and
     // frozen, so recomputing it on a resumed run gives the same figures.
     let frozen_final = match settings.protocol {
         _ if position.broke_down.is_some() => None,
         Protocol::Fair => None,
         Protocol::Interleaved => {
-            let report = evaluate(env, &mut Greedy { learner: &*learner }, &eval)?;
+            let report = evaluate(env, &mut Greedy { learner: &*learner }, eval)?;
             let row = format!("episode,mean_return,std_return,returns\n{},{},{},{}\n", position.episode, report.mean_return, report.std_return, episode_returns(&report));
             crate::fsio::write_atomic(&dir.join("evaluations-frozen.csv"), row.as_bytes())?;
             Some((report.mean_return, report.std_return))
@@ -542,81 +588,100 @@ fn keep_best_and_last(best: &mut Option<(u64, f64)>, last: &mut Option<(f64, f64
     *last = Some((report.mean_return, report.std_return));
 }
 
-fn train_fair(training: &mut Training, plan: &Plan, cursor: &mut Cursor) -> Result<()> {
-    let (dir, data, printer) = (training.dir, training.data, training.printer);
-    let learner: &mut dyn Learner = &mut *training.learner;
-    let env: &mut Env = &mut *training.env;
-    let (settings, eval, watch) = (plan.settings, &plan.eval, plan.watch);
-    let (sampler, position) = (&mut cursor.sampler, &mut cursor.position);
-    let rules = watch.rules;
+/// The fair protocol: a fixed budget of gradient steps, every run of the pack on its own
+/// minibatches, frozen-policy evaluations every `eval_every` steps.
+fn train_fair(pack: &mut dyn Pack, lanes: &mut [Lane], data: &TensorDataset, env: &mut Env, printer: &Printer, plan: &Plan) -> Result<()> {
+    let settings = plan.settings;
+    let mut step = lanes[0].cursor.position.step;
     let bar = printer.progress(settings.steps, "training");
-    bar.set_position(position.step);
-    let mut accumulator = Accumulator::default();
-    while position.step < settings.steps {
-        let batch = data.sample(sampler, settings.batch);
-        let progress = Progress { step: position.step, unit: position.step / settings.unit_steps, step_in_unit: position.step % settings.unit_steps };
-        accumulator.add(learner.update(&batch, progress));
-        log_events(dir, learner)?;
-        position.step += 1;
+    bar.set_position(step);
+    while step < settings.steps && lanes.iter().any(|lane| lane.active) {
+        let batches: Vec<_> = lanes.iter_mut().map(|lane| data.sample(&mut lane.cursor.sampler, settings.batch)).collect();
+        let progress = Progress { step, unit: step / settings.unit_steps, step_in_unit: step % settings.unit_steps };
+        let stats = pack.update(&batches, progress);
+        step += 1;
         bar.inc(1);
-        let step = position.step;
-        if step % settings.log_every == 0 || step == settings.steps {
-            let means = match accumulator.take() {
-                Ok(means) => means,
-                Err((name, value)) => {
-                    position.broke_down = Some(broke_down(name, value, step));
-                    break;
-                }
-            };
-            check_bound(&means.measured(), watch.value_bound, step, &mut position.diverged);
-            let (header, row) = means.csv("step", step);
-            append(&dir.join("metrics.csv"), &header, &row)?;
-        }
-        if step % settings.eval_every == 0 || step == settings.steps {
-            // A policy of non-finite weights acts on nothing: it is never evaluated.
-            if let Some(breakdown) = state_breakdown(&learner.state(), step)? {
-                position.broke_down = Some(breakdown);
-                break;
-            }
-            let report = evaluate(env, &mut Greedy { learner: &*learner }, eval)?;
-            append(&dir.join("evaluations.csv"), "step,mean_return,std_return,returns", &format!("{step},{},{},{}", report.mean_return, report.std_return, episode_returns(&report)))?;
-            if let Some(share) = report.mean_in_range {
-                let episodes = report.episodes.iter().filter_map(|e| e.in_range).map(|v| v.to_string()).collect::<Vec<_>>().join(";");
-                append(&dir.join("in-range.csv"), "step,mean_in_range,episodes", &format!("{step},{share},{episodes}"))?;
-            }
-            keep_best_and_last(&mut position.best, &mut position.last, step, &report);
-            bar.set_message(format!("return {:.1}", report.mean_return));
-            if let Some(rules) = rules {
-                let mut ensemble = WithKnowledge { rules, agent: Greedy { learner: &*learner }, seen: 0, ruled: 0 };
-                let report = evaluate(env, &mut ensemble, eval)?;
-                let fired = ensemble.ruled as f64 / ensemble.seen.max(1) as f64;
-                append(
-                    &dir.join("evaluations-with-rules.csv"),
-                    "step,mean_return,std_return,rule_share,returns",
-                    &format!("{step},{},{},{fired},{}", report.mean_return, report.std_return, episode_returns(&report)),
-                )?;
-                keep_best_and_last(&mut position.rules_best, &mut position.rules_last, step, &report);
-            }
-        }
         let stop = crate::interrupt::requested() && step % settings.log_every == 0 && step < settings.steps;
-        let due = step % settings.checkpoint_every == 0 || step == settings.steps;
-        if checkpoint_or_stop(dir, learner, sampler, position, step, due, stop).inspect_err(|_| bar.finish_and_clear())? {
-            break;
+        for (k, (lane, stats)) in lanes.iter_mut().zip(stats).enumerate() {
+            if lane.active {
+                lane.active = fair_step(lane, pack, k, stats, step, stop, env, plan).inspect_err(|_| bar.finish_and_clear())?;
+                if let Some(last) = lane.cursor.position.last {
+                    bar.set_message(format!("return {:.1}", last.0));
+                }
+            }
+        }
+        if stop {
+            bar.finish_and_clear();
+            let folders = lanes.iter().map(|lane| lane.dir.display().to_string()).collect::<Vec<_>>().join(", ");
+            return Err(anyhow::Error::new(Interrupted(format!("checkpoint of {folders} written at step {step}; run the same command again to resume"))));
         }
     }
     bar.finish_and_clear();
     Ok(())
 }
 
+/// What a run of the fair loop does after gradient step `step`: log, evaluate and checkpoint when
+/// due (checkpoint also when a stop was asked for). False when the run broke down.
+#[allow(clippy::too_many_arguments)]
+fn fair_step(lane: &mut Lane, pack: &mut dyn Pack, k: usize, stats: Stats, step: u64, stop: bool, env: &mut Env, plan: &Plan) -> Result<bool> {
+    let (settings, eval, watch) = (plan.settings, &plan.eval, plan.watch);
+    let dir = lane.dir;
+    lane.accumulator.add(stats);
+    log_events(dir, pack.take_events(k))?;
+    let position = &mut lane.cursor.position;
+    position.step = step;
+    if step % settings.log_every == 0 || step == settings.steps {
+        let means = match lane.accumulator.take() {
+            Ok(means) => means,
+            Err((name, value)) => {
+                position.broke_down = Some(broke_down(name, value, step));
+                return Ok(false);
+            }
+        };
+        check_bound(&means.measured(), watch.value_bound, step, &mut position.diverged);
+        let (header, row) = means.csv("step", step);
+        append(&dir.join("metrics.csv"), &header, &row)?;
+    }
+    if step % settings.eval_every == 0 || step == settings.steps {
+        let learner = pack.member(k)?;
+        // A policy of non-finite weights acts on nothing: it is never evaluated.
+        if let Some(breakdown) = state_breakdown(&learner.state(), step)? {
+            position.broke_down = Some(breakdown);
+            return Ok(false);
+        }
+        let report = evaluate(env, &mut Greedy { learner: &*learner }, eval)?;
+        append(&dir.join("evaluations.csv"), "step,mean_return,std_return,returns", &format!("{step},{},{},{}", report.mean_return, report.std_return, episode_returns(&report)))?;
+        if let Some(share) = report.mean_in_range {
+            let episodes = report.episodes.iter().filter_map(|e| e.in_range).map(|v| v.to_string()).collect::<Vec<_>>().join(";");
+            append(&dir.join("in-range.csv"), "step,mean_in_range,episodes", &format!("{step},{share},{episodes}"))?;
+        }
+        keep_best_and_last(&mut position.best, &mut position.last, step, &report);
+        if let Some(rules) = watch.rules {
+            let mut ensemble = WithKnowledge { rules, agent: Greedy { learner: &*learner }, seen: 0, ruled: 0 };
+            let report = evaluate(env, &mut ensemble, eval)?;
+            let fired = ensemble.ruled as f64 / ensemble.seen.max(1) as f64;
+            append(
+                &dir.join("evaluations-with-rules.csv"),
+                "step,mean_return,std_return,rule_share,returns",
+                &format!("{step},{},{},{fired},{}", report.mean_return, report.std_return, episode_returns(&report)),
+            )?;
+            keep_best_and_last(&mut position.rules_best, &mut position.rules_last, step, &report);
+        }
+    }
+    let due = step % settings.checkpoint_every == 0 || step == settings.steps;
+    if (due || stop) && checkpoint(dir, pack.member(k)?, &lane.cursor.sampler, &mut lane.cursor.position, step)? {
+        return Ok(false);
+    }
+    Ok(true)
+}
+
 /// The authors' protocol: before every environment step of a greedy evaluation episode, one
 /// gradient step (none while the pause holds, for a learner that pauses: last-10 average above
 /// `pause_above`).
-fn train_interleaved(training: &mut Training, plan: &Plan, cursor: &mut Cursor) -> Result<()> {
-    let (dir, data, printer) = (training.dir, training.data, training.printer);
-    let learner: &mut dyn Learner = &mut *training.learner;
-    let env: &mut Env = &mut *training.env;
+fn train_interleaved(lane: &mut Lane, learner: &mut dyn Learner, data: &TensorDataset, env: &mut Env, printer: &Printer, plan: &Plan) -> Result<()> {
+    let dir = lane.dir;
     let (settings, eval, watch) = (plan.settings, &plan.eval, plan.watch);
-    let (sampler, position) = (&mut cursor.sampler, &mut cursor.position);
+    let (sampler, position) = (&mut lane.cursor.sampler, &mut lane.cursor.position);
     let bar = printer.progress(settings.episodes, "episodes");
     bar.set_position(position.episode);
     while position.episode < settings.episodes {
@@ -635,7 +700,7 @@ fn train_interleaved(training: &mut Training, plan: &Plan, cursor: &mut Cursor) 
                     Progress { step: position.step, unit: episode, step_in_unit: step_in_episode }
                 };
                 accumulator.add(learner.update(&batch, progress));
-                log_events(dir, learner)?;
+                log_events(dir, learner.take_events())?;
                 position.step += 1;
                 trained += 1;
             }
@@ -675,9 +740,14 @@ fn train_interleaved(training: &mut Training, plan: &Plan, cursor: &mut Cursor) 
         bar.inc(1);
         bar.set_message(format!("average10 {avg:.1}"));
         let stop = crate::interrupt::requested() && done < settings.episodes;
-        let (due, step) = (done % settings.checkpoint_every == 0 || done == settings.episodes, position.step);
-        if checkpoint_or_stop(dir, learner, sampler, position, step, due, stop).inspect_err(|_| bar.finish_and_clear())? {
+        let due = done % settings.checkpoint_every == 0 || done == settings.episodes;
+        let step = position.step;
+        if (due || stop) && checkpoint(dir, learner, sampler, position, step).inspect_err(|_| bar.finish_and_clear())? {
             break;
+        }
+        if stop {
+            bar.finish_and_clear();
+            return Err(interrupted(dir, position));
         }
     }
     bar.finish_and_clear();

@@ -1,0 +1,156 @@
+//! Packs: the seeds of one cell trained in one process, stepping together. A stackable learner
+//! ([`Stack`]) trains its K seeds as one learner whose every tensor has a leading seed axis
+//! (`nets::stack`), each seed on its own minibatch with its own losses and Adam moments, so every
+//! seed computes the bits it computes alone (`tests/pack.rs`); a run of one seed is a pack of one
+//! ([`Solo`]).
+//!
+//! Each seed keeps a member learner of its own, shaped as a single run's: the seed's state is
+//! copied into it from the stack whenever the run loop evaluates, checkpoints or restores that
+//! seed, so evaluations and checkpoints are a single run's by construction.
+
+use std::collections::BTreeMap;
+
+use anyhow::{Context, Result};
+use tch::Tensor;
+
+use super::{Learner, Progress, Stats};
+use crate::data::batch::Batch;
+
+/// A learner whose seeds can stack. Its stacked form reports every statistic per seed ([K]) and
+/// keeps no random streams, events or counters of its own (a learner with any is not `Stack`
+/// yet: REM's mixtures and ExID's teacher, for instance).
+pub trait Stack: Learner + Sized {
+    type Stacked: Learner;
+
+    /// A learner of `seeds` stacked copies of this one's shape, under the same names (its values
+    /// are set from the members' states).
+    fn stacked(&self, seeds: i64) -> Self::Stacked;
+}
+
+/// The learners of K runs, stepped together.
+pub trait Pack {
+    fn len(&self) -> usize;
+
+    /// One gradient step of every seed, seed k on `batches[k]`: each seed's statistics.
+    fn update(&mut self, batches: &[Batch], progress: Progress) -> Vec<Stats>;
+
+    /// Seed k's learner, holding the seed's current state: to evaluate, check, checkpoint or
+    /// restore it (after a restore, [`Pack::restack`]).
+    fn member(&mut self, k: usize) -> Result<&mut dyn Learner>;
+
+    /// Take the members' states back into the pack (after checkpoints were restored into them).
+    fn restack(&mut self) -> Result<()>;
+
+    /// Seed k's events since the last call (see [`Learner::take_events`]).
+    fn take_events(&mut self, k: usize) -> Vec<serde_json::Value>;
+}
+
+/// One run's learner as a pack of one.
+pub struct Solo<'a>(pub &'a mut dyn Learner);
+
+impl Pack for Solo<'_> {
+    fn len(&self) -> usize {
+        1
+    }
+
+    fn update(&mut self, batches: &[Batch], progress: Progress) -> Vec<Stats> {
+        batches.iter().map(|batch| self.0.update(batch, progress)).collect()
+    }
+
+    fn member(&mut self, _k: usize) -> Result<&mut dyn Learner> {
+        Ok(&mut *self.0)
+    }
+
+    fn restack(&mut self) -> Result<()> {
+        Ok(())
+    }
+
+    fn take_events(&mut self, _k: usize) -> Vec<serde_json::Value> {
+        self.0.take_events()
+    }
+}
+
+/// K seeds of a stackable learner as one.
+pub struct Stacked<L: Stack> {
+    members: Vec<L>,
+    stack: L::Stacked,
+    /// Whether member k holds the stack's current state of seed k.
+    synced: Vec<bool>,
+}
+
+impl<L: Stack> Stacked<L> {
+    /// The stack of `members` (each built as its seed's single run builds it).
+    pub fn new(members: Vec<L>) -> Result<Stacked<L>> {
+        let first = members.first().context("a pack needs at least one seed")?;
+        let stack = first.stacked(members.len() as i64);
+        let synced = vec![true; members.len()];
+        let mut pack = Stacked { members, stack, synced };
+        pack.restack()?;
+        Ok(pack)
+    }
+}
+
+impl<L: Stack> Pack for Stacked<L> {
+    fn len(&self) -> usize {
+        self.members.len()
+    }
+
+    fn update(&mut self, batches: &[Batch], progress: Progress) -> Vec<Stats> {
+        let stats = self.stack.update(&stack_batches(batches), progress);
+        self.synced.fill(false);
+        (0..batches.len() as i64)
+            .map(|k| stats.iter().map(|(name, value)| (*name, if value.numel() == 0 { value.shallow_clone() } else { value.get(k) })).collect())
+            .collect()
+    }
+
+    fn member(&mut self, k: usize) -> Result<&mut dyn Learner> {
+        if !self.synced[k] {
+            let state: BTreeMap<String, Tensor> = self.stack.state().into_iter().map(|(name, value)| (name, seed_slice(&value, k as i64))).collect();
+            self.members[k].load_state(&state).context("copying a seed's state out of its pack")?;
+            self.synced[k] = true;
+        }
+        Ok(&mut self.members[k])
+    }
+
+    fn restack(&mut self) -> Result<()> {
+        let states: Vec<BTreeMap<String, Tensor>> = self.members.iter().map(|member| member.state().into_iter().collect()).collect();
+        let mut stacked = BTreeMap::new();
+        for (name, first) in &states[0] {
+            let values: Vec<&Tensor> = states.iter().map(|state| state.get(name).context("the seeds of a pack hold the same state")).collect::<Result<_>>()?;
+            let value = if first.dim() == 0 {
+                // Counts (gradient steps, Adam's step): the same for every seed of a pack.
+                anyhow::ensure!(values.iter().all(|v| v.equal(first)), "the seeds of a pack stand at different counts of {name}");
+                first.shallow_clone()
+            } else {
+                Tensor::stack(&values, 0)
+            };
+            stacked.insert(name.clone(), value);
+        }
+        self.stack.load_state(&stacked).context("stacking the seeds' states")?;
+        self.synced.fill(true);
+        Ok(())
+    }
+
+    fn take_events(&mut self, _k: usize) -> Vec<serde_json::Value> {
+        Vec::new()
+    }
+}
+
+/// Seed k's part of a stacked state tensor; a count (0-dimensional) is every seed's.
+fn seed_slice(value: &Tensor, k: i64) -> Tensor {
+    if value.dim() == 0 { value.shallow_clone() } else { value.get(k) }
+}
+
+/// The seeds' minibatches as one, each column with a leading seed axis.
+fn stack_batches(batches: &[Batch]) -> Batch {
+    let column = |pick: fn(&Batch) -> &Tensor| Tensor::stack(&batches.iter().map(pick).collect::<Vec<_>>(), 0);
+    Batch {
+        observations: column(|b| &b.observations),
+        actions: column(|b| &b.actions),
+        rewards: column(|b| &b.rewards),
+        next_observations: column(|b| &b.next_observations),
+        terminated: column(|b| &b.terminated),
+        index: column(|b| &b.index),
+        source: batches[0].source.shallow_clone(),
+    }
+}

@@ -1,0 +1,128 @@
+//! `exid bench pack`: gradient updates per second and per seed of K seeds trained as one stacked
+//! pack (`algos::pack`), side by side with the same K seeds as K single learners updated in turn
+//! (what a sweep without packing does, one process after another), in one run, as ratios.
+//!
+//! Both sides do the same work per round: every seed samples its own minibatch (from its own
+//! stream, as in a run) and takes one gradient step; measurements alternate side by side, so
+//! drift on a shared machine hits both, and ratios are paired by repeat.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+
+use super::Summary;
+use crate::algos::{self, Algo, Learner, Progress, Spec};
+use crate::data::Dataset;
+use crate::data::batch::TensorDataset;
+use crate::envs::Registry;
+use crate::printer::Printer;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Settings {
+    pub algos: Vec<Algo>,
+    pub packs: Vec<usize>,
+    pub batches: Vec<i64>,
+    pub repeats: usize,
+    pub min_seconds: f64,
+    pub warmup: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    pub algo: Algo,
+    pub batch: i64,
+    pub seeds: usize,
+    /// Per-seed gradient updates per second.
+    pub single: Summary,
+    pub packed: Summary,
+    /// packed / single, paired by repeat.
+    pub speedup: Summary,
+}
+
+/// Rounds per second of `round` (each round one update of every seed), run until `min_seconds`.
+fn rounds_per_second(min_seconds: f64, warmup: usize, mut round: impl FnMut()) -> f64 {
+    for _ in 0..warmup {
+        round();
+    }
+    let started = Instant::now();
+    let mut rounds = 0u64;
+    while started.elapsed().as_secs_f64() < min_seconds {
+        round();
+        rounds += 1;
+    }
+    rounds as f64 / started.elapsed().as_secs_f64()
+}
+
+pub fn run(dataset: &Path, settings: &Settings, printer: &Printer) -> Result<Vec<Row>> {
+    let data = Dataset::load(dataset)?;
+    let registry = Registry::load_default()?;
+    let env = registry.get(&data.manifest.env.id)?;
+    if env.action_type != crate::envs::ActionType::Discrete {
+        return Err(crate::input_error!("{}: the pack benchmark times the discrete learners that stack; it needs discrete-action data", dataset.display()));
+    }
+    let tensors = TensorDataset::new(&data.transitions);
+    let spec = |seed: u64| Spec {
+        observation_dim: env.features.len() as i64,
+        actions: env.actions.len() as i64,
+        seed,
+        config: toml::Table::new(),
+        knowledge: None,
+        continuous: None,
+        dynamics: None,
+        behaviour: None,
+    };
+    let mut rows = Vec::new();
+    for &algo in &settings.algos {
+        if !algo.stacks() {
+            return Err(crate::input_error!("--algos {}: it does not stack yet (those that do: {})", algo.name(), Algo::all().iter().filter(|a| a.stacks()).map(|a| a.name()).collect::<Vec<_>>().join(", ")));
+        }
+        for &batch in &settings.batches {
+            for &seeds in &settings.packs {
+                let (mut single, mut packed, mut speedup) = (Vec::new(), Vec::new(), Vec::new());
+                for repeat in 0..settings.repeats {
+                    let seed_list: Vec<u64> = (0..seeds as u64).map(|k| 1 + k + 100 * repeat as u64).collect();
+                    let mut streams: Vec<_> = seed_list.iter().map(|&seed| crate::seed::rng(seed, "minibatches")).collect();
+                    let mut learners = seed_list.iter().map(|&seed| Ok(algos::build(algo, spec(seed))?.0)).collect::<Result<Vec<Box<dyn Learner>>>>()?;
+                    let alone = rounds_per_second(settings.min_seconds, settings.warmup, || {
+                        for (learner, stream) in learners.iter_mut().zip(&mut streams) {
+                            let _ = learner.update(&tensors.sample(stream, batch), Progress::default());
+                        }
+                    });
+                    let specs: Vec<Spec> = seed_list.iter().map(|&seed| spec(seed)).collect();
+                    let mut pack = algos::build_pack(algo, &specs)?.context("an algorithm that stacks builds a pack")?;
+                    let together = rounds_per_second(settings.min_seconds, settings.warmup, || {
+                        let batches: Vec<_> = streams.iter_mut().map(|stream| tensors.sample(stream, batch)).collect();
+                        let _ = pack.update(&batches, Progress::default());
+                    });
+                    single.push(alone);
+                    packed.push(together);
+                    speedup.push(together / alone);
+                }
+                let row = Row { algo, batch, seeds, single: Summary::of(&single), packed: Summary::of(&packed), speedup: Summary::of(&speedup) };
+                printer.note(format!("{} batch {batch}, {seeds} seeds: {:.0} updates/s per seed packed, {:.0} alone ({:.2}×)", algo.name(), row.packed.median, row.single.median, row.speedup.median));
+                rows.push(row);
+            }
+        }
+    }
+    Ok(rows)
+}
+
+/// The explanation and the table, without heading or provenance.
+pub fn table(rows: &[Row], settings: &Settings, threads: i32) -> String {
+    let mut text = format!(
+        "Per-seed gradient updates per second of K seeds trained as one stacked pack, beside the \
+         same K seeds as K single learners updated in turn; each seed samples its own minibatch \
+         (included in the time). {} measurements per side and setting, at least {} s each, \
+         alternating; medians with [min, max]; speed-up paired by repeat. One libtorch thread \
+         ({threads}). The throughput goals (issue 18): at K = 5, at least 2.5× at batch 32 and \
+         1.2× at batch 256.\n\n",
+        settings.repeats, settings.min_seconds
+    );
+    text.push_str("| algorithm | batch | K | single: updates/s per seed | packed: updates/s per seed | packed / single |\n|---|---|---|---|---|---|\n");
+    for row in rows {
+        text.push_str(&format!("| {} | {} | {} | {} | {} | {} |\n", row.algo.name(), row.batch, row.seeds, row.single.show(0), row.packed.show(0), row.speedup.show(2)));
+    }
+    text
+}

@@ -1,0 +1,74 @@
+//! Packs: the seeds of a cell trained as one stacked learner end bit for bit as each seed trained
+//! alone (metrics, evaluations, checkpoints, summaries), also when the pack is killed and resumed
+//! and when one of its seeds had already finished.
+
+use std::path::Path;
+
+mod common;
+use common::{exid_ok as exid, json, read};
+
+const SEEDS: [&str; 3] = ["1", "2", "3"];
+
+/// Every file a run folder holds that a seed fixes (run.json's provenance names the command and
+/// the time; its identity is compared apart).
+const RUN_FILES: [&str; 6] = ["metrics.csv", "evaluations.csv", "evaluations-with-rules.csv", "final.json", "checkpoint/position.json", "checkpoint/state.safetensors"];
+
+fn assert_same_run(alone: &Path, packed: &Path) {
+    for file in RUN_FILES {
+        let (a, b) = (alone.join(file), packed.join(file));
+        assert_eq!(a.exists(), b.exists(), "{file}: in one of {} and {} only", alone.display(), packed.display());
+        if a.exists() {
+            assert!(std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap(), "{} differs from {}", b.display(), a.display());
+        }
+    }
+    assert_eq!(json(&alone.join("run.json"))["identity"], json(&packed.join("run.json"))["identity"]);
+}
+
+#[test]
+fn seeds_trained_as_a_pack_equal_each_seed_trained_alone_also_after_a_kill() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = tmp.path();
+    exid(&["-q", "collect", "--env", "CartPole-v1", "--steps", "1500", "--kinds", "replay", "--seed", "3", "--out", "data"], base);
+    std::fs::write(base.join("settings.toml"), "[train]\nsteps = 300\nlog_every = 50\neval_every = 150\neval_episodes = 2\ncheckpoint_every = 100\n").unwrap();
+    let rules = exid::paths::envs_dir().join("classic/rules/cartpole-teacher.rules");
+    let rules = rules.to_str().unwrap();
+    let train = |algo: &str, seeds: (&str, &str), out: &str| -> Vec<String> {
+        ["-q", "train", "--algo", algo, "--dataset", "data/replay", "--config", "settings.toml", "--with-rules", rules, seeds.0, seeds.1, "--out", out].iter().map(|s| s.to_string()).collect()
+    };
+    let run = |args: Vec<String>| exid(&args.iter().map(String::as_str).collect::<Vec<_>>(), base);
+    for algo in ["dqn", "cql"] {
+        run(train(algo, ("--seeds", "1,2,3"), &format!("{algo}/pack")));
+        for seed in SEEDS {
+            run(train(algo, ("--seed", seed), &format!("{algo}/alone-{seed}")));
+            assert_same_run(&base.join(format!("{algo}/alone-{seed}")), &base.join(format!("{algo}/pack/seed-{seed}")));
+        }
+        assert!(read(&base.join(format!("{algo}/pack/seed-1/metrics.csv"))) != read(&base.join(format!("{algo}/pack/seed-2/metrics.csv"))), "the seeds of a pack differ");
+    }
+
+    // Killed at its first checkpoint, then seed 2 finished alone in its pack folder, then the
+    // pack run again: seeds 1 and 3 resume, seed 2 is left as it is; all three as alone.
+    let mut child = common::command().args(train("cql", ("--seeds", "1,2,3"), "killed")).current_dir(base).spawn().unwrap();
+    let position = base.join("killed/seed-3/checkpoint/position.json");
+    let started = std::time::Instant::now();
+    while !position.exists() && started.elapsed().as_secs() < 120 {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    assert!(position.exists(), "no checkpoint appeared");
+    assert!(!base.join("killed/seed-3/final.json").exists(), "the pack finished before it could be killed");
+    run(train("cql", ("--seed", "2"), "killed/seed-2"));
+    run(train("cql", ("--seeds", "1,2,3"), "killed"));
+    for seed in SEEDS {
+        assert_same_run(&base.join(format!("cql/alone-{seed}")), &base.join(format!("killed/seed-{seed}")));
+    }
+}
+
+#[test]
+fn a_seed_named_twice_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let output = common::command().args(["train", "--algo", "cql", "--dataset", "nowhere", "--seeds", "1,2,1", "--out", "out"]).current_dir(tmp.path()).output().unwrap();
+    assert_eq!(output.status.code(), Some(2));
+    assert!(common::text(&output.stderr).contains("--seeds names seed 1 twice"), "{}", common::text(&output.stderr));
+    assert!(!tmp.path().join("out").exists());
+}
