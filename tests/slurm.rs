@@ -122,17 +122,19 @@ fn done_count(dir: &Path, conf: &Path) -> usize {
     line.split("cells: ").nth(1).and_then(|rest| rest.split(' ').next()).and_then(|n| n.parse().ok()).unwrap_or(0)
 }
 
-/// Submit the sweep's unfinished cells; the job ids of the cells' arrays and how many tasks they
-/// have in all.
+/// Submit the sweep's unfinished cells; the job ids of the cells' arrays and how many cells they
+/// hold (in fewer tasks: the seeds of a cell whose learner stacks share one).
 fn submit(dir: &Path, conf: &Path) -> (Vec<String>, usize) {
     let output = exid(&["sweep", &spec(), "--out", dir.to_str().unwrap(), "--launcher", "slurm", "--time", "10", "--max-parallel", "2", "--submit"], conf);
     let stdout = text(&output.stdout);
     assert!(output.status.success(), "{stdout}{}", text(&output.stderr));
     let ids = stdout.split("cells job array").nth(1).and_then(|rest| rest.split(" (after").next()).unwrap();
     let jobs: Vec<String> = ids.trim_start_matches('s').split(',').map(|id| id.trim().to_string()).collect();
-    let tasks: usize = stdout.split_whitespace().next().unwrap().parse().unwrap();
+    let cells: usize = stdout.split_whitespace().next().unwrap().parse().unwrap();
+    let tasks: usize = stdout.split(" tasks").next().and_then(|head| head.rsplit('(').next()).and_then(|n| n.parse().ok()).unwrap();
+    assert!(tasks <= cells, "{stdout}");
     assert_eq!(jobs.len(), tasks.div_ceil(4), "arrays of at most MaxArraySize = 4 tasks: {stdout}");
-    (jobs, tasks)
+    (jobs, cells)
 }
 
 fn wait_until(what: &str, cluster: &Cluster, limit: Duration, mut done: impl FnMut() -> bool) {
@@ -173,14 +175,15 @@ fn a_sweep_runs_as_a_slurm_job_array_checkpoints_on_the_pre_timeout_signal_and_r
     let conf = cluster.conf.clone();
     let work = tempfile::tempdir().unwrap();
     let local = work.path().join("local");
-    let output = exid(&["sweep", &spec(), "--out", local.to_str().unwrap(), "--jobs", "2"], &conf);
+    // Unpacked locally; the cluster's tasks pack CQL's two seeds: the same report.
+    let output = exid(&["sweep", &spec(), "--out", local.to_str().unwrap(), "--jobs", "2", "--pack", "off"], &conf);
     assert!(output.status.success(), "{}", text(&output.stderr));
     let expected = report(&local, &conf);
 
     // 1. The whole sweep as a job array equals the local run.
     let cluster_dir = work.path().join("cluster");
-    let (_, tasks) = submit(&cluster_dir, &conf);
-    assert_eq!(tasks, CELLS);
+    let (_, cells) = submit(&cluster_dir, &conf);
+    assert_eq!(cells, CELLS);
     wait_until("the job array", &cluster, Duration::from_secs(300), || done_count(&cluster_dir, &conf) == CELLS && queue_empty(&conf));
     assert_eq!(report(&cluster_dir, &conf), expected, "the cluster's report differs from the local one");
     let resubmit = exid(&["sweep", &spec(), "--out", cluster_dir.to_str().unwrap(), "--launcher", "slurm"], &conf);
@@ -210,8 +213,8 @@ fn a_sweep_runs_as_a_slurm_job_array_checkpoints_on_the_pre_timeout_signal_and_r
     wait_until("the queue to empty", &cluster, Duration::from_secs(60), || queue_empty(&conf));
     let finished = done_count(&dir, &conf);
     assert!(finished < CELLS, "the sweep finished before it could be interrupted: {}\n{}", status(&dir, &conf), slurm_outputs(&dir));
-    let (_, tasks) = submit(&dir, &conf);
-    assert_eq!(tasks, CELLS - finished, "the resubmission must hold only the unfinished cells");
+    let (_, cells) = submit(&dir, &conf);
+    assert_eq!(cells, CELLS - finished, "the resubmission must hold only the unfinished cells");
     wait_until("the resubmitted array", &cluster, Duration::from_secs(300), || done_count(&dir, &conf) == CELLS && queue_empty(&conf));
     assert_eq!(report(&dir, &conf), expected, "the interrupted and resubmitted sweep's report differs from the local one");
 }

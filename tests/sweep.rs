@@ -1,5 +1,5 @@
-//! Sweeps: cell keys, spec errors, and a sweep stopped and killed at arbitrary points that ends
-//! with the same results as one run straight.
+//! Sweeps: cell keys, spec errors, and a sweep stopped and killed at arbitrary points (its
+//! stacking cells in packs) that ends with the same results as one run straight without packs.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -245,7 +245,8 @@ fn a_sweep_stopped_and_killed_at_arbitrary_points_ends_as_one_run_straight() {
     let spec = root().join("tests/sweeps/tiny.toml");
     let scratch = tempfile::tempdir().unwrap();
     let straight = scratch.path().join("straight");
-    let output = exid(&["sweep", spec.to_str().unwrap(), "--out", straight.to_str().unwrap(), "--jobs", "2"]);
+    // Straight without packs; the broken sweep packs CQL's seeds (the default): the same bits.
+    let output = exid(&["sweep", spec.to_str().unwrap(), "--out", straight.to_str().unwrap(), "--jobs", "2", "--pack", "off"]);
     assert!(output.status.success(), "{}", text(&output.stderr));
 
     let broken = scratch.path().join("broken");
@@ -404,4 +405,18 @@ name = "td3-bc"
     assert_eq!(mixed["made_by"].as_array().unwrap().iter().map(|m| m["cells"].as_u64().unwrap()).collect::<Vec<_>>(), [3, 1]);
     let markdown = std::fs::read_to_string(sweep_dir.with_extension("report").join("report.md")).unwrap();
     assert!(markdown.contains("on Another CPU (portable): 1") && markdown.contains("**Its cells come from different CPUs or numerical paths"), "{markdown}");
+}
+
+#[test]
+fn the_seeds_of_a_stacking_cell_share_a_pack_and_every_other_cell_runs_alone() {
+    let sweep = Sweep::load(&root().join("tests/sweeps/tiny.toml"), &Registry::load_default().unwrap()).unwrap();
+    let all: Vec<usize> = (0..sweep.cells.len()).collect();
+    let algos = |packs: Vec<Vec<usize>>| -> Vec<Vec<(String, u64)>> { packs.into_iter().map(|p| p.into_iter().map(|i| (sweep.cells[i].algo.clone(), sweep.cells[i].seed)).collect()).collect() };
+    let mut auto = algos(exid::sweep::packs(&sweep.cells, &all, exid::sweep::PackSize::Auto));
+    auto.sort();
+    let seeds = |algo: &str, seeds: &[u64]| seeds.iter().map(|&s| (algo.to_string(), s)).collect::<Vec<_>>();
+    assert_eq!(auto, vec![seeds("bc", &[1]), seeds("bc", &[2]), seeds("cql", &[1, 2]), seeds("exid", &[1]), seeds("exid", &[2])]);
+    assert!(exid::sweep::packs(&sweep.cells, &all, exid::sweep::PackSize::AtMost(1)).iter().all(|p| p.len() == 1));
+    assert_eq!("off".parse::<exid::sweep::PackSize>(), Ok(exid::sweep::PackSize::AtMost(1)));
+    assert!("0".parse::<exid::sweep::PackSize>().is_err());
 }

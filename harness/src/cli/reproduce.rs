@@ -54,6 +54,9 @@ pub struct ReproduceArgs {
     /// Cells running at once (default: the cores).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=4096))]
     pub jobs: Option<u64>,
+    /// Seeds per process, as `exid sweep --pack` (auto, off or N); changes no result.
+    #[arg(long, default_value = "auto", value_name = "auto|off|N")]
+    pub pack: sweep::PackSize,
     /// Only cells whose FIELD is VALUE (env, dataset, algo, protocol, seed), as `exid sweep --only`.
     #[arg(long, value_name = "FIELD=VALUE")]
     pub only: Vec<String>,
@@ -77,7 +80,7 @@ pub fn run(args: ReproduceArgs, printer: &Printer) -> Result<()> {
     }
     let layout = Layout::create(&args.work.unwrap_or_else(|| root.join("work/suites").join(args.suite.name())))?;
     let out = args.out.unwrap_or_else(|| root.join("results").join(args.suite.name()));
-    let outcome = super::sweep::pool(&spec_path, &layout, &cells, args.jobs.map(|j| j as usize), &args.only, printer)?;
+    let outcome = super::sweep::pool(&spec_path, &layout, &cells, args.jobs.map(|j| j as usize), args.pack, &args.only, printer)?;
     let seconds = started.elapsed().as_secs_f64();
     // Report what finished even when some cells failed or were stopped; then say so.
     let jobs = sweep::pool::jobs_or_cores(args.jobs.map(|j| j as usize));

@@ -31,8 +31,17 @@ pub struct SweepArgs {
     #[arg(long, conflicts_with = "cell")]
     pub status: bool,
     /// Run exactly this cell in this process (as a scheduler's task would), into the same layout.
-    #[arg(long, value_name = "KEY")]
+    #[arg(long, value_name = "KEY", conflicts_with = "cells")]
     pub cell: Option<String>,
+    /// Run exactly these cells in this process, as one pack where they stack (what the pool and
+    /// a Slurm task run for a pack).
+    #[arg(long, value_name = "KEY,KEY", value_delimiter = ',', conflicts_with_all = ["list", "status"])]
+    pub cells: Vec<String>,
+    /// Seeds per process: cells that differ only in their seed, of a learner that stacks (dqn,
+    /// cql) under the fair protocol, train as one stacked pack, each cell ending bit for bit as
+    /// alone: `auto` (every seed of such a group at once), `off`, or at most N seeds.
+    #[arg(long, default_value = "auto", value_name = "auto|off|N")]
+    pub pack: sweep::PackSize,
     /// Where the cells run: `local` (a process pool on this machine) or `slurm` (write a job-array
     /// script into DIR/slurm/, one task per unfinished cell; with --submit, submit it).
     #[arg(long, value_enum, default_value = "local")]
@@ -93,6 +102,14 @@ pub fn run(args: SweepArgs, printer: &Printer) -> Result<()> {
         printer.result(format!("{} ({}): {}", cell.label(), cell.key, summary.outcome()));
         return Ok(());
     }
+    if !args.cells.is_empty() {
+        crate::interrupt::install();
+        let members = args.cells.iter().map(|key| sweep.cell(key)).collect::<Result<Vec<_>>>()?;
+        for (cell, summary) in members.iter().zip(sweep::run_cells(&layout, &members, &registry, printer)?) {
+            printer.result(format!("{} ({}): {}", cell.label(), cell.key, summary.outcome()));
+        }
+        return Ok(());
+    }
     if let Some(env) = &args.prepare {
         let of_env: Vec<&sweep::Cell> = cells.iter().filter(|c| &c.env == env).collect();
         if of_env.is_empty() {
@@ -131,7 +148,7 @@ pub fn run(args: SweepArgs, printer: &Printer) -> Result<()> {
     if args.launcher == Launcher::Slurm {
         return slurm(&args, &spec_path, &layout, &cells, printer);
     }
-    let outcome = pool(&spec_path, &layout, &cells, args.jobs.map(|j| j as usize), &args.only, printer)?;
+    let outcome = pool(&spec_path, &layout, &cells, args.jobs.map(|j| j as usize), args.pack, &args.only, printer)?;
     conclude(&outcome, cells.len(), printer)
 }
 
@@ -140,7 +157,6 @@ fn slurm(args: &SweepArgs, spec_path: &std::path::Path, layout: &Layout, cells: 
     for &index in &split.running {
         printer.note(format!("left out {} ({}): running now", cells[index].label(), cells[index].key));
     }
-    let pending: Vec<&sweep::Cell> = split.to_run.iter().map(|&index| &cells[index]).collect();
     let done = split.done;
     let options = sweep::slurm::Options {
         partition: args.partition.clone(),
@@ -150,14 +166,14 @@ fn slurm(args: &SweepArgs, spec_path: &std::path::Path, layout: &Layout, cells: 
         max_parallel: args.max_parallel,
         signal_before: args.signal_before,
     };
-    let scripts = sweep::slurm::write(layout, spec_path, &args.only, &pending, &options)?;
+    let scripts = sweep::slurm::write(layout, spec_path, &args.only, cells, &split.to_run, args.pack, &options)?;
     let arrays = match scripts.arrays.len() {
         1 => String::new(),
         n => format!(" in {n} job arrays of at most MaxArraySize = {}", scripts.arrays[0].1),
     };
     printer.result(format!(
         "{} of {} cells to run ({done} done): wrote {} ({} tasks{arrays}) and {} ({} environments)",
-        scripts.tasks,
+        scripts.cell_count,
         cells.len(),
         scripts.cells.display(),
         scripts.tasks,
@@ -181,10 +197,10 @@ fn slurm(args: &SweepArgs, spec_path: &std::path::Path, layout: &Layout, cells: 
 }
 
 /// Run `cells` of the spec at `spec_path` on the local pool.
-pub fn pool(spec_path: &std::path::Path, layout: &Layout, cells: &[sweep::Cell], jobs: Option<usize>, only: &[String], printer: &Printer) -> Result<sweep::pool::Outcome> {
+pub fn pool(spec_path: &std::path::Path, layout: &Layout, cells: &[sweep::Cell], jobs: Option<usize>, pack: sweep::PackSize, only: &[String], printer: &Printer) -> Result<sweep::pool::Outcome> {
     let jobs = sweep::pool::jobs_or_cores(jobs);
     printer.note(format!("{}: {} cells, {} at a time, in {}", crate::paths::shown(spec_path), cells.len(), jobs, layout.root.display()));
-    sweep::pool::run(layout, cells, jobs, &sweep::pool::ChildArgs { spec: spec_path, only }, printer)
+    sweep::pool::run(layout, cells, jobs, pack, &sweep::pool::ChildArgs { spec: spec_path, only }, printer)
 }
 
 /// Print the outcome; an error (exit 75 or 1) when cells are unfinished or failed.

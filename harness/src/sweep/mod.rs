@@ -28,7 +28,7 @@ use sha2::{Digest, Sha256};
 
 use crate::algos::teacher::TeacherConfig;
 use crate::jobs::records::{self, BehaviourEvaluationRecord, BehaviourReturn, CellRecord, TeacherRecord};
-use crate::jobs::train::{TrainJob, execute};
+use crate::jobs::train::{TrainJob, execute_pack};
 use crate::collect;
 use crate::data;
 use crate::envs::Registry;
@@ -295,15 +295,70 @@ pub fn partition(layout: &Layout, cells: &[Cell]) -> Result<Partition> {
     Ok(split)
 }
 
-/// Run (or resume, or find done) one cell in this process: what `exid sweep SPEC --cell KEY` does.
-pub fn run_cell(layout: &Layout, cell: &Cell, registry: &Registry, printer: &Printer) -> Result<crate::run::Summary> {
-    let dir = layout.cell_dir(&cell.key);
-    std::fs::create_dir_all(&dir)?;
+/// How many cells one process trains (`exid sweep --pack`): cells that differ only in their seed,
+/// of a learner that stacks under the fair protocol, train as one pack (`algos::pack`; each seed
+/// ends bit for bit as alone, so packing changes no result).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PackSize {
+    /// Every pending seed of a group in one pack.
+    Auto,
+    /// At most this many seeds per pack (1: every cell alone).
+    AtMost(usize),
+}
+
+impl std::str::FromStr for PackSize {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<PackSize, String> {
+        match text {
+            "auto" => Ok(PackSize::Auto),
+            "off" => Ok(PackSize::AtMost(1)),
+            _ => match text.parse::<usize>() {
+                Ok(size) if size >= 1 => Ok(PackSize::AtMost(size)),
+                _ => Err(format!("expected 'auto', 'off' or a number of seeds of at least 1, not '{text}'")),
+            },
+        }
+    }
+}
+
+/// The cells of `indices` (into `cells`) in packs: those that differ only in their seed together,
+/// where their learner stacks and the protocol is the fair one, in the order of `indices`.
+pub fn packs(cells: &[Cell], indices: &[usize], size: PackSize) -> Vec<Vec<usize>> {
+    let limit = match size {
+        PackSize::Auto => usize::MAX,
+        PackSize::AtMost(size) => size.max(1),
+    };
+    let group_of = |cell: &Cell| -> Option<String> {
+        if !cell.learner.stacks() || cell.settings.protocol != crate::run::settings::Protocol::Fair {
+            return None;
+        }
+        let mut value = serde_json::to_value(cell).ok()?;
+        let fields = value.as_object_mut()?;
+        for not_the_run in ["key", "seed", "map"] {
+            fields.remove(not_the_run);
+        }
+        Some(value.to_string())
+    };
+    let mut packs: Vec<(Option<String>, Vec<usize>)> = Vec::new();
+    for &index in indices {
+        let group = group_of(&cells[index]);
+        match packs.iter_mut().find(|(other, members)| group.is_some() && *other == group && members.len() < limit) {
+            Some((_, members)) => members.push(index),
+            None => packs.push((group, vec![index])),
+        }
+    }
+    packs.into_iter().map(|(_, members)| members).collect()
+}
+
+/// Lock a cell for running in this process (its folder made if missing); an error when another
+/// process runs it.
+fn lock_cell(layout: &Layout, cell: &Cell) -> Result<File> {
+    std::fs::create_dir_all(layout.cell_dir(&cell.key))?;
     let lock = layout.lock(&format!("cell-{}", cell.key))?;
     let mut tries = 0;
     loop {
         match lock.try_lock() {
-            Ok(()) => break,
+            Ok(()) => return Ok(lock),
             // A status check holds the shared lock for an instant; another runner holds it for good.
             Err(std::fs::TryLockError::WouldBlock) if tries < 20 => {
                 tries += 1;
@@ -313,37 +368,64 @@ pub fn run_cell(layout: &Layout, cell: &Cell, registry: &Registry, printer: &Pri
             Err(std::fs::TryLockError::Error(e)) => return Err(e.into()),
         }
     }
-    if let Ok(text) = std::fs::read_to_string(dir.join("run/final.json")) {
-        return serde_json::from_str(&text).with_context(|| format!("reading {}", dir.join("run/final.json").display()));
+}
+
+/// Run (or resume, or find done) one cell in this process: what `exid sweep SPEC --cell KEY` does.
+pub fn run_cell(layout: &Layout, cell: &Cell, registry: &Registry, printer: &Printer) -> Result<crate::run::Summary> {
+    run_cells(layout, &[cell], registry, printer)?.pop().context("one cell, one summary")
+}
+
+/// Run (or resume, or find done) cells in this process as one pack when they stack
+/// (`exid sweep SPEC --cells KEY,KEY`): each keeps its folder, lock, cell.json, run and status.
+/// Summaries in the order of `cells`.
+pub fn run_cells(layout: &Layout, cells: &[&Cell], registry: &Registry, printer: &Printer) -> Result<Vec<crate::run::Summary>> {
+    let _locks = cells.iter().map(|cell| lock_cell(layout, cell)).collect::<Result<Vec<_>>>()?;
+    let summary_file = |cell: &Cell| layout.cell_dir(&cell.key).join("run/final.json");
+    let read_summary = |cell: &Cell| -> Result<crate::run::Summary> {
+        let file = summary_file(cell);
+        serde_json::from_str(&std::fs::read_to_string(&file)?).with_context(|| format!("reading {}", file.display()))
+    };
+    let pending: Vec<&Cell> = cells.iter().copied().filter(|cell| !summary_file(cell).is_file()).collect();
+    for cell in &pending {
+        let _ = std::fs::remove_file(layout.cell_dir(&cell.key).join("failed.json"));
     }
-    let _ = std::fs::remove_file(dir.join("failed.json"));
-    let outcome = prepare(layout, &[cell], registry, printer).and_then(|()| {
-        let record = cell_record(layout, cell, registry)?;
-        crate::fsio::write_atomic(&dir.join("cell.json"), serde_json::to_string_pretty(&record)?.as_bytes())?;
-        let job = TrainJob {
-            algo: cell.learner,
-            dataset: layout.dataset_dir(&cell.dataset),
-            teacher: cell.teacher.as_ref().map(|t| layout.teacher_dir(t)),
-            dynamics: cell.dynamics.as_ref().map(|d| layout.dynamics_dir(d)),
-            rules: cell.coverage.clone(),
-            with_rules: cell.with_rules.clone(),
-            settings: cell.settings.clone(),
-            algo_table: cell.algo_table.clone(),
-            config_source: cell.settings_file.display().to_string(),
-            seed: cell.seed,
-            out: dir.join("run"),
-        };
-        execute(&job, printer)
+    let outcome = prepare(layout, &pending, registry, printer).and_then(|()| {
+        let jobs = pending
+            .iter()
+            .map(|cell| {
+                let record = cell_record(layout, cell, registry)?;
+                crate::fsio::write_atomic(&layout.cell_dir(&cell.key).join("cell.json"), serde_json::to_string_pretty(&record)?.as_bytes())?;
+                Ok(train_job(layout, cell))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        execute_pack(&jobs, printer)
     });
-    match outcome {
-        Ok(summary) => Ok(summary),
-        Err(error) => {
-            if !error.chain().any(|c| c.is::<crate::interrupt::Interrupted>()) {
-                let record = serde_json::json!({ "error": format!("{error:#}"), "exit_code": crate::error::exit_code(&error) });
-                crate::fsio::write_atomic(&dir.join("failed.json"), serde_json::to_string_pretty(&record)?.as_bytes())?;
+    if let Err(error) = outcome {
+        if !error.chain().any(|c| c.is::<crate::interrupt::Interrupted>()) {
+            let record = serde_json::json!({ "error": format!("{error:#}"), "exit_code": crate::error::exit_code(&error) });
+            for cell in pending.iter().filter(|cell| !summary_file(cell).is_file()) {
+                crate::fsio::write_atomic(&layout.cell_dir(&cell.key).join("failed.json"), serde_json::to_string_pretty(&record)?.as_bytes())?;
             }
-            Err(error)
         }
+        return Err(error);
+    }
+    cells.iter().map(|cell| read_summary(cell)).collect()
+}
+
+/// The training run a cell is.
+fn train_job(layout: &Layout, cell: &Cell) -> TrainJob {
+    TrainJob {
+        algo: cell.learner,
+        dataset: layout.dataset_dir(&cell.dataset),
+        teacher: cell.teacher.as_ref().map(|t| layout.teacher_dir(t)),
+        dynamics: cell.dynamics.as_ref().map(|d| layout.dynamics_dir(d)),
+        rules: cell.coverage.clone(),
+        with_rules: cell.with_rules.clone(),
+        settings: cell.settings.clone(),
+        algo_table: cell.algo_table.clone(),
+        config_source: cell.settings_file.display().to_string(),
+        seed: cell.seed,
+        out: layout.cell_dir(&cell.key).join("run"),
     }
 }
 

@@ -1,6 +1,8 @@
-//! The local pool: every cell runs as its own `exid sweep SPEC --cell KEY` process (one
-//! interpreter and one libtorch thread each), at most `jobs` at a time, after a preparation
-//! process per environment has built the shared datasets and teachers.
+//! The local pool: every pack of cells (cells that differ only in their seed, of a learner that
+//! stacks: `super::packs`; any other cell alone) runs as its own `exid sweep SPEC --cells KEYS`
+//! process (one interpreter and one libtorch thread each), at most `jobs` at a time, after a
+//! preparation process per environment has built the shared datasets and teachers. A pack's
+//! output goes to its first cell's log; the other cells' logs name it.
 //!
 //! Stopping: SIGINT or SIGTERM makes the pool stop launching and forward SIGTERM once to its
 //! children, which checkpoint at their next safe point and exit; a second signal ends everything
@@ -24,7 +26,8 @@ use crate::run::settings::Protocol;
 #[derive(Debug, Clone)]
 enum Task {
     Prepare(String),
-    Cell(usize),
+    /// A pack of cells (indices), one process.
+    Cells(Vec<usize>),
 }
 
 struct Running {
@@ -77,6 +80,17 @@ fn spawn(args: &ChildArgs, layout: &Layout, extra: &[&str], log: &Path) -> Resul
     command.spawn().context("starting a sweep child process")
 }
 
+/// A line in a packed cell's own log naming the log its pack writes.
+fn note_pack(cell_log: &Path, pack_log: &Path) -> Result<()> {
+    if let Some(dir) = cell_log.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let mut file = std::fs::OpenOptions::new().create(true).append(true).open(cell_log).with_context(|| format!("opening {}", cell_log.display()))?;
+    use std::io::Write;
+    writeln!(file, "== {}: trained in a pack of seeds; its output is in {} ==", crate::provenance::now_utc(), pack_log.display())?;
+    Ok(())
+}
+
 /// Progress of a running cell from its run folder: (done, total) in steps or episodes.
 fn cell_progress(layout: &Layout, cell: &Cell) -> (u64, u64) {
     let run = layout.cell_dir(&cell.key).join("run");
@@ -100,7 +114,7 @@ pub fn jobs_or_cores(jobs: Option<usize>) -> usize {
     jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
-pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, printer: &Printer) -> Result<Outcome> {
+pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, pack: super::PackSize, args: &ChildArgs, printer: &Printer) -> Result<Outcome> {
     crate::interrupt::install();
     let split = super::partition(layout, cells)?;
     let mut outcome = Outcome { already_done: split.done, elsewhere: split.running.len(), ..Outcome::default() };
@@ -109,7 +123,7 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, print
     envs.sort();
     envs.dedup();
     let mut prepared: BTreeMap<String, Option<bool>> = envs.iter().map(|e| (e.clone(), None)).collect();
-    let mut queue: VecDeque<Task> = envs.iter().cloned().map(Task::Prepare).chain(pending.iter().map(|&i| Task::Cell(i))).collect();
+    let mut queue: VecDeque<Task> = envs.iter().cloned().map(Task::Prepare).chain(super::packs(cells, &pending, pack).into_iter().map(Task::Cells)).collect();
 
     let multi = MultiProgress::with_draw_target(if printer.verbosity == Verbosity::Quiet { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr() });
     let total = multi.add(ProgressBar::new(cells.len() as u64));
@@ -154,24 +168,28 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, print
                         say(format!("preparing {env} failed (log: {})", task.log.display()));
                     }
                 }
-                Task::Cell(i) => {
-                    let cell = &cells[*i];
-                    if exit.success() {
-                        outcome.done += 1;
-                        total.inc(1);
-                        // The cell's own process wrote and checked it; this only shows it.
-                        let summary = crate::jobs::records::read::<crate::run::Summary>(&layout.cell_dir(&cell.key).join("run/final.json"), "run summary")
-                            .map(|s| match s.final_return {
-                                Some(mean) => format!(": final return {mean:.2}"),
-                                None => format!(": {}", s.outcome()),
-                            })
-                            .unwrap_or_default();
-                        say(format!("done {} ({}){summary}", cell.label(), cell.key));
-                    } else if code == Some(crate::interrupt::EXIT_INTERRUPTED) || (stopping && code.is_none()) {
-                        outcome.interrupted += 1;
-                    } else {
-                        say(format!("FAILED {} ({}), exit {}: log {}", cell.label(), cell.key, code.map_or("by signal".to_string(), |c| c.to_string()), task.log.display()));
-                        outcome.failed.push((cell.label(), task.log.clone()));
+                Task::Cells(members) => {
+                    for &i in members {
+                        let cell = &cells[i];
+                        // A pack that failed may have finished some of its cells.
+                        let finished = layout.cell_dir(&cell.key).join("run/final.json").is_file();
+                        if exit.success() || finished {
+                            outcome.done += 1;
+                            total.inc(1);
+                            // The cell's own process wrote and checked it; this only shows it.
+                            let summary = crate::jobs::records::read::<crate::run::Summary>(&layout.cell_dir(&cell.key).join("run/final.json"), "run summary")
+                                .map(|s| match s.final_return {
+                                    Some(mean) => format!(": final return {mean:.2}"),
+                                    None => format!(": {}", s.outcome()),
+                                })
+                                .unwrap_or_default();
+                            say(format!("done {} ({}){summary}", cell.label(), cell.key));
+                        } else if code == Some(crate::interrupt::EXIT_INTERRUPTED) || (stopping && code.is_none()) {
+                            outcome.interrupted += 1;
+                        } else {
+                            say(format!("FAILED {} ({}), exit {}: log {}", cell.label(), cell.key, code.map_or("by signal".to_string(), |c| c.to_string()), task.log.display()));
+                            outcome.failed.push((cell.label(), task.log.clone()));
+                        }
                     }
                 }
             }
@@ -181,21 +199,32 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, print
                 // The first task that can start: a preparation, or a cell whose environment is ready.
                 let ready = queue.iter().position(|task| match task {
                     Task::Prepare(_) => true,
-                    Task::Cell(i) => prepared.get(&cells[*i].env).copied().flatten().is_some(),
+                    Task::Cells(members) => prepared.get(&cells[members[0]].env).copied().flatten().is_some(),
                 });
                 let Some(position) = ready else { break };
                 let task = queue.remove(position).expect("a found position");
                 let (extra, log, label) = match &task {
                     Task::Prepare(env) => (vec!["--prepare".to_string(), env.clone()], layout.root.join("logs").join(format!("prepare-{env}.log")), format!("datasets and teachers of {env}")),
-                    Task::Cell(i) => {
-                        let cell = &cells[*i];
-                        if prepared.get(&cell.env).copied().flatten() == Some(false) {
-                            let log = layout.root.join("logs").join(format!("prepare-{}.log", cell.env));
-                            say(format!("FAILED {} ({}): its data could not be prepared (log {})", cell.label(), cell.key, log.display()));
-                            outcome.failed.push((cell.label(), log));
+                    Task::Cells(members) => {
+                        let first = &cells[members[0]];
+                        if prepared.get(&first.env).copied().flatten() == Some(false) {
+                            let log = layout.root.join("logs").join(format!("prepare-{}.log", first.env));
+                            for &i in members {
+                                say(format!("FAILED {} ({}): its data could not be prepared (log {})", cells[i].label(), cells[i].key, log.display()));
+                                outcome.failed.push((cells[i].label(), log.clone()));
+                            }
                             continue;
                         }
-                        (vec!["--cell".to_string(), cell.key.clone()], layout.cell_dir(&cell.key).join("log.txt"), cell.label())
+                        let log = layout.cell_dir(&first.key).join("log.txt");
+                        for &i in &members[1..] {
+                            note_pack(&layout.cell_dir(&cells[i].key).join("log.txt"), &log)?;
+                        }
+                        let keys = members.iter().map(|&i| cells[i].key.as_str()).collect::<Vec<_>>().join(",");
+                        let label = match members.len() {
+                            1 => first.label(),
+                            n => format!("{} ({n} seeds)", first.label()),
+                        };
+                        (vec!["--cells".to_string(), keys], log, label)
                     }
                 };
                 let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
@@ -204,7 +233,7 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, print
                 bar.set_style(if matches!(task, Task::Prepare(_)) { prepare_style.clone() } else { cell_style.clone() });
                 bar.set_prefix(match &task {
                     Task::Prepare(_) => "preparing".to_string(),
-                    Task::Cell(i) => cells[*i].key.clone(),
+                    Task::Cells(members) => cells[members[0]].key.clone(),
                 });
                 bar.set_message(label);
                 running.push(Running { task, child, bar, log });
@@ -214,8 +243,9 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, print
             break;
         }
         for task in &running {
-            if let Task::Cell(i) = task.task {
-                let (position, length) = cell_progress(layout, &cells[i]);
+            if let Task::Cells(members) = &task.task {
+                // A pack's seeds step together: its first cell's progress is the pack's.
+                let (position, length) = cell_progress(layout, &cells[members[0]]);
                 task.bar.set_length(length.max(1));
                 task.bar.set_position(position);
             } else {
@@ -227,7 +257,7 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, args: &ChildArgs, print
     }
     total.finish_and_clear();
     if stopping {
-        outcome.interrupted += queue.iter().filter(|t| matches!(t, Task::Cell(_))).count();
+        outcome.interrupted += queue.iter().map(|task| if let Task::Cells(members) = task { members.len() } else { 0 }).sum::<usize>();
     }
     printer.detail(format!("sweep pool ran for {:.0} s", started.elapsed().as_secs_f64()));
     Ok(outcome)

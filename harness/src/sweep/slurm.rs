@@ -1,5 +1,6 @@
-//! Slurm job arrays: a sweep's unfinished cells as one array task each, every task running
-//! `exid sweep SPEC --out DIR --cell KEY` into the shared folder exactly as the local pool does,
+//! Slurm job arrays: a sweep's unfinished cells as one array task per pack (the seeds of a cell
+//! whose learner stacks, `super::packs`; any other cell alone), every task running
+//! `exid sweep SPEC --out DIR --cells KEYS` into the shared folder exactly as the local pool does,
 //! so `exid report DIR` works unchanged and local and cluster runs mix freely.
 //!
 //! Two scripts go to DIR/slurm/STAMP/: `prepare.sbatch` (one task per environment: datasets and
@@ -40,7 +41,9 @@ pub struct Scripts {
     pub folder: PathBuf,
     pub prepare: PathBuf,
     pub cells: PathBuf,
+    /// Array tasks (packs), and the cells they run.
     pub tasks: usize,
+    pub cell_count: usize,
     pub envs: usize,
     /// The job arrays the cells go in as: (first line of `cells.txt`, counting from 0; tasks).
     pub arrays: Vec<(usize, usize)>,
@@ -141,18 +144,22 @@ fn header(name: &str, array: &str, options: &Options, output: &Path) -> String {
     lines.join("\n") + "\n"
 }
 
-/// Write the two scripts for `pending` cells (and the environments they need) under DIR/slurm/.
-pub fn write(layout: &Layout, spec: &Path, only: &[String], pending: &[&Cell], options: &Options) -> Result<Scripts> {
-    if pending.is_empty() {
+/// Write the two scripts for the cells of `to_run` (indices into `cells`; one task per pack of
+/// them, see `super::packs`) and the environments they need under DIR/slurm/.
+pub fn write(layout: &Layout, spec: &Path, only: &[String], cells: &[Cell], to_run: &[usize], pack: super::PackSize, options: &Options) -> Result<Scripts> {
+    if to_run.is_empty() {
         bail!("every selected cell is done; nothing to submit");
     }
+    let pending: Vec<&Cell> = to_run.iter().map(|&index| &cells[index]).collect();
+    let packs = super::packs(cells, to_run, pack);
     let stamp = crate::provenance::now_utc().replace([':', '-'], "");
     let folder = layout.root.join("slurm").join(&stamp);
     std::fs::create_dir_all(&folder).with_context(|| format!("creating {}", folder.display()))?;
     let mut envs: Vec<&str> = pending.iter().map(|c| c.env.as_str()).collect();
     envs.sort();
     envs.dedup();
-    let keys: String = pending.iter().map(|c| format!("{}\n", c.key)).collect();
+    // One line per task: the keys of its pack.
+    let keys: String = packs.iter().map(|members| members.iter().map(|&index| cells[index].key.as_str()).collect::<Vec<_>>().join(",") + "\n").collect();
     crate::fsio::write_atomic(&folder.join("cells.txt"), keys.as_bytes())?;
     crate::fsio::write_atomic(&folder.join("envs.txt"), envs.iter().map(|e| format!("{e}\n")).collect::<String>().as_bytes())?;
     let exid = quote(&exid_binary()?.display().to_string());
@@ -173,14 +180,16 @@ pub fn write(layout: &Layout, spec: &Path, only: &[String], pending: &[&Cell], o
     );
     crate::fsio::write_atomic(&prepare, prepare_text.as_bytes())?;
 
-    let arrays = split_arrays(pending.len(), max_array_size());
-    let scripts = Scripts { folder: folder.clone(), prepare, cells: folder.join("cells.sbatch"), tasks: pending.len(), envs: envs.len(), arrays, max_parallel: options.max_parallel };
+    let arrays = split_arrays(packs.len(), max_array_size());
+    let scripts = Scripts { folder: folder.clone(), prepare, cells: folder.join("cells.sbatch"), tasks: packs.len(), cell_count: pending.len(), envs: envs.len(), arrays, max_parallel: options.max_parallel };
     // The script's own --array covers the first array; `submit` names each array's range and offset.
     let array = scripts.array_spec(scripts.arrays[0].1);
     let cells_text = format!(
-        "{}#SBATCH --signal=B:USR1@{}\n#SBATCH --requeue\n{}set -uo pipefail\nKEY=$(sed -n \"$((${{EXID_CELL_OFFSET:-0}} + SLURM_ARRAY_TASK_ID + 1))p\" {list}/cells.txt)\nmkdir -p {dir}/cells/\"$KEY\"\necho \"== exid: cell $KEY (task ${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}, job $SLURM_JOB_ID, on $(hostname)) ==\"\n\
-# The cell's own output goes where the local pool puts it.\n\
-{exid} --quiet --threads \"${{SLURM_CPUS_PER_TASK:-1}}\" sweep {spec} --out {dir} --cell \"$KEY\" >> {dir}/cells/\"$KEY\"/log.txt 2>&1 &\nchild=$!\n\
+        "{}#SBATCH --signal=B:USR1@{}\n#SBATCH --requeue\n{}set -uo pipefail\nKEYS=$(sed -n \"$((${{EXID_CELL_OFFSET:-0}} + SLURM_ARRAY_TASK_ID + 1))p\" {list}/cells.txt)\nKEY=${{KEYS%%,*}}\n\
+# A pack's output goes to its first cell's log, as the local pool puts it; the others name it.\n\
+for OTHER in $(echo \"$KEYS\" | tr ',' ' '); do\n    mkdir -p {dir}/cells/\"$OTHER\"\n    [ \"$OTHER\" = \"$KEY\" ] || echo \"== exid: trained in a pack of seeds (task ${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}); its output is in {dir}/cells/$KEY/log.txt ==\" >> {dir}/cells/\"$OTHER\"/log.txt\ndone\n\
+echo \"== exid: cells $KEYS (task ${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}, job $SLURM_JOB_ID, on $(hostname)) ==\"\n\
+{exid} --quiet --threads \"${{SLURM_CPUS_PER_TASK:-1}}\" sweep {spec} --out {dir} --cells \"$KEYS\" >> {dir}/cells/\"$KEY\"/log.txt 2>&1 &\nchild=$!\n\
 # Slurm's pre-timeout SIGUSR1 reaches this shell only (B:); pass it on so that exid checkpoints.\n\
 asked=0\ntrap 'asked=1; kill -USR1 \"$child\" 2>/dev/null' USR1\nstatus=0\nwait \"$child\" || status=$?\n\
 # A trapped signal ends `wait` early: wait for exid itself to finish its checkpoint.\n\
@@ -188,7 +197,7 @@ while kill -0 \"$child\" 2>/dev/null; do status=0; wait \"$child\" || status=$?;
 # Requeue after the pre-timeout signal only: a cancelled task (SIGTERM) stays cancelled, and a\n# later resubmission resumes it.\nif [ \"$status\" -eq 75 ] && [ \"$asked\" -eq 1 ]; then\n    echo \"exid checkpointed on a signal; requeueing $SLURM_JOB_ID to resume\"\n    scontrol requeue \"$SLURM_JOB_ID\"\n    exit 0\nfi\nexit \"$status\"\n",
         header("exid-cells", &array, options, &folder.join("cells-%A_%a.out")),
         options.signal_before,
-        intro("exid: one task per unfinished cell of the sweep; each runs `exid sweep SPEC --out DIR --cell KEY`."),
+        intro("exid: one task per pack of unfinished cells of the sweep (the seeds of a cell that stack, or one cell); each runs `exid sweep SPEC --out DIR --cells KEYS`."),
     );
     crate::fsio::write_atomic(&scripts.cells, cells_text.as_bytes())?;
     Ok(scripts)
