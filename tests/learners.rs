@@ -341,15 +341,8 @@ fn a_run_killed_and_resumed_equals_an_uninterrupted_one() {
     };
     ok(common::command().arg("-q").args(train("straight", "1")).output().unwrap());
 
-    let mut child = common::command().arg("-q").args(train("killed", "1")).spawn().unwrap();
-    let position = tmp.path().join("killed/checkpoint/position.json");
-    let started = std::time::Instant::now();
-    while !position.exists() && started.elapsed().as_secs() < 120 {
-        std::thread::sleep(std::time::Duration::from_millis(5));
-    }
-    child.kill().unwrap(); // SIGKILL
-    child.wait().unwrap();
-    assert!(position.exists(), "no checkpoint appeared");
+    let child = common::command().arg("-q").args(train("killed", "1")).spawn().unwrap();
+    assert!(common::kill_once_written(child, &tmp.path().join("killed/checkpoint/position.json")), "no checkpoint appeared");
     assert!(!tmp.path().join("killed/final.json").exists(), "the run finished before it could be killed");
     ok(common::command().arg("-q").args(train("killed", "1")).output().unwrap());
 

@@ -47,15 +47,8 @@ fn seeds_trained_as_a_pack_equal_each_seed_trained_alone_also_after_a_kill() {
 
     // Killed at its first checkpoint, then seed 2 finished alone in its pack folder, then the
     // pack run again: seeds 1 and 3 resume, seed 2 is left as it is; all three as alone.
-    let mut child = common::command().args(train("cql", ("--seeds", "1,2,3"), "killed")).current_dir(base).spawn().unwrap();
-    let position = base.join("killed/seed-3/checkpoint/position.json");
-    let started = std::time::Instant::now();
-    while !position.exists() && started.elapsed().as_secs() < 120 {
-        std::thread::sleep(std::time::Duration::from_millis(5));
-    }
-    child.kill().unwrap(); // SIGKILL
-    child.wait().unwrap();
-    assert!(position.exists(), "no checkpoint appeared");
+    let child = common::command().args(train("cql", ("--seeds", "1,2,3"), "killed")).current_dir(base).spawn().unwrap();
+    assert!(common::kill_once_written(child, &base.join("killed/seed-3/checkpoint/position.json")), "no checkpoint appeared");
     assert!(!base.join("killed/seed-3/final.json").exists(), "the pack finished before it could be killed");
     run(train("cql", ("--seed", "2"), "killed/seed-2"));
     run(train("cql", ("--seeds", "1,2,3"), "killed"));

@@ -17,6 +17,17 @@ pub fn command() -> Command {
     command
 }
 
+/// Wait (at most two minutes) until `file` exists, then SIGKILL `child`; whether it appeared.
+pub fn kill_once_written(mut child: std::process::Child, file: &Path) -> bool {
+    let started = std::time::Instant::now();
+    while !file.exists() && started.elapsed().as_secs() < 120 {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    file.exists()
+}
+
 /// `exid ARGS` as a user runs it.
 pub fn exid(args: &[&str]) -> Output {
     command().args(args).output().unwrap()

@@ -112,17 +112,23 @@ pub fn run(dataset: &Path, settings: &Settings, printer: &Printer) -> Result<Vec
 /// The explanation and the table, without heading or provenance.
 pub fn table(rows: &[Row], settings: &Settings, threads: i32) -> String {
     let mut text = format!(
-        "Per-seed gradient updates per second of K seeds trained as one stacked pack, beside the \
-         same K seeds as K single learners updated in turn; each seed samples its own minibatch \
-         (included in the time). {} measurements per side and setting, at least {} s each, \
-         alternating; medians with [min, max]; speed-up paired by repeat. One libtorch thread \
-         ({threads}). The throughput goals (issue 18): at K = 5, at least 2.5× at batch 32 and \
-         1.2× at batch 256.\n\n",
+        "Gradient updates per second and per seed of K seeds trained as one stacked pack, beside \
+         the same K seeds as K single learners updated in turn (one round: every seed one update, \
+         each on its own minibatch, sampling included). {} measurements per side and setting, at \
+         least {} s each, alternating; medians with [min, max]; speed-up paired by repeat; \
+         libtorch threads: {threads}. The goals: at K = 5, packed at least 2.5× single at batch 32 \
+         and 1.2× at batch 256.\n\n",
         settings.repeats, settings.min_seconds
     );
-    text.push_str("| algorithm | batch | K | single: updates/s per seed | packed: updates/s per seed | packed / single |\n|---|---|---|---|---|---|\n");
+    text.push_str("| algorithm | batch | K | single: updates/s per seed | packed: updates/s per seed | packed / single | goal |\n|---|---|---|---|---|---|---|\n");
     for row in rows {
-        text.push_str(&format!("| {} | {} | {} | {} | {} | {} |\n", row.algo.name(), row.batch, row.seeds, row.single.show(0), row.packed.show(0), row.speedup.show(2)));
+        let goal = match (row.seeds, row.batch) {
+            (5, 32) => Some(2.5),
+            (5, 256) => Some(1.2),
+            _ => None,
+        };
+        let verdict = goal.map_or("–".to_string(), |goal| format!("≥ {goal}: {}", if row.speedup.median >= goal { "met" } else { "missed" }));
+        text.push_str(&format!("| {} | {} | {} | {} | {} | {} | {verdict} |\n", row.algo.name(), row.batch, row.seeds, row.single.show(0), row.packed.show(0), row.speedup.show(2)));
     }
     text
 }

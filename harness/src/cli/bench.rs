@@ -70,15 +70,8 @@ pub enum BenchCommand {
         /// Algorithms to time (the continuous ones need --continuous-dataset).
         #[arg(long, value_enum, value_delimiter = ',', default_value = "dqn,cql,bcq,qr-dqn,rem,exid,crr,bve,mce,sac,cql-sac,td3-bc,scq,a2pr,cped")]
         algos: Vec<Algo>,
-        /// Batch sizes.
-        #[arg(long, value_delimiter = ',', default_value = "32,256")]
-        batches: Vec<i64>,
-        /// Measurements per implementation and setting (medians are reported).
-        #[arg(long, default_value_t = 5)]
-        repeats: usize,
-        /// Seconds each measurement runs at least.
-        #[arg(long, default_value_t = 1.5)]
-        seconds: f64,
+        #[command(flatten)]
+        timing: Timing,
         /// Seed of the first repeat (repeat r uses seed + r).
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -110,15 +103,8 @@ pub enum BenchCommand {
         /// Seeds per pack (K).
         #[arg(long, value_delimiter = ',', default_value = "1,2,5,10")]
         packs: Vec<usize>,
-        /// Batch sizes.
-        #[arg(long, value_delimiter = ',', default_value = "32,256")]
-        batches: Vec<i64>,
-        /// Measurements per side and setting (medians are reported).
-        #[arg(long, default_value_t = 5)]
-        repeats: usize,
-        /// Seconds each measurement runs at least.
-        #[arg(long, default_value_t = 1.5)]
-        seconds: f64,
+        #[command(flatten)]
+        timing: Timing,
         /// Folder for the report.
         #[arg(long, default_value = "results")]
         out: PathBuf,
@@ -161,6 +147,29 @@ pub enum BenchCommand {
     },
 }
 
+/// How the learner benchmarks time each setting.
+#[derive(Debug, clap::Args)]
+pub struct Timing {
+    /// Batch sizes.
+    #[arg(long, value_delimiter = ',', default_value = "32,256")]
+    batches: Vec<i64>,
+    /// Measurements per side and setting (medians are reported).
+    #[arg(long, default_value_t = 5)]
+    repeats: usize,
+    /// Seconds each measurement runs at least.
+    #[arg(long, default_value_t = 1.5)]
+    seconds: f64,
+}
+
+impl Timing {
+    fn checked(self) -> Result<Timing> {
+        if !(self.seconds > 0.0) || self.repeats == 0 || self.batches.iter().any(|&b| b < 1) {
+            return Err(crate::input_error!("--seconds must be positive, and --repeats and every --batches size at least 1"));
+        }
+        Ok(self)
+    }
+}
+
 pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()> {
     match command {
         BenchCommand::Reduce { dataset, spec, repeats, out } => {
@@ -196,10 +205,8 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
             printer.result(report.trim_end());
             Ok(())
         }
-        BenchCommand::Learners { dataset, teacher, rules, continuous_dataset, algos, batches, repeats, seconds, seed, python, bridge_steps, suite, jobs, out } => {
-            if !(seconds > 0.0) || batches.iter().any(|&b| b < 1) {
-                return Err(crate::input_error!("--seconds must be positive and every --batches size at least 1"));
-            }
+        BenchCommand::Learners { dataset, teacher, rules, continuous_dataset, algos, timing, seed, python, bridge_steps, suite, jobs, out } => {
+            let Timing { batches, repeats, seconds } = timing.checked()?;
             let inputs = learners::Inputs {
                 dataset,
                 teacher,
@@ -242,9 +249,10 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
             printer.note(format!("wrote {} and {}", out.join("bench.md").display(), out.join("bench.json").display()));
             Ok(())
         }
-        BenchCommand::Pack { dataset, algos, packs, batches, repeats, seconds, out } => {
-            if !(seconds > 0.0) || repeats == 0 || packs.iter().any(|&k| k < 1) || batches.iter().any(|&b| b < 1) {
-                return Err(crate::input_error!("--seconds must be positive, and --repeats, every --packs size and every --batches size at least 1"));
+        BenchCommand::Pack { dataset, algos, packs, timing, out } => {
+            let Timing { batches, repeats, seconds } = timing.checked()?;
+            if packs.iter().any(|&k| k < 1) {
+                return Err(crate::input_error!("every --packs size must be at least 1"));
             }
             let settings = crate::bench::pack::Settings { algos, packs, batches, repeats, min_seconds: seconds, warmup: 20 };
             let rows = crate::bench::pack::run(&dataset, &settings, printer)?;
