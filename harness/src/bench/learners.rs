@@ -3,8 +3,8 @@
 //! - the same updates written in PyTorch from Python ("pytorch", `scripts/reference/learners_reference.py`;
 //!   the discrete learners but BC on CartPole data, and `continuous_reference.py`: SAC, CQL-SAC,
 //!   TD3+BC, SCQ, A2PR and CPED on continuous data), started from the weights exid wrote and checked to
-//!   give the same statistics step by step (the continuous learners' Gaussian draws replayed from
-//!   exid's own streams);
+//!   give the same statistics step by step (the continuous learners' random draws, Gaussian and
+//!   CQL-SAC's uniform proposals, replayed from exid's own streams);
 //! - the authors' per-sample structure of CQL and ExID ("authors", re-written there);
 //! - d3rlpy's DiscreteCQL and DiscreteBCQ ("d3rlpy") on the same data and network size.
 //!
@@ -654,8 +654,8 @@ pub fn markdown(bench: &LearnersBench, settings: &Settings) -> String {
         text.push_str(&format!(
             "The continuous learners (below the line) train on {dataset} ({transitions} transitions of {env}) with their \
              own networks (3×256 ReLU actors and twin critics; SCQ's and A2PR's VAEs 2×750, CPED's \
-             4 coupling networks 2×256), sampling their Gaussian noise as exid does (from a Rust \
-             stream) or PyTorch does (torch.randn). No matmul bound is computed for them.\n\n"
+             4 coupling networks 2×256), sampling their random draws (Gaussian noise; CQL-SAC's uniform \
+             proposals) as exid does (from a Rust stream) or PyTorch does (torch.randn, torch.rand). No matmul bound is computed for them.\n\n"
         ));
     }
     for &batch in &settings.batches {
@@ -715,7 +715,7 @@ pub fn markdown(bench: &LearnersBench, settings: &Settings) -> String {
     }
     text.push_str(&format!(
         "### Same math\n\nexid and the PyTorch reference start from the same weights and take {} updates on the \
-         same batches (batch {}; REM's mixture weights, CRR's sampling uniforms and the continuous learners' Gaussian draws \
+         same batches (batch {}; REM's mixture weights, CRR's sampling uniforms and the continuous learners' Gaussian and uniform draws \
          replayed from exid's streams, BVE's next actions and MCE's returns-to-go from the same behaviour columns); every statistic the \
          update reports is compared at every step (tolerance {AGREEMENT_TOLERANCE:.0e}, relative).\n\n\
          | algorithm | largest relative difference | where | verdict |\n|---|---|---|---|\n",
