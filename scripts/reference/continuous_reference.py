@@ -13,6 +13,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from reference_nets import mlp_from
+
 
 class Noise:
     """One random stream: exid's draws replayed in order, or torch's generator."""
@@ -53,8 +55,6 @@ def noise_streams(names, noise, seed):
 
 
 def relu_mlp(state, prefix):
-    from learners_reference import mlp_from
-
     return mlp_from(state, prefix, activation=F.relu)
 
 
