@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
-use super::{BEHAVIOUR, BrokenRun, MadeBy, Run};
+use super::{BEHAVIOUR, BrokenRun, MadeBy, Maker, Run};
 use crate::run::settings::Protocol;
 
 /// cell.json as the report reads it: the sweep's record with the part of its cell the report uses.
@@ -35,9 +35,6 @@ struct CellProtocol {
     protocol: Protocol,
 }
 
-/// The maker of a cell that has no run.json.
-pub(super) const UNRECORDED: &str = "unrecorded";
-
 /// run.json as the report reads it: what made the run's bits.
 #[derive(Debug, serde::Deserialize)]
 struct RunMadeBy {
@@ -53,12 +50,9 @@ struct ProvenanceView {
 }
 
 impl ProvenanceView {
-    fn made_by(&self) -> (String, String, String) {
-        let numerics = match &self.numerics {
-            Some(n) => format!("{:?}", n.mode).to_lowercase(),
-            None => UNRECORDED.to_string(),
-        };
-        (self.git_commit.clone(), self.machine.cpu.clone(), numerics)
+    fn maker(&self) -> Maker {
+        let numerics = self.numerics.as_ref().map(|n| format!("{:?}", n.mode).to_lowercase());
+        Maker { commit: self.git_commit.clone(), cpu: self.machine.cpu.clone(), numerics }
     }
 }
 
@@ -105,7 +99,7 @@ pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<Str
     let mut behaviour: BTreeMap<(String, String, String), Run> = BTreeMap::new();
     let found = cell_dirs.len();
     let mut finished = 0;
-    let mut made_by: BTreeMap<(String, String, String), usize> = BTreeMap::new();
+    let mut made_by: BTreeMap<Option<Maker>, usize> = BTreeMap::new();
     for cell_dir in cell_dirs {
         let final_file = cell_dir.join("run/final.json");
         if !final_file.is_file() {
@@ -115,8 +109,8 @@ pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<Str
         // A cell folder without run.json (made by hand, or by other tools) has no maker to name.
         let run_record = cell_dir.join("run/run.json");
         let maker = match run_record.is_file() {
-            true => crate::jobs::records::read::<RunMadeBy>(&run_record, "run record")?.provenance.made_by(),
-            false => (UNRECORDED.to_string(), UNRECORDED.to_string(), UNRECORDED.to_string()),
+            true => Some(crate::jobs::records::read::<RunMadeBy>(&run_record, "run record")?.provenance.maker()),
+            false => None,
         };
         *made_by.entry(maker).or_default() += 1;
         let record: CellView = crate::jobs::records::read(&cell_dir.join("cell.json"), "sweep cell record")?;
@@ -211,7 +205,7 @@ pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<Str
             }
         }
     }
-    let mut made_by: Vec<MadeBy> = made_by.into_iter().map(|((commit, cpu, numerics), cells)| MadeBy { commit, cpu, numerics, cells }).collect();
+    let mut made_by: Vec<MadeBy> = made_by.into_iter().map(|(maker, cells)| MadeBy { maker, cells }).collect();
     made_by.sort_by(|a, b| b.cells.cmp(&a.cells));
     Ok(Loaded { found, finished, runs, broke_down, made_by })
 }

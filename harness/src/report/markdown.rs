@@ -17,22 +17,30 @@ pub(super) fn published_scores() -> BTreeMap<String, crate::envs::Score> {
 /// bits differ (the README's Numerics), or where commits differ.
 fn made_by(made_by: &[super::MadeBy]) -> String {
     let short = |commit: &str| commit.chars().take(12).collect::<String>();
-    let unrecorded = |m: &super::MadeBy| m.commit == super::load::UNRECORDED;
+    let numerics = |maker: &super::Maker| maker.numerics.clone().unwrap_or_else(|| "unrecorded".to_string());
     match made_by {
         [] => String::new(),
-        [one] if unrecorded(one) => " No cell has a run record (run.json): who made their bits is not known.".to_string(),
-        [one] => format!(" Every cell made by exid `{}` on {} ({} numerics).", short(&one.commit), one.cpu, one.numerics),
+        [super::MadeBy { maker: None, .. }] => " No cell has a run record (run.json): who made their bits is not known.".to_string(),
+        [super::MadeBy { maker: Some(one), .. }] => format!(" Every cell made by exid `{}` on {} ({} numerics).", short(&one.commit), one.cpu, numerics(one)),
         several => {
             let parts: Vec<String> = several
                 .iter()
-                .map(|m| if unrecorded(m) { format!("no run record: {}", m.cells) } else { format!("`{}` on {} ({}): {}", short(&m.commit), m.cpu, m.numerics, m.cells) })
+                .map(|m| match &m.maker {
+                    None => format!("no run record: {}", m.cells),
+                    Some(maker) => format!("`{}` on {} ({}): {}", short(&maker.commit), maker.cpu, numerics(maker), m.cells),
+                })
                 .collect();
             let mut text = format!(" Cells made by exid {}.", parts.join("; "));
-            let machines: std::collections::BTreeSet<(&str, &str)> = several.iter().map(|m| (m.cpu.as_str(), m.numerics.as_str())).collect();
+            let recorded: Vec<&super::Maker> = several.iter().filter_map(|m| m.maker.as_ref()).collect();
+            let machines: std::collections::BTreeSet<(&str, Option<&str>)> = recorded.iter().map(|m| (m.cpu.as_str(), m.numerics.as_deref())).collect();
+            let commits: std::collections::BTreeSet<&str> = recorded.iter().map(|m| m.commit.as_str()).collect();
             if machines.len() > 1 {
                 text.push_str(" **Its cells come from different CPUs or numerical paths, which compute different bits: a rerun on one machine would not reproduce every figure.**");
-            } else {
+            } else if commits.len() > 1 {
                 text.push_str(" Its cells come from different commits: where one changed what a learner computes, the groups mix the two.");
+            }
+            if recorded.len() < several.len() {
+                text.push_str(" Cells without a run record may have been made anywhere.");
             }
             text
         }

@@ -143,13 +143,22 @@ pub struct Improvement {
     pub baseline_diverged: usize,
 }
 
-/// Finished cells made by one commit on one CPU under one numerical path (their run.json).
+/// Finished cells made by one maker (their run.json); no maker for cells without a run.json
+/// (made by hand, or by other tools).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct MadeBy {
+    #[serde(flatten)]
+    pub maker: Option<Maker>,
+    pub cells: usize,
+}
+
+/// The commit, CPU and numerical path that made a run (its run.json's provenance).
+#[derive(Debug, Clone, Serialize, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Maker {
     pub commit: String,
     pub cpu: String,
-    pub numerics: String,
-    pub cells: usize,
+    /// None in records older than the portable numerical path.
+    pub numerics: Option<String>,
 }
 
 #[derive(Debug, Serialize)]
