@@ -43,7 +43,7 @@ pub struct SweepArgs {
     #[arg(long, default_value = "auto", value_name = "auto|off|N")]
     pub pack: sweep::PackSize,
     /// Where the cells run: `local` (a process pool on this machine) or `slurm` (write a job-array
-    /// script into DIR/slurm/, one task per unfinished cell; with --submit, submit it).
+    /// script into DIR/slurm/, one task per pack of unfinished cells; with --submit, submit it).
     #[arg(long, value_enum, default_value = "local")]
     pub launcher: Launcher,
     /// Slurm: the partition (default: the cluster's default partition).

@@ -13,6 +13,9 @@
 //!                   estimates left the data's bound, see [`ValueBound`]; with `broke_down`
 //!                   and no final return when they became non-finite, see [`Breakdown`])
 //!
+//! Several runs alike but for their seeds can train as one pack ([`train_pack`], `algos::pack`),
+//! each in its own folder and ending as it would alone.
+//!
 //! Running the same command on an existing RUN resumes from its checkpoint; the rows logged after
 //! the checkpoint are dropped and recomputed, so a resumed run ends bit-identical to one that was
 //! never interrupted. A stop signal (see `interrupt`) is honoured at the next logged step (fair) or
