@@ -1,6 +1,7 @@
 //! Packs: the seeds of a cell trained as one stacked learner end bit for bit as each seed trained
 //! alone (metrics, evaluations, checkpoints, summaries), also when the pack is killed and resumed
-//! and when one of its seeds had already finished.
+//! and when one of its seeds had already finished; a pack with a folder of another run is refused
+//! before any folder is written.
 
 use std::path::Path;
 
@@ -44,6 +45,14 @@ fn seeds_trained_as_a_pack_equal_each_seed_trained_alone_also_after_a_kill() {
         }
         assert!(read(&base.join(format!("{algo}/pack/seed-1/metrics.csv"))) != read(&base.join(format!("{algo}/pack/seed-2/metrics.csv"))), "the seeds of a pack differ");
     }
+
+    // A pack whose second folder holds another run is refused before anything is written.
+    std::fs::create_dir_all(base.join("mixed/seed-2")).unwrap();
+    std::fs::copy(base.join("cql/alone-3/run.json"), base.join("mixed/seed-2/run.json")).unwrap();
+    let refused = common::command().args(train("cql", ("--seeds", "1,2"), "mixed")).current_dir(base).output().unwrap();
+    assert_eq!(refused.status.code(), Some(2), "{}", common::text(&refused.stderr));
+    assert!(common::text(&refused.stderr).contains("holds a different run"), "{}", common::text(&refused.stderr));
+    assert!(!base.join("mixed/seed-1").exists(), "the first seed's folder was written before the second was refused");
 
     // Killed at its first checkpoint, then seed 2 finished alone in its pack folder, then the
     // pack run again: seeds 1 and 3 resume, seed 2 is left as it is; all three as alone.

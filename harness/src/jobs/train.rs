@@ -155,10 +155,9 @@ impl Prepared {
         })
     }
 
-    /// Open `job`'s run folder for `config` (the learner's resolved settings): lock it, and write
-    /// its run.json, or check that the one there is this run's.
-    fn open_run(&self, job: &TrainJob, config: &serde_json::Value) -> Result<std::fs::File> {
-        let identity = RunIdentity {
+    /// What `job`'s run.json records as the run, for `config` (the learner's resolved settings).
+    fn identity(&self, job: &TrainJob, config: &serde_json::Value) -> RunIdentity {
+        RunIdentity {
             algo: job.algo,
             config: config.clone(),
             settings: self.settings.clone(),
@@ -174,19 +173,20 @@ impl Prepared {
             with_rules: self.dk_identity.clone(),
             continuous: self.continuous.clone(),
             dynamics: self.dynamics_identity.clone(),
-        };
+        }
+    }
+
+    /// Open `job`'s run folder for `config`: lock it, and write its run.json, or check that the
+    /// one there is this run's.
+    fn open_run(&self, job: &TrainJob, config: &serde_json::Value) -> Result<std::fs::File> {
+        let identity = self.identity(job, config);
         std::fs::create_dir_all(&job.out).with_context(|| format!("creating {}", job.out.display()))?;
         // Two trainings in one folder would write every metrics row twice: a second one is refused at once.
         let lock = crate::fsio::lock_folder(&job.out.join(RUN_LOCK), "run folder")?;
-        let run_file = job.out.join("run.json");
-        if run_file.is_file() {
-            let existing: RunRecord = records::read(&run_file, "run record")?;
-            if existing.identity != identity {
-                return Err(input_error!("{} holds a different run (algorithm, settings, dataset, seed or knowledge differ); choose another --out", job.out.display()));
-            }
-        } else {
+        check_same_run(&job.out, &identity)?;
+        if !job.out.join("run.json").is_file() {
             let record = RunRecord { identity, provenance: records::provenance() };
-            crate::fsio::write_atomic(&run_file, serde_json::to_string_pretty(&record)?.as_bytes())?;
+            crate::fsio::write_atomic(&job.out.join("run.json"), serde_json::to_string_pretty(&record)?.as_bytes())?;
         }
         Ok(lock)
     }
@@ -227,9 +227,10 @@ pub fn execute_pack(jobs: &[TrainJob], printer: &Printer) -> Result<Vec<crate::r
             == (first.algo, &first.dataset, &first.teacher, &first.dynamics, &first.rules, &first.with_rules, &first.settings, &first.algo_table)
     };
     anyhow::ensure!(jobs.iter().all(alike), "the runs of a pack differ only in their seeds and folders");
-    if jobs.len() == 1 || !first.algo.stacks() || first.settings.protocol != Protocol::Fair {
+    if jobs.len() == 1 {
         return jobs.iter().map(|job| execute(job, printer)).collect();
     }
+    // Every seed's folder is checked before any is written or trained.
     for (index, job) in jobs.iter().enumerate() {
         check_run_folder(&job.out)?;
         crate::fsio::ensure_distinct(&job.out, &[&job.dataset])?;
@@ -239,6 +240,13 @@ pub fn execute_pack(jobs: &[TrainJob], printer: &Printer) -> Result<Vec<crate::r
     }
     let (mut prepared, mut env) = Prepared::of(first)?;
     let config = algos::check_config(first.algo, &first.algo_table).with_context(|| first.config_source.clone())?;
+    for job in jobs {
+        check_same_run(&job.out, &prepared.identity(job, &config))?;
+    }
+    if !first.algo.stacks() || first.settings.protocol != Protocol::Fair {
+        drop((prepared, env));
+        return jobs.iter().map(|job| execute(job, printer)).collect();
+    }
     let _locks = jobs.iter().map(|job| prepared.open_run(job, &config)).collect::<Result<Vec<_>>>()?;
     let tensors = TensorDataset::new(&prepared.data.transitions);
     let mut groups: std::collections::BTreeMap<Option<u64>, Vec<usize>> = std::collections::BTreeMap::new();
@@ -257,6 +265,18 @@ pub fn execute_pack(jobs: &[TrainJob], printer: &Printer) -> Result<Vec<crate::r
         }
     }
     summaries.into_iter().map(|summary| summary.context("every run of a pack is trained")).collect()
+}
+
+/// Refuse a run folder whose run.json records another run than `identity`.
+fn check_same_run(out: &Path, identity: &RunIdentity) -> Result<()> {
+    let run_file = out.join("run.json");
+    if run_file.is_file() {
+        let existing: RunRecord = records::read(&run_file, "run record")?;
+        if existing.identity != *identity {
+            return Err(input_error!("{} holds a different run (algorithm, settings, dataset, seed or knowledge differ); choose another --out", out.display()));
+        }
+    }
+    Ok(())
 }
 
 /// `--out` of a run is a new or empty folder, or a run folder (its run.json) to resume: never a
