@@ -44,6 +44,10 @@ fn seeds_trained_as_a_pack_equal_each_seed_trained_alone_also_after_a_kill() {
             assert_same_run(&base.join(format!("{algo}/alone-{seed}")), &base.join(format!("{algo}/pack/seed-{seed}")));
         }
         assert!(read(&base.join(format!("{algo}/pack/seed-1/metrics.csv"))) != read(&base.join(format!("{algo}/pack/seed-2/metrics.csv"))), "the seeds of a pack differ");
+        // The pack's folder tables as one group of three seeds.
+        let table = exid(&["runs", "table", &format!("{algo}/pack"), "--out", &format!("{algo}/table.md")], base);
+        let row = table.lines().find(|line| line.contains(&format!("| {algo} |"))).unwrap_or_else(|| panic!("{table}"));
+        assert!(row.starts_with("| . |") && row.contains(&format!("| {algo} | 3 |")), "{row}");
     }
 
     // A pack whose second folder holds another run is refused before anything is written.

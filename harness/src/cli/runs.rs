@@ -78,8 +78,14 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
         let dataset = crate::paths::shown(&identity.dataset.dir);
         let algo = identity.algo.name().to_string();
         let seed = identity.seed;
-        // The suite: the first folder under the runs root (e.g. fair, interleaved).
-        let suite = dir.strip_prefix(&runs).ok().and_then(|p| p.components().next()).map(|c| c.as_os_str().to_string_lossy().into_owned()).unwrap_or_default();
+        // The suite: the first folder under the runs root that holds the run (e.g. fair,
+        // interleaved, or `--seeds`' OUT); "." for a run directly under the root, so that the
+        // seed folders of `exid train --seeds … --out OUT` table as one group under `runs table OUT`.
+        let within = dir.strip_prefix(&runs).map(|p| p.components().collect::<Vec<_>>()).unwrap_or_default();
+        let suite = match within.as_slice() {
+            [first, _, ..] => first.as_os_str().to_string_lossy().into_owned(),
+            _ => ".".to_string(),
+        };
         let mut add = |algo: String, final_return: Option<f64>, best: Option<f64>, updates: u64| {
             let algo_is_dk = algo.ends_with("+DK");
             let group = groups.entry((suite.clone(), protocol.clone(), env.clone(), dataset.clone(), algo)).or_default();
@@ -117,7 +123,7 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
          evaluation episode (online information leaks into training; ExID alone pauses above a return \
          threshold); *final* is the average of the last 10 episodes, *best* the best such average. \"+DK\": the \
          agent acting by the rules wherever they fire. Teacher updates are per seed. *suite*: the first folder \
-         below the table's root that holds the run. *diverged*: runs whose value estimates left the \
+         below the table's root that holds the run (`.` for runs directly under it). *diverged*: runs whose value estimates left the \
          data's bound, 10·max|r|/(1−γ) (final.json's `diverged`), marked †: their returns are not a working \
          learner's; *broke down*: of those, runs whose values became non-finite (NaN or ±inf; final.json's \
          `broke_down`): they stopped there and have no return, so the group's returns are over its other seeds.\n\n",
