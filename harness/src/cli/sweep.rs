@@ -93,18 +93,13 @@ pub fn run(args: SweepArgs, printer: &Printer) -> Result<()> {
     }
     let layout = Layout::create(&args.out)?;
 
-    if let Some(key) = &args.cell {
+    // `--cell KEY` is a pack of one.
+    let keys: Vec<&String> = args.cell.iter().chain(&args.cells).collect();
+    if !keys.is_empty() {
         // From the start: a stop signal that arrives while the data loads is honoured at the
         // first safe point of training instead of killing the process.
         crate::interrupt::install();
-        let cell = sweep.cell(key)?;
-        let summary = sweep::run_cell(&layout, cell, &registry, printer)?;
-        printer.result(format!("{} ({}): {}", cell.label(), cell.key, summary.outcome()));
-        return Ok(());
-    }
-    if !args.cells.is_empty() {
-        crate::interrupt::install();
-        let members = args.cells.iter().map(|key| sweep.cell(key)).collect::<Result<Vec<_>>>()?;
+        let members = keys.iter().map(|key| sweep.cell(key)).collect::<Result<Vec<_>>>()?;
         for (cell, summary) in members.iter().zip(sweep::run_cells(&layout, &members, &registry, printer)?) {
             printer.result(format!("{} ({}): {}", cell.label(), cell.key, summary.outcome()));
         }

@@ -608,10 +608,12 @@ fn train_fair(pack: &mut dyn Pack, lanes: &mut [Lane], data: &TensorDataset, env
         for (k, (lane, stats)) in lanes.iter_mut().zip(stats).enumerate() {
             if lane.active {
                 lane.active = fair_step(lane, pack, k, stats, step, stop, env, plan).inspect_err(|_| bar.finish_and_clear())?;
-                if let Some(last) = lane.cursor.position.last {
-                    bar.set_message(format!("return {:.1}", last.0));
-                }
             }
+        }
+        if step % settings.eval_every == 0
+            && let Some((last, _)) = lanes.iter().find_map(|lane| lane.cursor.position.last)
+        {
+            bar.set_message(format!("return {last:.1}"));
         }
         if stop {
             bar.finish_and_clear();

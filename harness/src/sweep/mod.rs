@@ -370,13 +370,8 @@ fn lock_cell(layout: &Layout, cell: &Cell) -> Result<File> {
     }
 }
 
-/// Run (or resume, or find done) one cell in this process: what `exid sweep SPEC --cell KEY` does.
-pub fn run_cell(layout: &Layout, cell: &Cell, registry: &Registry, printer: &Printer) -> Result<crate::run::Summary> {
-    run_cells(layout, &[cell], registry, printer)?.pop().context("one cell, one summary")
-}
-
 /// Run (or resume, or find done) cells in this process as one pack when they stack
-/// (`exid sweep SPEC --cells KEY,KEY`): each keeps its folder, lock, cell.json, run and status.
+/// (`exid sweep SPEC --cells KEY,KEY`, or `--cell KEY` for one): each keeps its folder, lock, cell.json, run and status.
 /// Summaries in the order of `cells`.
 pub fn run_cells(layout: &Layout, cells: &[&Cell], registry: &Registry, printer: &Printer) -> Result<Vec<crate::run::Summary>> {
     let _locks = cells.iter().map(|cell| lock_cell(layout, cell)).collect::<Result<Vec<_>>>()?;
