@@ -1,7 +1,8 @@
 //! Packs: the seeds of a cell trained as one stacked learner end bit for bit as each seed trained
 //! alone (metrics, evaluations, checkpoints, summaries), also when the pack is killed and resumed
 //! and when one of its seeds had already finished; a pack with a folder of another run is refused
-//! before any folder is written.
+//! before any folder is written. Every other learner, discrete and continuous, trains `--seeds`
+//! one after another, each seed again what it writes alone.
 
 use std::path::Path;
 
@@ -37,7 +38,7 @@ fn seeds_trained_as_a_pack_equal_each_seed_trained_alone_also_after_a_kill() {
         ["-q", "train", "--algo", algo, "--dataset", "data/replay", "--config", "settings.toml", "--with-rules", rules, seeds.0, seeds.1, "--out", out].iter().map(|s| s.to_string()).collect()
     };
     let run = |args: Vec<String>| exid(&args.iter().map(String::as_str).collect::<Vec<_>>(), base);
-    for algo in ["dqn", "cql"] {
+    for algo in ["dqn", "cql", "qr-dqn", "bve", "mce"] {
         run(train(algo, ("--seeds", "1,2,3"), &format!("{algo}/pack")));
         for seed in SEEDS {
             run(train(algo, ("--seed", seed), &format!("{algo}/alone-{seed}")));
@@ -67,6 +68,46 @@ fn seeds_trained_as_a_pack_equal_each_seed_trained_alone_also_after_a_kill() {
     run(train("cql", ("--seeds", "1,2,3"), "killed"));
     for seed in SEEDS {
         assert_same_run(&base.join(format!("cql/alone-{seed}")), &base.join(format!("killed/seed-{seed}")));
+    }
+}
+
+/// The learners that do not stack: `--seeds` trains them one after another in one process, and
+/// each seed's folder is what `--seed S` alone writes (no state leaks from one seed to the next).
+#[test]
+fn every_other_learner_trains_its_seeds_in_turn_each_as_alone() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = tmp.path();
+    let envs = exid::paths::envs_dir();
+    let path = |relative: &str| envs.join(relative).to_str().unwrap().to_string();
+    exid(&["-q", "collect", "--env", "CartPole-v1", "--steps", "1500", "--kinds", "replay", "--seed", "3", "--out", "cartpole"], base);
+    exid(&["-q", "collect", "--env", "salespromotion-v0", "--steps", "500", "--kinds", "expert", "--seed", "3", "--out", "promotion"], base);
+    exid(&["-q", "teacher", "--rules", &path("classic/rules/cartpole-teacher.rules"), "--dataset", "cartpole/replay", "--out", "cartpole-teacher", "--epochs", "3", "--episodes", "0"], base);
+    exid(&["-q", "teacher", "--rules", &path("salespromotion/rules/promotion.rules"), "--dataset", "promotion/expert", "--out", "promotion-teacher", "--epochs", "3", "--episodes", "0"], base);
+    std::fs::write(base.join("dynamics.toml"), "members = 3\nelites = 2\nhidden = [32, 32]\nmax_epochs = 3\n").unwrap();
+    exid(&["-q", "dynamics", "--dataset", "promotion/expert", "--out", "promotion-dynamics", "--config", "dynamics.toml"], base);
+    // Few steps, but past a checkpoint and an evaluation (CQL-SAC's and ExID-SAC's steps cost
+    // about 0.1 s each here).
+    std::fs::write(base.join("settings.toml"), "[train]\nsteps = 60\nlog_every = 30\neval_every = 30\neval_episodes = 1\ncheckpoint_every = 30\n").unwrap();
+    let discrete = ["bc", "bcq", "rem", "crr", "exid"].map(|algo| (algo, "cartpole/replay", if algo == "exid" { vec!["--teacher", "cartpole-teacher"] } else { vec![] }));
+    let continuous = ["sac", "cql-sac", "td3-bc", "a2pr", "scq", "cped", "exid-sac", "mopo"].map(|algo| {
+        let extra = match algo {
+            "exid-sac" => vec!["--teacher", "promotion-teacher"],
+            "mopo" => vec!["--dynamics", "promotion-dynamics"],
+            _ => vec![],
+        };
+        (algo, "promotion/expert", extra)
+    });
+    for (algo, dataset, extra) in discrete.into_iter().chain(continuous) {
+        let train = |seeds: (&str, &str), out: &str| {
+            let mut args = vec!["-q", "train", "--algo", algo, "--dataset", dataset, "--config", "settings.toml", seeds.0, seeds.1, "--out", out];
+            args.extend(&extra);
+            exid(&args, base);
+        };
+        train(("--seeds", "1,2"), &format!("{algo}/seeds"));
+        // The second seed: the one that a first seed's leftovers would reach.
+        train(("--seed", "2"), &format!("{algo}/alone-2"));
+        assert_same_run(&base.join(format!("{algo}/alone-2")), &base.join(format!("{algo}/seeds/seed-2")));
+        assert!(read(&base.join(format!("{algo}/seeds/seed-1/metrics.csv"))) != read(&base.join(format!("{algo}/seeds/seed-2/metrics.csv"))), "{algo}: the seeds differ");
     }
 }
 

@@ -28,7 +28,8 @@ use tch::{Kind, Tensor};
 use super::dqn::{QCritic, QCriticConfig};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
-use crate::nets;
+use crate::nets::stack::StackedMlp;
+use crate::nets::{self, Mlp};
 
 /// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -56,15 +57,17 @@ pub fn sarsa_target(rewards: &Tensor, terminated: &Tensor, next_target_q: &Tenso
 
 /// mean_s Σ_{a ≠ a_data} max(Q(s,a) − Q(s,a_data) + ν, 0)²
 pub fn ranking_penalty(q: &Tensor, actions: &Tensor, margin: f64) -> Tensor {
-    let others = 1.0 - actions.one_hot(q.size()[1]).to_kind(Kind::Float);
-    let gaps = (q - nets::q_taken(q, actions).unsqueeze(1) + margin).relu();
+    let others = 1.0 - actions.one_hot(*q.size().last().expect("Q has an action axis")).to_kind(Kind::Float);
+    let gaps = (q - nets::q_taken(q, actions).unsqueeze(-1) + margin).relu();
     let per_state: Tensor = gaps.square() * others;
-    per_state.sum_dim_intlist([1i64].as_slice(), false, Kind::Float).mean(Kind::Float)
+    nets::batch_mean(&per_state.sum_dim_intlist([-1i64].as_slice(), false, Kind::Float))
 }
 
-/// The mean of `values` over the rows where `weights` is 1 (0 when there are none).
+/// The mean of `values` over the rows where `weights` is 1 (0 when there are none), along the
+/// batch (the last axis).
 pub fn masked_mean(values: &Tensor, weights: &Tensor) -> Tensor {
-    (values * weights).sum(Kind::Float) / weights.sum(Kind::Float).clamp_min(1.0)
+    let sum = |t: &Tensor| t.sum_dim_intlist([-1i64].as_slice(), false, Kind::Float);
+    sum(&(values * weights)) / sum(weights).clamp_min(1.0)
 }
 
 /// The behaviour's columns as tensors, gathered by a minibatch's rows.
@@ -73,8 +76,8 @@ pub struct NextActions {
     known: Tensor,
 }
 
-pub struct Bve {
-    critic: QCritic,
+pub struct Bve<N: Module = Mlp> {
+    critic: QCritic<N>,
     config: BveConfig,
     /// None only in a learner rebuilt to act (`exid eval --run`), which never updates.
     next: Option<NextActions>,
@@ -91,12 +94,22 @@ impl Bve {
     }
 }
 
-impl Learner for Bve {
+impl super::pack::Stack for Bve {
+    type Stacked = Bve<StackedMlp>;
+
+    fn stacked(&self, seeds: i64) -> Bve<StackedMlp> {
+        // Every seed of a pack trains on the same dataset: one set of columns serves them all.
+        let next = self.next.as_ref().map(|next| NextActions { actions: next.actions.shallow_clone(), known: next.known.shallow_clone() });
+        Bve { critic: self.critic.stacked(seeds), config: self.config.clone(), next }
+    }
+}
+
+impl<N: Module> Learner for Bve<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
         let next = self.next.as_ref().expect("a training run builds BVE with the behaviour's episodes");
-        let next_actions = next.actions.index_select(0, &batch.index);
+        let next_actions = nets::rows_of(&next.actions, &batch.index);
         // A target is known where the episode terminated (no bootstrap) or a′ was recorded.
-        let has_target = next.known.index_select(0, &batch.index).maximum(&batch.terminated);
+        let has_target = nets::rows_of(&next.known, &batch.index).maximum(&batch.terminated);
         let y = tch::no_grad(|| sarsa_target(&batch.rewards, &batch.terminated, &self.critic.target.forward(&batch.next_observations), &next_actions, self.config.critic.gamma));
         let q = self.critic.q(&batch.observations);
         let q_data = nets::q_taken(&q, &batch.actions);
@@ -107,8 +120,8 @@ impl Learner for Bve {
         vec![
             ("td_loss", td.detach()),
             ("ranking_penalty", ranking.detach()),
-            ("q_mean", q_data.mean(Kind::Float).detach()),
-            ("q_abs_max", q.detach().abs().max()),
+            ("q_mean", nets::batch_mean(&q_data).detach()),
+            ("q_abs_max", nets::batch_max(&q.detach().abs())),
         ]
     }
 

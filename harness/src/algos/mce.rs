@@ -13,12 +13,14 @@
 //! remaining reward, greedy acting). Deviation: 1. exid's 3×256 SELU critic (the ExID networks).
 
 use serde::{Deserialize, Serialize};
-use tch::{Kind, Tensor};
+use tch::nn::Module;
+use tch::Tensor;
 
 use super::dqn::{QCritic, QCriticConfig};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
-use crate::nets;
+use crate::nets::stack::StackedMlp;
+use crate::nets::{self, Mlp};
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -42,8 +44,8 @@ pub fn monte_carlo_loss(q: &Tensor, actions: &Tensor, returns: &Tensor) -> Tenso
     nets::huber(&nets::q_taken(q, actions), returns)
 }
 
-pub struct Mce {
-    critic: QCritic,
+pub struct Mce<N: Module = Mlp> {
+    critic: QCritic<N>,
     /// G_t per dataset row; None only in a learner rebuilt to act (`exid eval --run`).
     returns: Option<Tensor>,
 }
@@ -57,16 +59,26 @@ impl Mce {
     }
 }
 
-impl Learner for Mce {
+impl super::pack::Stack for Mce {
+    type Stacked = Mce<StackedMlp>;
+
+    fn stacked(&self, seeds: i64) -> Mce<StackedMlp> {
+        // Every seed of a pack trains on the same dataset: one column of returns serves them all.
+        Mce { critic: self.critic.stacked(seeds), returns: self.returns.as_ref().map(Tensor::shallow_clone) }
+    }
+}
+
+impl<N: Module> Learner for Mce<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
-        let returns = self.returns.as_ref().expect("a training run builds MCE with the behaviour's episodes").index_select(0, &batch.index);
+        let returns = self.returns.as_ref().expect("a training run builds MCE with the behaviour's episodes");
+        let returns = nets::rows_of(returns, &batch.index);
         let q = self.critic.q(&batch.observations);
         let loss = monte_carlo_loss(&q, &batch.actions, &returns);
         self.critic.step(&loss);
         vec![
             ("mc_loss", loss.detach()),
-            ("q_mean", nets::q_taken(&q, &batch.actions).mean(Kind::Float).detach()),
-            ("q_abs_max", q.detach().abs().max()),
+            ("q_mean", nets::batch_mean(&nets::q_taken(&q, &batch.actions)).detach()),
+            ("q_abs_max", nets::batch_max(&q.detach().abs())),
         ]
     }
 

@@ -239,7 +239,7 @@ impl Algo {
     /// Whether the seeds of a cell can train as one stacked learner ([`build_pack`]); the others
     /// train their seeds one after another.
     pub fn stacks(self) -> bool {
-        matches!(self, Algo::Dqn | Algo::Cql)
+        matches!(self, Algo::Dqn | Algo::Cql | Algo::QrDqn | Algo::Bve | Algo::Mce)
     }
 
     /// Whether the algorithm learns with a teacher distilled from rules (ExID and ExID-SAC).
@@ -566,6 +566,18 @@ pub fn build_pack(algo: Algo, specs: &[Spec]) -> Result<Option<Box<dyn pack::Pac
         Algo::Cql => {
             let config: cql::CqlConfig = parse_config(algo, table)?;
             stacked(specs.iter().map(|spec| cql::Cql::new(spec, &config)).collect())
+        }
+        Algo::QrDqn => {
+            let config: qrdqn::QrDqnConfig = parse_config(algo, table)?;
+            stacked(specs.iter().map(|spec| qrdqn::QrDqn::new(spec, &config)).collect())
+        }
+        Algo::Bve => {
+            let config: bve::BveConfig = parse_config(algo, table)?;
+            stacked(specs.iter().map(|spec| bve::Bve::new(spec, &config)).collect())
+        }
+        Algo::Mce => {
+            let config: mce::MceConfig = parse_config(algo, table)?;
+            stacked(specs.iter().map(|spec| mce::Mce::new(spec, &config)).collect())
         }
         _ => Ok(None),
     }

@@ -11,6 +11,7 @@ use tch::{Device, Kind, Tensor};
 use super::dqn::{QCritic, QCriticConfig};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
+use crate::nets::stack::StackedMlp;
 use crate::nets::Mlp;
 
 /// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
@@ -32,26 +33,30 @@ impl Default for QrDqnConfig {
     }
 }
 
-/// Quantile Huber loss between current quantiles θ [B, N] and target samples T [B, N'].
+/// Quantile Huber loss between current quantiles θ [B, N] and target samples T [B, N'] (a
+/// stack's: [K, B, N] and [K, B, N'], one loss per seed).
 pub fn quantile_huber_loss(current: &Tensor, target: &Tensor, kappa: f64) -> Tensor {
-    let (batch, n, m) = (current.size()[0], current.size()[1], target.size()[1]);
+    let mut pairs = current.size();
+    let (n, m) = (pairs[pairs.len() - 1], *target.size().last().expect("target samples"));
+    let batch = pairs[pairs.len() - 2];
+    pairs.push(m);
     let taus = (Tensor::arange(n, (Kind::Float, Device::Cpu)) * 2.0 + 1.0) / (2.0 * n as f64);
     // [B, N (i), N' (j)]: u = target_j − current_i. Few fused operations on purpose (the loss
     // runs on B·N·N' elements every step): Huber of the pair in one op, and the weight
     // |τ̂ᵢ − 1{u < 0}| as a choice between τ̂ᵢ and 1 − τ̂ᵢ.
-    let current = current.unsqueeze(2).expand([batch, n, m], false);
-    let target = target.unsqueeze(1).expand([batch, n, m], false);
+    let current = current.unsqueeze(-1).expand(pairs.as_slice(), false);
+    let target = target.unsqueeze(-2).expand(pairs.as_slice(), false);
     let huber = current.huber_loss(&target, tch::Reduction::None, kappa);
     let taus = taus.view([1, n, 1]);
     let complement: Tensor = 1.0 - &taus;
     let weight = complement.where_self(&target.lt_tensor(&current), &taus);
-    // Mean over j, sum over i, mean over the batch.
-    (weight * huber).sum(Kind::Float) / (batch * m) as f64 / kappa
+    // Mean over j, sum over i, mean over the batch: one sum over a seed's [B, N, N'].
+    (weight * huber).sum_dim_intlist([-3i64, -2, -1].as_slice(), false, Kind::Float) / (batch * m) as f64 / kappa
 }
 
-pub struct QrDqn {
+pub struct QrDqn<N: Module = Mlp> {
     /// Online and target networks with |A|·N outputs, their optimizer and copy schedule.
-    critic: QCritic,
+    critic: QCritic<N>,
     config: QrDqnConfig,
     actions: i64,
 }
@@ -62,34 +67,51 @@ impl QrDqn {
         let critic = QCritic::with_outputs(spec, &config.critic, outputs, false);
         QrDqn { critic, config: config.clone(), actions: spec.actions }
     }
+}
 
-    fn quantiles(&self, net: &Mlp, states: &Tensor) -> Tensor {
-        net.forward(states).view([-1, self.actions, self.config.quantiles])
-    }
+impl super::pack::Stack for QrDqn {
+    type Stacked = QrDqn<StackedMlp>;
 
-    /// θ(s, a) for each row's action: [B, N].
-    fn of_actions(quantiles: &Tensor, actions: &Tensor) -> Tensor {
-        let n = quantiles.size()[2];
-        quantiles.gather(1, &actions.view([-1, 1, 1]).expand([-1, 1, n], false), false).squeeze_dim(1)
+    fn stacked(&self, seeds: i64) -> QrDqn<StackedMlp> {
+        QrDqn { critic: self.critic.stacked(seeds), config: self.config.clone(), actions: self.actions }
     }
 }
 
-impl Learner for QrDqn {
+impl<N: Module> QrDqn<N> {
+    /// Every action's quantiles: [B, |A|, N] (a stack's: [K, B, |A|, N]).
+    fn quantiles(&self, net: &N, states: &Tensor) -> Tensor {
+        let outputs = net.forward(states);
+        let mut shape = outputs.size();
+        shape.pop();
+        shape.extend([self.actions, self.config.quantiles]);
+        outputs.view(shape.as_slice())
+    }
+
+    /// θ(s, a) for each row's action: [B, N] (a stack's: [K, B, N]).
+    fn of_actions(quantiles: &Tensor, actions: &Tensor) -> Tensor {
+        let mut shape = quantiles.size();
+        let actions_axis = shape.len() - 2;
+        shape[actions_axis] = 1;
+        quantiles.gather(-2, &actions.unsqueeze(-1).unsqueeze(-1).expand(shape.as_slice(), false), false).squeeze_dim(-2)
+    }
+}
+
+impl<N: Module> Learner for QrDqn<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
         let target = tch::no_grad(|| {
             let next = self.quantiles(&self.critic.target, &batch.next_observations);
-            let best = next.mean_dim([2].as_slice(), false, Kind::Float).argmax(1, false);
+            let best = next.mean_dim([-1i64].as_slice(), false, Kind::Float).argmax(-1, false);
             let not_done: Tensor = 1.0 - &batch.terminated;
-            batch.rewards.unsqueeze(1) + not_done.unsqueeze(1) * QrDqn::of_actions(&next, &best) * self.config.critic.gamma
+            batch.rewards.unsqueeze(-1) + not_done.unsqueeze(-1) * Self::of_actions(&next, &best) * self.config.critic.gamma
         });
-        let current = QrDqn::of_actions(&self.quantiles(&self.critic.net, &batch.observations), &batch.actions);
+        let current = Self::of_actions(&self.quantiles(&self.critic.net, &batch.observations), &batch.actions);
         let loss = quantile_huber_loss(&current, &target, self.config.kappa);
         self.critic.step(&loss);
-        vec![("quantile_loss", loss.detach()), ("q_mean", current.mean(Kind::Float).detach())]
+        vec![("quantile_loss", loss.detach()), ("q_mean", current.mean_dim([-2i64, -1].as_slice(), false, Kind::Float).detach())]
     }
 
     fn action_scores(&self, states: &Tensor) -> Tensor {
-        self.quantiles(&self.critic.net, states).mean_dim([2].as_slice(), false, Kind::Float)
+        self.quantiles(&self.critic.net, states).mean_dim([-1i64].as_slice(), false, Kind::Float)
     }
 
     super::checkpoint_is_the_critic!();

@@ -162,6 +162,12 @@ pub fn q_taken(q: &Tensor, actions: &Tensor) -> Tensor {
     q.gather(-1, &actions.unsqueeze(-1), false).squeeze_dim(-1)
 }
 
+/// The entries of a per-row dataset column at a minibatch's row indices, shaped as the indices
+/// ([B], or a stack's [K, B]).
+pub fn rows_of(column: &Tensor, rows: &Tensor) -> Tensor {
+    column.index_select(0, &rows.flatten(0, -1)).view_as(rows)
+}
+
 /// Greedy actions (i64 [B]).
 pub fn greedy(q: &Tensor) -> Tensor {
     q.argmax(-1, false)
