@@ -1,8 +1,8 @@
 //! Packs: the seeds of a cell trained as one stacked learner end bit for bit as each seed trained
 //! alone (metrics, evaluations, checkpoints, summaries), also when the pack is killed and resumed
 //! and when one of its seeds had already finished; a pack with a folder of another run is refused
-//! before any folder is written. Every other learner, discrete and continuous, trains `--seeds`
-//! one after another, each seed again what it writes alone.
+//! before any folder is written. The learners that do not stack (ExID, the continuous ones) train
+//! `--seeds` one after another, each seed again what it writes alone.
 
 use std::path::Path;
 
@@ -38,7 +38,7 @@ fn seeds_trained_as_a_pack_equal_each_seed_trained_alone_also_after_a_kill() {
         ["-q", "train", "--algo", algo, "--dataset", "data/replay", "--config", "settings.toml", "--with-rules", rules, seeds.0, seeds.1, "--out", out].iter().map(|s| s.to_string()).collect()
     };
     let run = |args: Vec<String>| exid(&args.iter().map(String::as_str).collect::<Vec<_>>(), base);
-    for algo in ["dqn", "cql", "qr-dqn", "bve", "mce"] {
+    for algo in ["dqn", "bc", "cql", "bcq", "qr-dqn", "rem", "crr", "bve", "mce"] {
         run(train(algo, ("--seeds", "1,2,3"), &format!("{algo}/pack")));
         for seed in SEEDS {
             run(train(algo, ("--seed", seed), &format!("{algo}/alone-{seed}")));
@@ -60,19 +60,24 @@ fn seeds_trained_as_a_pack_equal_each_seed_trained_alone_also_after_a_kill() {
     assert!(!base.join("mixed/seed-1").exists(), "the first seed's folder was written before the second was refused");
 
     // Killed at its first checkpoint, then seed 2 finished alone in its pack folder, then the
-    // pack run again: seeds 1 and 3 resume, seed 2 is left as it is; all three as alone.
-    let child = common::command().args(train("cql", ("--seeds", "1,2,3"), "killed")).current_dir(base).spawn().unwrap();
-    assert!(common::kill_once_written(child, &base.join("killed/seed-3/checkpoint/position.json")), "no checkpoint appeared");
-    assert!(!base.join("killed/seed-3/final.json").exists(), "the pack finished before it could be killed");
-    run(train("cql", ("--seed", "2"), "killed/seed-2"));
-    run(train("cql", ("--seeds", "1,2,3"), "killed"));
-    for seed in SEEDS {
-        assert_same_run(&base.join(format!("cql/alone-{seed}")), &base.join(format!("killed/seed-{seed}")));
+    // pack run again: seeds 1 and 3 resume, seed 2 is left as it is; all three as alone. CRR
+    // also resumes each seed's random stream (its baseline's sampled actions).
+    for algo in ["cql", "crr"] {
+        let killed = format!("{algo}/killed");
+        let child = common::command().args(train(algo, ("--seeds", "1,2,3"), &killed)).current_dir(base).spawn().unwrap();
+        assert!(common::kill_once_written(child, &base.join(format!("{killed}/seed-3/checkpoint/position.json"))), "no checkpoint appeared");
+        assert!(!base.join(format!("{killed}/seed-3/final.json")).exists(), "the pack finished before it could be killed");
+        run(train(algo, ("--seed", "2"), &format!("{killed}/seed-2")));
+        run(train(algo, ("--seeds", "1,2,3"), &killed));
+        for seed in SEEDS {
+            assert_same_run(&base.join(format!("{algo}/alone-{seed}")), &base.join(format!("{killed}/seed-{seed}")));
+        }
     }
 }
 
-/// The learners that do not stack: `--seeds` trains them one after another in one process, and
-/// each seed's folder is what `--seed S` alone writes (no state leaks from one seed to the next).
+/// The learners that do not stack (ExID and the continuous ones): `--seeds` trains them one after
+/// another in one process, and each seed's folder is what `--seed S` alone writes (no state
+/// leaks from one seed to the next).
 #[test]
 fn every_other_learner_trains_its_seeds_in_turn_each_as_alone() {
     let tmp = tempfile::tempdir().unwrap();
@@ -88,7 +93,7 @@ fn every_other_learner_trains_its_seeds_in_turn_each_as_alone() {
     // Few steps, but past a checkpoint and an evaluation (CQL-SAC's and ExID-SAC's steps cost
     // about 0.1 s each here).
     std::fs::write(base.join("settings.toml"), "[train]\nsteps = 60\nlog_every = 30\neval_every = 30\neval_episodes = 1\ncheckpoint_every = 30\n").unwrap();
-    let discrete = ["bc", "bcq", "rem", "crr", "exid"].map(|algo| (algo, "cartpole/replay", if algo == "exid" { vec!["--teacher", "cartpole-teacher"] } else { vec![] }));
+    let discrete = [("exid", "cartpole/replay", vec!["--teacher", "cartpole-teacher"])];
     let continuous = ["sac", "cql-sac", "td3-bc", "a2pr", "scq", "cped", "exid-sac", "mopo"].map(|algo| {
         let extra = match algo {
             "exid-sac" => vec!["--teacher", "promotion-teacher"],

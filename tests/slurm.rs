@@ -175,7 +175,7 @@ fn a_sweep_runs_as_a_slurm_job_array_checkpoints_on_the_pre_timeout_signal_and_r
     let conf = cluster.conf.clone();
     let work = tempfile::tempdir().unwrap();
     let local = work.path().join("local");
-    // Unpacked locally; the cluster's tasks pack CQL's two seeds: the same report.
+    // Unpacked locally; the cluster's tasks pack CQL's two seeds and BC's: the same report.
     let output = exid(&["sweep", &spec(), "--out", local.to_str().unwrap(), "--jobs", "2", "--pack", "off"], &conf);
     assert!(output.status.success(), "{}", text(&output.stderr));
     let expected = report(&local, &conf);

@@ -415,7 +415,7 @@ fn the_seeds_of_a_stacking_cell_share_a_pack_and_every_other_cell_runs_alone() {
     let mut auto = algos(exid::sweep::packs(&sweep.cells, &all, exid::sweep::PackSize::Auto));
     auto.sort();
     let seeds = |algo: &str, seeds: &[u64]| seeds.iter().map(|&s| (algo.to_string(), s)).collect::<Vec<_>>();
-    assert_eq!(auto, vec![seeds("bc", &[1]), seeds("bc", &[2]), seeds("cql", &[1, 2]), seeds("exid", &[1]), seeds("exid", &[2])]);
+    assert_eq!(auto, vec![seeds("bc", &[1, 2]), seeds("cql", &[1, 2]), seeds("exid", &[1]), seeds("exid", &[2])]);
     assert!(exid::sweep::packs(&sweep.cells, &all, exid::sweep::PackSize::AtMost(1)).iter().all(|p| p.len() == 1));
     assert_eq!("off".parse::<exid::sweep::PackSize>(), Ok(exid::sweep::PackSize::AtMost(1)));
     assert!("0".parse::<exid::sweep::PackSize>().is_err());

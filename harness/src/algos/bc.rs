@@ -6,12 +6,13 @@ use std::collections::BTreeMap;
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
-use tch::{Device, Tensor};
+use tch::{Device, Kind, Tensor};
 
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::nets::Mlp;
 use crate::nets::adam::Adam;
+use crate::nets::stack::StackedMlp;
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -28,9 +29,9 @@ impl Default for BcConfig {
     }
 }
 
-pub struct Bc {
+pub struct Bc<N: Module = Mlp> {
     store: nn::VarStore,
-    policy: Mlp,
+    policy: N,
     optimizer: Adam,
 }
 
@@ -43,10 +44,32 @@ impl Bc {
     }
 }
 
-impl Learner for Bc {
+impl super::pack::Stack for Bc {
+    type Stacked = Bc<StackedMlp>;
+
+    fn stacked(&self, seeds: i64) -> Bc<StackedMlp> {
+        let store = nn::VarStore::new(Device::Cpu);
+        let policy = StackedMlp::like(&(store.root() / "policy"), &self.policy, seeds);
+        let optimizer = Adam::new(&store, self.optimizer.lr);
+        Bc { store, policy, optimizer }
+    }
+}
+
+/// The cross-entropy of the data's actions under the logits [B, |A|]; for a stack's [K, B, |A|],
+/// each seed's own (libtorch's loss per slice: a reduction across the seeds' rows would sum in
+/// another order than a single run's).
+pub fn cross_entropy(logits: &Tensor, actions: &Tensor) -> Tensor {
+    if logits.dim() == 2 {
+        return logits.cross_entropy_for_logits(actions);
+    }
+    let seeds: Vec<Tensor> = (0..logits.size()[0]).map(|k| logits.get(k).cross_entropy_for_logits(&actions.get(k))).collect();
+    Tensor::stack(&seeds, 0)
+}
+
+impl<N: Module> Learner for Bc<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
-        let loss = self.policy.forward(&batch.observations).cross_entropy_for_logits(&batch.actions);
-        self.optimizer.backward_step(&loss);
+        let loss = cross_entropy(&self.policy.forward(&batch.observations), &batch.actions);
+        self.optimizer.backward_step(&loss.sum(Kind::Float));
         vec![("bc_loss", loss.detach())]
     }
 

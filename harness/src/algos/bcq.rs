@@ -21,6 +21,7 @@ use tch::{Device, Kind, Tensor};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::nets::adam::Adam;
+use crate::nets::stack::StackedMlp;
 use crate::nets::{self, Mlp};
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -46,10 +47,14 @@ impl Default for BcqConfig {
 
 /// Mask the Q-values of actions G finds unlikely (ratio to the likeliest ≤ τ), then argmax.
 pub fn allowed_argmax(q: &Tensor, imitation_logits: &Tensor, threshold: f64) -> Tensor {
-    let probabilities = imitation_logits.softmax(1, Kind::Float);
-    let ratio = &probabilities / probabilities.amax([1], true);
-    let allowed = ratio.gt(threshold);
-    q.where_self(&allowed, &Tensor::from(-1e8f32)).argmax(1, false)
+    allowed_scores(q, imitation_logits, threshold).argmax(-1, false)
+}
+
+/// Q with the actions G finds unlikely pushed to −10⁸.
+fn allowed_scores(q: &Tensor, imitation_logits: &Tensor, threshold: f64) -> Tensor {
+    let probabilities = imitation_logits.softmax(-1, Kind::Float);
+    let allowed = (&probabilities / probabilities.amax([-1i64], true)).gt(threshold);
+    q.where_self(&allowed, &Tensor::from(-1e8f32))
 }
 
 /// y = r + γ(1 − terminated)·Q'(s', a'), a' = the allowed argmax of the online Q at s'.
@@ -58,12 +63,12 @@ pub fn bcq_target(rewards: &Tensor, terminated: &Tensor, next_q: &Tensor, next_i
     rewards + (1.0 - terminated) * nets::q_taken(next_target_q, &chosen) * gamma
 }
 
-pub struct Bcq {
+pub struct Bcq<N: Module = Mlp> {
     store: nn::VarStore,
-    q: Mlp,
-    imitation: Mlp,
+    q: N,
+    imitation: N,
     target_store: nn::VarStore,
-    target_q: Mlp,
+    target_q: N,
     optimizer: Adam,
     config: BcqConfig,
 }
@@ -82,7 +87,21 @@ impl Bcq {
     }
 }
 
-impl Learner for Bcq {
+impl super::pack::Stack for Bcq {
+    type Stacked = Bcq<StackedMlp>;
+
+    fn stacked(&self, seeds: i64) -> Bcq<StackedMlp> {
+        let store = nn::VarStore::new(Device::Cpu);
+        let q = StackedMlp::like(&(store.root() / "q"), &self.q, seeds);
+        let imitation = StackedMlp::like(&(store.root() / "imitation"), &self.imitation, seeds);
+        let target_store = nn::VarStore::new(Device::Cpu);
+        let target_q = StackedMlp::like(&(target_store.root() / "q"), &self.target_q, seeds);
+        let optimizer = Adam::new(&store, self.optimizer.lr);
+        Bcq { store, q, imitation, target_store, target_q, optimizer, config: self.config.clone() }
+    }
+}
+
+impl<N: Module> Learner for Bcq<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
         let target = tch::no_grad(|| {
             let next = &batch.next_observations;
@@ -91,20 +110,18 @@ impl Learner for Bcq {
         let q_data = nets::q_taken(&self.q.forward(&batch.observations), &batch.actions);
         let logits = self.imitation.forward(&batch.observations);
         let td = nets::huber(&q_data, &target);
-        let imitation = logits.cross_entropy_for_logits(&batch.actions);
-        let loss = &td + &imitation + logits.square().mean(Kind::Float) * 1e-2;
-        self.optimizer.backward_step(&loss);
+        let imitation = super::bc::cross_entropy(&logits, &batch.actions);
+        let logit_penalty = logits.square().mean_dim([-2i64, -1].as_slice(), false, Kind::Float);
+        let loss = &td + &imitation + logit_penalty * 1e-2;
+        self.optimizer.backward_step(&loss.sum(Kind::Float));
         // The target follows only the Q-network (the imitation network has no target).
         nets::soft_update(&mut self.target_store, &self.store, self.config.polyak);
-        vec![("td_loss", td.detach()), ("imitation_loss", imitation.detach()), ("q_mean", q_data.mean(Kind::Float).detach())]
+        vec![("td_loss", td.detach()), ("imitation_loss", imitation.detach()), ("q_mean", nets::batch_mean(&q_data).detach())]
     }
 
     /// Q-values with disallowed actions pushed to −10⁸, so argmax is BCQ's action.
     fn action_scores(&self, states: &Tensor) -> Tensor {
-        let q = self.q.forward(states);
-        let probabilities = self.imitation.forward(states).softmax(1, Kind::Float);
-        let allowed = (&probabilities / probabilities.amax([1], true)).gt(self.config.threshold);
-        q.where_self(&allowed, &Tensor::from(-1e8f32))
+        allowed_scores(&self.q.forward(states), &self.imitation.forward(states), self.config.threshold)
     }
 
     fn state(&self) -> Vec<(String, Tensor)> {

@@ -19,15 +19,16 @@
 use std::collections::BTreeMap;
 
 use anyhow::Result;
-use rand::RngExt;
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use super::dqn::{QCritic, QCriticConfig};
+use super::pack::SeedStreams;
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::nets::adam::Adam;
+use crate::nets::stack::StackedMlp;
 use crate::nets::{self, Mlp};
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
@@ -63,17 +64,19 @@ impl Default for CrrConfig {
 }
 
 /// Actions drawn from the rows of `probabilities` [B, A] by inverse CDF, given uniforms [m, B]:
-/// [m, B] indices.
+/// [m, B] indices (a stack's: [K, B, A] and [K, m, B] give [K, m, B]).
 pub fn sample_actions(probabilities: &Tensor, uniforms: &Tensor) -> Tensor {
-    let cumulative = probabilities.cumsum(1, Kind::Float).unsqueeze(0);
-    let actions = probabilities.size()[1];
+    let cumulative = probabilities.cumsum(-1, Kind::Float).unsqueeze(-3);
+    let actions = *probabilities.size().last().expect("an action axis");
     uniforms.unsqueeze(-1).ge_tensor(&cumulative).sum_dim_intlist([-1i64].as_slice(), false, Kind::Int64).clamp_max(actions - 1)
 }
 
-/// A(s, a_data) = Q(s, a_data) − mean_j Q(s, a_j), with the sampled actions [m, B].
+/// A(s, a_data) = Q(s, a_data) − mean_j Q(s, a_j), with the sampled actions [m, B] (a stack's:
+/// Q [K, B, A], sampled [K, m, B]).
 pub fn advantage(q: &Tensor, actions: &Tensor, sampled: &Tensor) -> Tensor {
-    let m = sampled.size()[0];
-    let baseline = q.unsqueeze(0).expand([m, -1, -1], false).gather(2, &sampled.unsqueeze(-1), false).squeeze_dim(-1).mean_dim([0i64].as_slice(), false, Kind::Float);
+    let mut expanded = sampled.size();
+    expanded.push(*q.size().last().expect("an action axis"));
+    let baseline = q.unsqueeze(-3).expand(expanded.as_slice(), false).gather(-1, &sampled.unsqueeze(-1), false).squeeze_dim(-1).mean_dim([-2i64].as_slice(), false, Kind::Float);
     nets::q_taken(q, actions) - baseline
 }
 
@@ -87,25 +90,25 @@ pub fn filter_weights(advantage: &Tensor, filter: Filter, beta: f64) -> Tensor {
 
 /// −mean_s f · log π(a_data|s)
 pub fn weighted_cloning_loss(logits: &Tensor, actions: &Tensor, weights: &Tensor) -> Tensor {
-    -(nets::q_taken(&logits.log_softmax(1, Kind::Float), actions) * weights).mean(Kind::Float)
+    -nets::batch_mean(&(nets::q_taken(&logits.log_softmax(-1, Kind::Float), actions) * weights))
 }
 
 /// y = r + γ(1 − terminated)·Σ_a π'(a|s′)Q'(s′, a)
 pub fn expected_target(rewards: &Tensor, terminated: &Tensor, next_policy_logits: &Tensor, next_target_q: &Tensor, gamma: f64) -> Tensor {
-    let value = (next_policy_logits.softmax(1, Kind::Float) * next_target_q).sum_dim_intlist([1i64].as_slice(), false, Kind::Float);
+    let value = (next_policy_logits.softmax(-1, Kind::Float) * next_target_q).sum_dim_intlist([-1i64].as_slice(), false, Kind::Float);
     rewards + (1.0 - terminated) * value * gamma
 }
 
-pub struct Crr {
-    critic: QCritic,
+pub struct Crr<N: Module = Mlp> {
+    critic: QCritic<N>,
     store: nn::VarStore,
-    policy: Mlp,
+    policy: N,
     target_store: nn::VarStore,
-    target_policy: Mlp,
+    target_policy: N,
     optimizer: Adam,
     config: CrrConfig,
     /// The baseline's sampled actions.
-    samples: rand_pcg::Pcg64,
+    samples: SeedStreams,
 }
 
 impl Crr {
@@ -125,25 +128,39 @@ impl Crr {
             target_policy,
             optimizer,
             config: config.clone(),
-            samples: crate::seed::rng(spec.seed, "crr-baseline-actions"),
+            samples: SeedStreams::single("baseline_actions", crate::seed::rng(spec.seed, "crr-baseline-actions")),
         }
     }
 }
 
-impl Learner for Crr {
+impl super::pack::Stack for Crr {
+    type Stacked = Crr<StackedMlp>;
+
+    fn stacked(&self, seeds: i64) -> Crr<StackedMlp> {
+        let store = nn::VarStore::new(Device::Cpu);
+        let policy = StackedMlp::like(&(store.root() / "policy"), &self.policy, seeds);
+        let target_store = nn::VarStore::new(Device::Cpu);
+        let target_policy = StackedMlp::like(&(target_store.root() / "policy"), &self.target_policy, seeds);
+        let optimizer = Adam::new(&store, self.optimizer.lr);
+        let samples = self.samples.stacked(seeds);
+        Crr { critic: self.critic.stacked(seeds), store, policy, target_store, target_policy, optimizer, config: self.config.clone(), samples }
+    }
+}
+
+impl<N: Module> Learner for Crr<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
-        let rows = batch.actions.size()[0];
-        let count = (self.config.samples as i64 * rows) as usize;
-        let uniforms: Vec<f32> = (0..count).map(|_| self.samples.random::<f32>()).collect();
-        let uniforms = Tensor::from_slice(&uniforms).view([self.config.samples as i64, rows]);
+        let rows = *batch.actions.size().last().expect("a batch axis");
+        let m = self.config.samples as i64;
+        let uniforms = Tensor::from_slice(&self.samples.uniforms((m * rows) as usize));
+        let uniforms = if self.samples.is_stacked() { uniforms.view([-1, m, rows]) } else { uniforms.view([m, rows]) };
         let logits = self.policy.forward(&batch.observations);
         let weights = tch::no_grad(|| {
             let q = self.critic.q(&batch.observations);
-            let sampled = sample_actions(&logits.softmax(1, Kind::Float), &uniforms);
+            let sampled = sample_actions(&logits.softmax(-1, Kind::Float), &uniforms);
             filter_weights(&advantage(&q, &batch.actions, &sampled), self.config.filter, self.config.beta)
         });
         let policy_loss = weighted_cloning_loss(&logits, &batch.actions, &weights);
-        self.optimizer.backward_step(&policy_loss);
+        self.optimizer.backward_step(&policy_loss.sum(Kind::Float));
 
         let y = tch::no_grad(|| {
             let next_logits = self.target_policy.forward(&batch.next_observations);
@@ -160,9 +177,9 @@ impl Learner for Crr {
         vec![
             ("td_loss", td.detach()),
             ("policy_loss", policy_loss.detach()),
-            ("filter_share", weights.mean(Kind::Float)),
-            ("q_mean", q_data.mean(Kind::Float).detach()),
-            ("q_abs_max", q.detach().abs().max()),
+            ("filter_share", nets::batch_mean(&weights)),
+            ("q_mean", nets::batch_mean(&q_data).detach()),
+            ("q_abs_max", nets::batch_max(&q.detach().abs())),
         ]
     }
 
@@ -186,12 +203,11 @@ impl Learner for Crr {
     }
 
     fn streams(&self) -> serde_json::Value {
-        serde_json::json!({ "baseline_actions": super::stream_json(&self.samples) })
+        self.samples.json()
     }
 
     fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
-        self.samples = super::stream_from(streams, "baseline_actions")?;
-        Ok(())
+        self.samples.load(streams)
     }
 }
 

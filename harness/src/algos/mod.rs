@@ -239,7 +239,7 @@ impl Algo {
     /// Whether the seeds of a cell can train as one stacked learner ([`build_pack`]); the others
     /// train their seeds one after another.
     pub fn stacks(self) -> bool {
-        matches!(self, Algo::Dqn | Algo::Cql | Algo::QrDqn | Algo::Bve | Algo::Mce)
+        matches!(self, Algo::Dqn | Algo::Bc | Algo::Cql | Algo::Bcq | Algo::QrDqn | Algo::Rem | Algo::Crr | Algo::Bve | Algo::Mce)
     }
 
     /// Whether the algorithm learns with a teacher distilled from rules (ExID and ExID-SAC).
@@ -563,13 +563,29 @@ pub fn build_pack(algo: Algo, specs: &[Spec]) -> Result<Option<Box<dyn pack::Pac
             let config: dqn::DqnConfig = parse_config(algo, table)?;
             stacked(specs.iter().map(|spec| dqn::Dqn::new(spec, &config)).collect())
         }
+        Algo::Bc => {
+            let config: bc::BcConfig = parse_config(algo, table)?;
+            stacked(specs.iter().map(|spec| bc::Bc::new(spec, &config)).collect())
+        }
         Algo::Cql => {
             let config: cql::CqlConfig = parse_config(algo, table)?;
             stacked(specs.iter().map(|spec| cql::Cql::new(spec, &config)).collect())
         }
+        Algo::Bcq => {
+            let config: bcq::BcqConfig = parse_config(algo, table)?;
+            stacked(specs.iter().map(|spec| bcq::Bcq::new(spec, &config)).collect())
+        }
         Algo::QrDqn => {
             let config: qrdqn::QrDqnConfig = parse_config(algo, table)?;
             stacked(specs.iter().map(|spec| qrdqn::QrDqn::new(spec, &config)).collect())
+        }
+        Algo::Rem => {
+            let config: rem::RemConfig = parse_config(algo, table)?;
+            stacked(specs.iter().map(|spec| rem::Rem::new(spec, &config)).collect())
+        }
+        Algo::Crr => {
+            let config: crr::CrrConfig = parse_config(algo, table)?;
+            stacked(specs.iter().map(|spec| crr::Crr::new(spec, &config)).collect())
         }
         Algo::Bve => {
             let config: bve::BveConfig = parse_config(algo, table)?;

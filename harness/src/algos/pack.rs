@@ -11,20 +11,67 @@
 use std::collections::BTreeMap;
 
 use anyhow::{Context, Result};
+use rand::RngExt;
 use tch::Tensor;
 
 use super::{Learner, Progress, Stats};
 use crate::data::batch::Batch;
 
-/// A learner whose seeds can stack. Its stacked form reports every statistic per seed ([K]) and
-/// keeps no random streams, events or counters of its own (a learner with any is not `Stack`
-/// yet: REM's mixtures and ExID's teacher, for instance).
+/// A learner whose seeds can stack. Its stacked form reports every statistic per seed ([K]);
+/// its random streams, if it has any, are the seeds' own, as a JSON list of what each seed's
+/// learner writes (REM's mixtures); it keeps no events or counters (a learner with any is not
+/// `Stack` yet: ExID's teacher, for instance).
 pub trait Stack: Learner + Sized {
     type Stacked: Learner;
 
     /// A learner of `seeds` stacked copies of this one's shape, under the same names (its values
     /// are set from the members' states).
     fn stacked(&self, seeds: i64) -> Self::Stacked;
+}
+
+/// One named random stream of a learner per seed it trains: one in a single run, one per seed in
+/// a stack, whose streams (`Learner::streams`) are then the list of what each seed's learner
+/// writes under the same name (the pack hands seed k its entry).
+pub struct SeedStreams {
+    name: &'static str,
+    streams: Vec<rand_pcg::Pcg64>,
+    stacked: bool,
+}
+
+impl SeedStreams {
+    pub fn single(name: &'static str, stream: rand_pcg::Pcg64) -> SeedStreams {
+        SeedStreams { name, streams: vec![stream], stacked: false }
+    }
+
+    /// The streams of a stack of `seeds` (placeholders until the pack loads the members' own).
+    pub fn stacked(&self, seeds: i64) -> SeedStreams {
+        SeedStreams { name: self.name, streams: vec![self.streams[0].clone(); seeds as usize], stacked: true }
+    }
+
+    /// `per_seed` uniform draws in [0, 1) from each seed's stream, seed after seed.
+    pub fn uniforms(&mut self, per_seed: usize) -> Vec<f32> {
+        self.streams.iter_mut().flat_map(|stream| (0..per_seed).map(|_| stream.random::<f32>()).collect::<Vec<_>>()).collect()
+    }
+
+    /// Whether these are a stack's (draws then carry a leading seed axis).
+    pub fn is_stacked(&self) -> bool {
+        self.stacked
+    }
+
+    pub fn json(&self) -> serde_json::Value {
+        let each = |stream| serde_json::json!({ self.name: super::stream_json(stream) });
+        if self.stacked { self.streams.iter().map(each).collect() } else { each(&self.streams[0]) }
+    }
+
+    pub fn load(&mut self, streams: &serde_json::Value) -> Result<()> {
+        if self.stacked {
+            let seeds = streams.as_array().filter(|seeds| seeds.len() == self.streams.len()).context("a stack's random streams are one per seed")?;
+            self.streams = seeds.iter().map(|seed| super::stream_from(seed, self.name)).collect::<Result<_>>()?;
+        } else {
+            self.streams = vec![super::stream_from(streams, self.name)?];
+        }
+        Ok(())
+    }
 }
 
 /// The learners of K runs, stepped together.
@@ -107,6 +154,9 @@ impl<L: Stack> Pack for Stacked<L> {
         if !self.synced[k] {
             let state: BTreeMap<String, Tensor> = self.stack.state().into_iter().map(|(name, value)| (name, seed_slice(&value, k as i64))).collect();
             self.members[k].load_state(&state).context("copying a seed's state out of its pack")?;
+            if let Some(streams) = self.stack.streams().as_array() {
+                self.members[k].load_streams(&streams[k]).context("copying a seed's random streams out of its pack")?;
+            }
             self.synced[k] = true;
         }
         Ok(&mut self.members[k])
@@ -127,6 +177,8 @@ impl<L: Stack> Pack for Stacked<L> {
             stacked.insert(name.clone(), value);
         }
         self.stack.load_state(&stacked).context("stacking the seeds' states")?;
+        let streams = self.members.iter().map(|member| member.streams()).collect();
+        self.stack.load_streams(&streams).context("stacking the seeds' random streams")?;
         self.synced.fill(true);
         Ok(())
     }

@@ -5,14 +5,15 @@
 //! K = 200 as in the ExID port. The greedy action maximises the mean over heads.
 
 use anyhow::Result;
-use rand::RngExt;
 use serde::{Deserialize, Serialize};
 use tch::nn::Module;
 use tch::{Kind, Tensor};
 
 use super::dqn::{QCritic, QCriticConfig};
+use super::pack::SeedStreams;
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
+use crate::nets::stack::StackedMlp;
 use crate::nets::{self, Mlp};
 
 /// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
@@ -32,10 +33,10 @@ impl Default for RemConfig {
     }
 }
 
-pub struct Rem {
+pub struct Rem<N: Module = Mlp> {
     /// Online and target networks with K·|A| outputs, their optimizer and copy schedule.
-    critic: QCritic,
-    mixtures: rand_pcg::Pcg64,
+    critic: QCritic<N>,
+    mixtures: SeedStreams,
     config: RemConfig,
     actions: i64,
 }
@@ -44,49 +45,68 @@ impl Rem {
     pub fn new(spec: &Spec, config: &RemConfig) -> Rem {
         let outputs = spec.actions * config.heads;
         let critic = QCritic::with_outputs(spec, &config.critic, outputs, false);
-        let mixtures = crate::seed::rng(spec.seed, "rem-mixtures");
+        let mixtures = SeedStreams::single("mixtures", crate::seed::rng(spec.seed, "rem-mixtures"));
         Rem { critic, mixtures, config: config.clone(), actions: spec.actions }
     }
+}
 
-    /// Q-values of every head: [B, K, |A|].
-    fn heads(&self, net: &Mlp, states: &Tensor) -> Tensor {
-        net.forward(states).view([-1, self.config.heads, self.actions])
+impl super::pack::Stack for Rem {
+    type Stacked = Rem<StackedMlp>;
+
+    fn stacked(&self, seeds: i64) -> Rem<StackedMlp> {
+        Rem { critic: self.critic.stacked(seeds), mixtures: self.mixtures.stacked(seeds), config: self.config.clone(), actions: self.actions }
     }
 }
 
-/// Σₖ αₖ Qₖ: [B, K, A] mixed by α [K] into [B, A].
-pub fn mix(heads: &Tensor, alpha: &Tensor) -> Tensor {
-    (heads * alpha.view([1, -1, 1])).sum_dim_intlist([1].as_slice(), false, Kind::Float)
+impl<N: Module> Rem<N> {
+    /// Q-values of every head: [B, K, |A|] (a stack's: [seeds, B, K, |A|]).
+    fn heads(&self, net: &N, states: &Tensor) -> Tensor {
+        let outputs = net.forward(states);
+        let mut shape = outputs.size();
+        shape.pop();
+        shape.extend([self.config.heads, self.actions]);
+        outputs.view(shape.as_slice())
+    }
+
+    /// This step's mixture α of every seed: [K] (a stack's: [seeds, K]), each from its own stream.
+    fn draw_mixtures(&mut self) -> Tensor {
+        let heads = self.config.heads;
+        let alpha = Tensor::from_slice(&self.mixtures.uniforms(heads as usize));
+        let alpha = if self.mixtures.is_stacked() { alpha.view([-1, heads]) } else { alpha };
+        &alpha / alpha.sum_dim_intlist([-1i64].as_slice(), true, Kind::Float)
+    }
 }
 
-impl Learner for Rem {
+/// Σₖ αₖ Qₖ: [B, K, A] mixed by α [K] into [B, A] (a stack's: [seeds, B, K, A] by [seeds, K]).
+pub fn mix(heads: &Tensor, alpha: &Tensor) -> Tensor {
+    (heads * alpha.unsqueeze(-2).unsqueeze(-1)).sum_dim_intlist([-2i64].as_slice(), false, Kind::Float)
+}
+
+impl<N: Module> Learner for Rem<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
-        let weights: Vec<f32> = (0..self.config.heads).map(|_| self.mixtures.random::<f32>()).collect();
-        let alpha = Tensor::from_slice(&weights);
-        let alpha = &alpha / alpha.sum(Kind::Float);
+        let alpha = self.draw_mixtures();
         let target = tch::no_grad(|| {
             let next = mix(&self.heads(&self.critic.target, &batch.next_observations), &alpha);
-            &batch.rewards + (1.0 - &batch.terminated) * next.amax([1], false) * self.config.critic.gamma
+            &batch.rewards + (1.0 - &batch.terminated) * next.amax([-1i64], false) * self.config.critic.gamma
         });
         let q_data = nets::q_taken(&mix(&self.heads(&self.critic.net, &batch.observations), &alpha), &batch.actions);
         let loss = nets::huber(&q_data, &target);
         self.critic.step(&loss);
-        vec![("td_loss", loss.detach()), ("q_mean", q_data.mean(Kind::Float).detach())]
+        vec![("td_loss", loss.detach()), ("q_mean", nets::batch_mean(&q_data).detach())]
     }
 
     fn action_scores(&self, states: &Tensor) -> Tensor {
-        self.heads(&self.critic.net, states).mean_dim([1].as_slice(), false, Kind::Float)
+        self.heads(&self.critic.net, states).mean_dim([-2i64].as_slice(), false, Kind::Float)
     }
 
     super::checkpoint_is_the_critic!();
 
     fn streams(&self) -> serde_json::Value {
-        serde_json::json!({ "mixtures": super::stream_json(&self.mixtures) })
+        self.mixtures.json()
     }
 
     fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
-        self.mixtures = super::stream_from(streams, "mixtures")?;
-        Ok(())
+        self.mixtures.load(streams)
     }
 }
 
