@@ -85,6 +85,25 @@ fn a_run_whose_values_become_non_finite_stops_there_without_a_return_and_is_mark
     assert!(table.contains("cql † | 1 | **1 of 1** (1 broke down) | – |"), "{table}");
 }
 
+/// Runs of one algorithm that differ in a setting are never pooled into one row: each variant
+/// is its own row, named by the field that differs; runs alike but for their seed share one.
+#[test]
+fn the_runs_table_keeps_variants_of_an_algorithm_apart() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = tmp.path();
+    collect(base);
+    std::fs::write(base.join("small.toml"), "[train]\nsteps = 100\nlog_every = 50\neval_every = 100\neval_episodes = 1\ncheckpoint_every = 100\n").unwrap();
+    std::fs::write(base.join("large.toml"), "[train]\nsteps = 100\nlog_every = 50\neval_every = 100\neval_episodes = 1\ncheckpoint_every = 100\n[algo.cql]\nalpha = 4.0\n").unwrap();
+    for (config, seed, out) in [("small.toml", "1", "runs/a"), ("large.toml", "1", "runs/b"), ("large.toml", "2", "runs/c")] {
+        exid(&["-q", "train", "--algo", "cql", "--dataset", "collected/replay", "--config", config, "--seed", seed, "--out", out], base);
+    }
+    let table = exid(&["runs", "table", "runs", "--out", "table.md"], base);
+    let rows: Vec<&str> = table.lines().filter(|line| line.contains("| cql")).collect();
+    assert_eq!(rows.len(), 2, "{table}");
+    assert!(rows.iter().any(|row| row.contains("| cql [alpha=0.1] | 1 |")), "{table}");
+    assert!(rows.iter().any(|row| row.contains("| cql [alpha=4.0] | 2 |")), "{table}");
+}
+
 /// A sweep folder of three ExID seeds, one diverged and one broken down, as `exid sweep` leaves
 /// it (the files the report reads): the report counts and marks the diverged seed, and lists the
 /// broken-down one apart from every figure.

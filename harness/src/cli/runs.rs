@@ -1,5 +1,7 @@
 //! `exid runs table`: the finished runs under a folder, grouped by protocol, environment,
-//! dataset and algorithm, as a Markdown table (mean ± std over seeds).
+//! dataset and algorithm, as a Markdown table (mean ± std over seeds). Runs of one algorithm
+//! whose settings differ (ExID's forms, the interleaved protocol with and without the pause)
+//! are never pooled: each variant is its own row, labelled by the settings that tell it apart.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -25,6 +27,8 @@ pub enum RunsCommand {
 
 #[derive(Default)]
 struct Group {
+    /// The learner (None for a "+DK" row, which evaluates the rules beside it).
+    algo: Option<crate::algos::Algo>,
     seeds: Vec<u64>,
     finals: Vec<f64>,
     bests: Vec<f64>,
@@ -64,7 +68,7 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
     if dirs.is_empty() {
         return Err(crate::input_error!("no run folders (run.json) under {}", runs.display()));
     }
-    let mut groups: BTreeMap<(String, String, String, String, String), Group> = BTreeMap::new();
+    let mut finished = Vec::new();
     let mut unfinished = Vec::new();
     for dir in &dirs {
         if !dir.join("final.json").is_file() {
@@ -73,22 +77,21 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
         }
         let summary: crate::run::Summary = records::read(&dir.join("final.json"), "run summary")?;
         let identity = records::read::<records::RunRecord>(&dir.join("run.json"), "run record")?.identity;
+        finished.push((dir, summary, identity));
+    }
+    let labels = variant_labels(&runs, &finished);
+    let mut groups: BTreeMap<(String, String, String, String, String), Group> = BTreeMap::new();
+    for ((dir, summary, identity), label) in finished.iter().zip(labels) {
         let protocol = identity.settings.protocol.name().to_string();
         let env = identity.env.clone();
         let dataset = crate::paths::shown(&identity.dataset.dir);
-        let algo = identity.algo.name().to_string();
         let seed = identity.seed;
-        // The suite: the first folder under the runs root that holds the run (e.g. fair,
-        // interleaved, or `--seeds`' OUT); "." for a run directly under the root, so that the
-        // seed folders of `exid train --seeds … --out OUT` table as one group under `runs table OUT`.
-        let within = dir.strip_prefix(&runs).map(|p| p.components().collect::<Vec<_>>()).unwrap_or_default();
-        let suite = match within.as_slice() {
-            [first, _, ..] => first.as_os_str().to_string_lossy().into_owned(),
-            _ => ".".to_string(),
-        };
-        let mut add = |algo: String, final_return: Option<f64>, best: Option<f64>, updates: u64| {
-            let algo_is_dk = algo.ends_with("+DK");
-            let group = groups.entry((suite.clone(), protocol.clone(), env.clone(), dataset.clone(), algo)).or_default();
+        let suite = suite_of(&runs, dir);
+        let mut add = |algo_is_dk: bool, final_return: Option<f64>, best: Option<f64>, updates: u64| {
+            let dk = if algo_is_dk { "+DK" } else { "" };
+            let row = format!("{}{dk}{label}", identity.algo.name());
+            let group = groups.entry((suite.clone(), protocol.clone(), env.clone(), dataset.clone(), row)).or_default();
+            group.algo = (!algo_is_dk).then_some(identity.algo);
             group.seeds.push(seed);
             group.finals.extend(final_return);
             group.broke_down += (!algo_is_dk && summary.broke_down.is_some()) as usize;
@@ -102,11 +105,11 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
                 group.in_range.push(100.0 * share);
             }
         };
-        add(algo.clone(), summary.final_return, summary.best.map(|(_, best)| best), summary.teacher_updates);
+        add(false, summary.final_return, summary.best.map(|(_, best)| best), summary.teacher_updates);
         let with_rules = dir.join("with-rules.json");
         if with_rules.is_file() {
             let evaluation: EvalFile = records::read(&with_rules, "evaluation file (exid eval --out)")?;
-            add(format!("{algo}+DK"), Some(evaluation.report.mean_return), None, 0);
+            add(true, Some(evaluation.report.mean_return), None, 0);
         }
     }
     let ms = |values: &[f64]| {
@@ -126,7 +129,9 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
          below the table's root that holds the run (`.` for runs directly under it). *diverged*: runs whose value estimates left the \
          data's bound, 10·max|r|/(1−γ) (final.json's `diverged`), marked †: their returns are not a working \
          learner's; *broke down*: of those, runs whose values became non-finite (NaN or ±inf; final.json's \
-         `broke_down`): they stopped there and have no return, so the group's returns are over its other seeds.\n\n",
+         `broke_down`): they stopped there and have no return, so the group's returns are over its other seeds. \
+         *algorithm* `[field=value, …]`: runs of one algorithm whose settings differ, one row per variant, \
+         named by the fields that differ.\n\n",
     );
     if with_in_range {
         text.push_str("*in range*: the environment's in-range measure at the final evaluation, in % of steps (simglucose: time in range, CGM 70–180 mg/dL).\n\n");
@@ -135,8 +140,8 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
         text.push_str("| suite | protocol | env | dataset | algorithm | seeds | diverged | final return | best | gradient steps | teacher updates |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
     }
     for ((suite, protocol, env, dataset, algo), g) in &groups {
-        let updates = if crate::algos::Algo::named(algo).is_some_and(crate::algos::Algo::needs_teacher) { g.teacher_updates.iter().map(|u| u.to_string()).collect::<Vec<_>>().join(", ") } else { "–".into() };
-        let steps = if algo.ends_with("+DK") { "–".into() } else { format!("{:.0}", g.steps.iter().sum::<u64>() as f64 / g.steps.len().max(1) as f64) };
+        let updates = if g.algo.is_some_and(crate::algos::Algo::needs_teacher) { g.teacher_updates.iter().map(|u| u.to_string()).collect::<Vec<_>>().join(", ") } else { "–".into() };
+        let steps = if g.algo.is_none() { "–".into() } else { format!("{:.0}", g.steps.iter().sum::<u64>() as f64 / g.steps.len().max(1) as f64) };
         let in_range = if with_in_range { format!(" {} |", ms(&g.in_range)) } else { String::new() };
         let broke_down = if g.broke_down > 0 { format!(" ({} broke down)", g.broke_down) } else { String::new() };
         let (mark, diverged) = if g.diverged > 0 { (" †", format!("**{} of {}**{broke_down}", g.diverged, g.seeds.len())) } else { ("", "0".to_string()) };
@@ -150,6 +155,67 @@ pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
     crate::fsio::write_atomic(&out, text.as_bytes())?;
     printer.result(text.trim_end());
     Ok(())
+}
+
+/// The suite of a run: the first folder under the runs root that holds it (e.g. fair,
+/// interleaved, or `--seeds`' OUT); "." for a run directly under the root, so that the seed
+/// folders of `exid train --seeds … --out OUT` table as one group under `runs table OUT`.
+fn suite_of(root: &Path, dir: &Path) -> String {
+    let within = dir.strip_prefix(root).map(|p| p.components().collect::<Vec<_>>()).unwrap_or_default();
+    match within.as_slice() {
+        [first, _, ..] => first.as_os_str().to_string_lossy().into_owned(),
+        _ => ".".to_string(),
+    }
+}
+
+/// What makes a run this run beyond its row's key and its seed: the learner's settings, the
+/// training settings, the knowledge and the dynamics model, as dotted paths and their values.
+fn variant_fields(identity: &records::RunIdentity) -> BTreeMap<String, String> {
+    fn flatten(path: String, value: &serde_json::Value, out: &mut BTreeMap<String, String>) {
+        match value {
+            serde_json::Value::Object(map) => map.iter().for_each(|(key, value)| flatten(if path.is_empty() { key.clone() } else { format!("{path}.{key}") }, value, out)),
+            other => {
+                out.insert(path, other.to_string().trim_matches('"').to_string());
+            }
+        }
+    }
+    let whole = serde_json::json!({ "config": identity.config, "settings": identity.settings, "knowledge": identity.knowledge, "dynamics": identity.dynamics });
+    let mut fields = BTreeMap::new();
+    flatten(String::new(), &whole, &mut fields);
+    fields
+}
+
+/// Each run's label within its row: empty where every run of the row's key (suite, protocol,
+/// environment, dataset, algorithm) is alike but for its seed, else ` [field=value, …]` over the
+/// fields in which the key's runs differ (a field by its last name where that is unambiguous).
+fn variant_labels(root: &Path, runs: &[(&PathBuf, crate::run::Summary, records::RunIdentity)]) -> Vec<String> {
+    let key = |(dir, _, identity): &(&PathBuf, crate::run::Summary, records::RunIdentity)| {
+        (suite_of(root, dir), identity.settings.protocol.name(), identity.env.clone(), identity.dataset.dir.clone(), identity.algo)
+    };
+    let fields: Vec<BTreeMap<String, String>> = runs.iter().map(|(_, _, identity)| variant_fields(identity)).collect();
+    // A field differs within a key when some run's value (or its absence) is not the first run's.
+    let mut first: BTreeMap<_, &BTreeMap<String, String>> = BTreeMap::new();
+    let mut differing: BTreeMap<_, std::collections::BTreeSet<String>> = BTreeMap::new();
+    for (run, own) in runs.iter().zip(&fields) {
+        let reference = *first.entry(key(run)).or_insert(own);
+        let names = own.keys().chain(reference.keys()).filter(|name| own.get(*name) != reference.get(*name)).cloned();
+        differing.entry(key(run)).or_default().extend(names);
+    }
+    runs.iter()
+        .zip(&fields)
+        .map(|(run, own)| {
+            let names = &differing[&key(run)];
+            if names.is_empty() {
+                return String::new();
+            }
+            let short = |name: &String| {
+                let last = name.rsplit('.').next().unwrap_or(name);
+                if names.iter().filter(|other| other.rsplit('.').next() == Some(last)).count() == 1 { last.to_string() } else { name.clone() }
+            };
+            let parts: Vec<String> = names.iter().map(|name| format!("{}={}", short(name), own.get(name).map_or("–", String::as_str))).collect();
+            format!(" [{}]", parts.join(", "))
+        })
+        .collect()
 }
 
 /// What `exid eval --out FILE` writes, as far as the table reads it.
