@@ -331,6 +331,38 @@ fn a_failing_cell_is_reported_with_its_log_and_the_others_finish() {
     assert!(status.contains("3 cells: 2 done, 0 running, 1 failed") && status.contains(&log), "{status}");
 }
 
+/// Two sweeps of one folder can pick the same pending cell at once: the process that locks it
+/// first runs it, the other leaves it to that one (a note, not a failure) and runs the rest.
+#[test]
+fn a_cell_locked_by_another_process_is_left_to_it_and_the_rest_run() {
+    let scratch = Scratch::new();
+    let spec = SPEC.replace("steps = 600", "steps = 200").replace("eval_every = 300", "eval_every = 200");
+    let path = scratch.dir.path().join("sweep.toml");
+    std::fs::write(&path, spec).unwrap();
+    let out = scratch.dir.path().join("out");
+    let sweep = |extra: &[&str]| {
+        let mut args = vec!["sweep", path.to_str().unwrap(), "--out", out.to_str().unwrap()];
+        args.extend(extra);
+        exid(&args)
+    };
+    let listed = text(&sweep(&["--list"]).stdout);
+    let bc: Vec<String> = listed.lines().filter(|l| l.contains(" bc fair seed ")).map(|l| l.split_whitespace().next().unwrap().to_string()).collect();
+    assert_eq!(bc.len(), 2, "{listed}");
+    assert!(sweep(&["--prepare", "CartPole-v1"]).status.success());
+    // This test process plays the other runner of the first cell: it holds that cell's lock.
+    std::fs::create_dir_all(out.join("locks")).unwrap();
+    let held = std::fs::File::options().create(true).truncate(false).write(true).open(out.join(format!("locks/cell-{}.lock", bc[0]))).unwrap();
+    held.try_lock().unwrap();
+    let output = sweep(&["--cells", &bc.join(",")]);
+    assert!(output.status.success(), "{}", text(&output.stderr));
+    assert!(text(&output.stderr).contains(&format!("cell {} (CartPole-v1 reduced-replay bc fair seed 1) is running in another process: left to it", bc[0])), "{}", text(&output.stderr));
+    assert!(!out.join(format!("cells/{}/run/final.json", bc[0])).exists(), "the held cell was run anyway");
+    assert!(out.join(format!("cells/{}/run/final.json", bc[1])).is_file(), "the other cell of the pack did not run");
+    drop(held);
+    assert!(sweep(&["--cells", &bc.join(",")]).status.success());
+    assert!(out.join(format!("cells/{}/run/final.json", bc[0])).is_file(), "the cell runs once its lock is free");
+}
+
 /// A fixed behaviour controller (simglucose's) is evaluated once on the fair cells' evaluation
 /// episodes and reported beside the learners; data of no single controller (`mixed`) gets none.
 #[test]

@@ -101,7 +101,10 @@ pub fn run(args: SweepArgs, printer: &Printer) -> Result<()> {
         crate::interrupt::install();
         let members = keys.iter().map(|key| sweep.cell(key)).collect::<Result<Vec<_>>>()?;
         for (cell, summary) in members.iter().zip(sweep::run_cells(&layout, &members, &registry, printer)?) {
-            printer.result(format!("{} ({}): {}", cell.label(), cell.key, summary.outcome()));
+            // A cell left to another process was noted as such.
+            if let Some(summary) = summary {
+                printer.result(format!("{} ({}): {}", cell.label(), cell.key, summary.outcome()));
+            }
         }
         return Ok(());
     }

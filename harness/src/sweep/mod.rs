@@ -350,21 +350,21 @@ pub fn packs(cells: &[Cell], indices: &[usize], size: PackSize) -> Vec<Vec<usize
     packs.into_iter().map(|(_, members)| members).collect()
 }
 
-/// Lock a cell for running in this process (its folder made if missing); an error when another
+/// Lock a cell for running in this process (its folder made if missing); None when another
 /// process runs it.
-fn lock_cell(layout: &Layout, cell: &Cell) -> Result<File> {
+fn lock_cell(layout: &Layout, cell: &Cell) -> Result<Option<File>> {
     std::fs::create_dir_all(layout.cell_dir(&cell.key))?;
     let lock = layout.lock(&format!("cell-{}", cell.key))?;
     let mut tries = 0;
     loop {
         match lock.try_lock() {
-            Ok(()) => return Ok(lock),
+            Ok(()) => return Ok(Some(lock)),
             // A status check holds the shared lock for an instant; another runner holds it for good.
             Err(std::fs::TryLockError::WouldBlock) if tries < 20 => {
                 tries += 1;
                 std::thread::sleep(std::time::Duration::from_millis(50));
             }
-            Err(std::fs::TryLockError::WouldBlock) => anyhow::bail!("cell {} ({}) is running in another process", cell.key, cell.label()),
+            Err(std::fs::TryLockError::WouldBlock) => return Ok(None),
             Err(std::fs::TryLockError::Error(e)) => return Err(e.into()),
         }
     }
@@ -372,9 +372,28 @@ fn lock_cell(layout: &Layout, cell: &Cell) -> Result<File> {
 
 /// Run (or resume, or find done) cells in this process as one pack when they stack
 /// (`exid sweep SPEC --cells KEY,KEY`, or `--cell KEY` for one): each keeps its folder, lock, cell.json, run and status.
-/// Summaries in the order of `cells`.
-pub fn run_cells(layout: &Layout, cells: &[&Cell], registry: &Registry, printer: &Printer) -> Result<Vec<crate::run::Summary>> {
-    let _locks = cells.iter().map(|cell| lock_cell(layout, cell)).collect::<Result<Vec<_>>>()?;
+/// A cell that another process is running is left to it (two sweeps of one folder can pick the
+/// same pending cell at once; the one that locks it first runs it). Summaries in the order of
+/// `cells`, None for a cell left to another process.
+pub fn run_cells(layout: &Layout, cells: &[&Cell], registry: &Registry, printer: &Printer) -> Result<Vec<Option<crate::run::Summary>>> {
+    let mut locks = Vec::new();
+    let mut mine = Vec::new();
+    for &cell in cells {
+        match lock_cell(layout, cell)? {
+            Some(lock) => {
+                locks.push(lock);
+                mine.push(cell);
+            }
+            None => printer.note(format!("cell {} ({}) is running in another process: left to it", cell.key, cell.label())),
+        }
+    }
+    let summaries = run_locked_cells(layout, &mine, registry, printer)?;
+    let mut summaries = mine.iter().map(|cell| cell.key.clone()).zip(summaries).collect::<BTreeMap<_, _>>();
+    Ok(cells.iter().map(|cell| summaries.remove(&cell.key)).collect())
+}
+
+/// [`run_cells`] for the cells this process holds the locks of.
+fn run_locked_cells(layout: &Layout, cells: &[&Cell], registry: &Registry, printer: &Printer) -> Result<Vec<crate::run::Summary>> {
     let summary_file = |cell: &Cell| layout.cell_dir(&cell.key).join("run/final.json");
     let read_summary = |cell: &Cell| -> Result<crate::run::Summary> {
         let file = summary_file(cell);

@@ -173,7 +173,7 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, pack: super::PackSize, 
                         let cell = &cells[i];
                         // A pack that failed may have finished some of its cells.
                         let finished = layout.cell_dir(&cell.key).join("run/final.json").is_file();
-                        if exit.success() || finished {
+                        if finished {
                             outcome.done += 1;
                             total.inc(1);
                             // The cell's own process wrote and checked it; this only shows it.
@@ -186,6 +186,10 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, pack: super::PackSize, 
                             say(format!("done {} ({}){summary}", cell.label(), cell.key));
                         } else if code == Some(crate::interrupt::EXIT_INTERRUPTED) || (stopping && code.is_none()) {
                             outcome.interrupted += 1;
+                        } else if exit.success() {
+                            // Unfinished after a clean exit: another process had locked it first.
+                            outcome.elsewhere += 1;
+                            say(format!("left {} ({}) to the process running it", cell.label(), cell.key));
                         } else {
                             say(format!("FAILED {} ({}), exit {}: log {}", cell.label(), cell.key, code.map_or("by signal".to_string(), |c| c.to_string()), task.log.display()));
                             outcome.failed.push((cell.label(), task.log.clone()));
