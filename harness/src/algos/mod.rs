@@ -551,50 +551,26 @@ pub fn build(algo: Algo, spec: Spec) -> Result<(Box<dyn Learner>, serde_json::Va
 /// The learners of `specs` (one per seed, alike but for the seed) as one stacked pack, when
 /// `algo` stacks (see [`Algo::stacks`]); None otherwise: those seeds train one after another.
 pub fn build_pack(algo: Algo, specs: &[Spec]) -> Result<Option<Box<dyn pack::Pack>>> {
-    fn stacked<L: pack::Stack + 'static>(members: Vec<L>) -> Result<Option<Box<dyn pack::Pack>>>
+    /// The pack of `new`'s learner for every seed, under the cell's one config.
+    fn stacked<C, L>(algo: Algo, specs: &[Spec], new: fn(&Spec, &C) -> L) -> Result<Option<Box<dyn pack::Pack>>>
     where
+        C: serde::de::DeserializeOwned + Serialize + Default,
+        L: pack::Stack + 'static,
         L::Stacked: 'static,
     {
-        Ok(Some(Box::new(pack::Stacked::new(members)?)))
+        let config: C = parse_config(algo, &specs.first().context("a pack needs at least one seed")?.config)?;
+        Ok(Some(Box::new(pack::Stacked::new(specs.iter().map(|spec| new(spec, &config)).collect())?)))
     }
-    let table = &specs.first().context("a pack needs at least one seed")?.config;
     match algo {
-        Algo::Dqn => {
-            let config: dqn::DqnConfig = parse_config(algo, table)?;
-            stacked(specs.iter().map(|spec| dqn::Dqn::new(spec, &config)).collect())
-        }
-        Algo::Bc => {
-            let config: bc::BcConfig = parse_config(algo, table)?;
-            stacked(specs.iter().map(|spec| bc::Bc::new(spec, &config)).collect())
-        }
-        Algo::Cql => {
-            let config: cql::CqlConfig = parse_config(algo, table)?;
-            stacked(specs.iter().map(|spec| cql::Cql::new(spec, &config)).collect())
-        }
-        Algo::Bcq => {
-            let config: bcq::BcqConfig = parse_config(algo, table)?;
-            stacked(specs.iter().map(|spec| bcq::Bcq::new(spec, &config)).collect())
-        }
-        Algo::QrDqn => {
-            let config: qrdqn::QrDqnConfig = parse_config(algo, table)?;
-            stacked(specs.iter().map(|spec| qrdqn::QrDqn::new(spec, &config)).collect())
-        }
-        Algo::Rem => {
-            let config: rem::RemConfig = parse_config(algo, table)?;
-            stacked(specs.iter().map(|spec| rem::Rem::new(spec, &config)).collect())
-        }
-        Algo::Crr => {
-            let config: crr::CrrConfig = parse_config(algo, table)?;
-            stacked(specs.iter().map(|spec| crr::Crr::new(spec, &config)).collect())
-        }
-        Algo::Bve => {
-            let config: bve::BveConfig = parse_config(algo, table)?;
-            stacked(specs.iter().map(|spec| bve::Bve::new(spec, &config)).collect())
-        }
-        Algo::Mce => {
-            let config: mce::MceConfig = parse_config(algo, table)?;
-            stacked(specs.iter().map(|spec| mce::Mce::new(spec, &config)).collect())
-        }
+        Algo::Dqn => stacked(algo, specs, dqn::Dqn::new),
+        Algo::Bc => stacked(algo, specs, bc::Bc::new),
+        Algo::Cql => stacked(algo, specs, cql::Cql::new),
+        Algo::Bcq => stacked(algo, specs, bcq::Bcq::new),
+        Algo::QrDqn => stacked(algo, specs, qrdqn::QrDqn::new),
+        Algo::Rem => stacked(algo, specs, rem::Rem::new),
+        Algo::Crr => stacked(algo, specs, crr::Crr::new),
+        Algo::Bve => stacked(algo, specs, bve::Bve::new),
+        Algo::Mce => stacked(algo, specs, mce::Mce::new),
         _ => Ok(None),
     }
 }
