@@ -97,8 +97,8 @@ pub enum BenchCommand {
         /// Discrete-action data (CartPole-v1's reduced replay data for the published figures).
         #[arg(long)]
         dataset: PathBuf,
-        /// Algorithms that stack.
-        #[arg(long, value_enum, value_delimiter = ',', default_value = "dqn,cql")]
+        /// Algorithms that stack (by default every one: the discrete learners but ExID).
+        #[arg(long, value_enum, value_delimiter = ',', default_value = "dqn,bc,cql,bcq,qr-dqn,rem,crr,bve,mce")]
         algos: Vec<Algo>,
         /// Seeds per pack (K).
         #[arg(long, value_delimiter = ',', default_value = "1,2,5,10")]
