@@ -80,11 +80,7 @@ impl super::pack::Stack for QrDqn {
 impl<N: Module> QrDqn<N> {
     /// Every action's quantiles: [B, |A|, N] (a stack's: [K, B, |A|, N]).
     fn quantiles(&self, net: &N, states: &Tensor) -> Tensor {
-        let outputs = net.forward(states);
-        let mut shape = outputs.size();
-        shape.pop();
-        shape.extend([self.actions, self.config.quantiles]);
-        outputs.view(shape.as_slice())
+        net.forward(states).unflatten(-1, [self.actions, self.config.quantiles])
     }
 
     /// θ(s, a) for each row's action: [B, N] (a stack's: [K, B, N]).

@@ -61,11 +61,7 @@ impl super::pack::Stack for Rem {
 impl<N: Module> Rem<N> {
     /// Q-values of every head: [B, K, |A|] (a stack's: [seeds, B, K, |A|]).
     fn heads(&self, net: &N, states: &Tensor) -> Tensor {
-        let outputs = net.forward(states);
-        let mut shape = outputs.size();
-        shape.pop();
-        shape.extend([self.config.heads, self.actions]);
-        outputs.view(shape.as_slice())
+        net.forward(states).unflatten(-1, [self.config.heads, self.actions])
     }
 
     /// This step's mixture α of every seed: [K] (a stack's: [seeds, K]), each from its own stream.

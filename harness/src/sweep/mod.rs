@@ -376,20 +376,13 @@ fn lock_cell(layout: &Layout, cell: &Cell) -> Result<Option<File>> {
 /// same pending cell at once; the one that locks it first runs it). Summaries in the order of
 /// `cells`, None for a cell left to another process.
 pub fn run_cells(layout: &Layout, cells: &[&Cell], registry: &Registry, printer: &Printer) -> Result<Vec<Option<crate::run::Summary>>> {
-    let mut locks = Vec::new();
-    let mut mine = Vec::new();
-    for &cell in cells {
-        match lock_cell(layout, cell)? {
-            Some(lock) => {
-                locks.push(lock);
-                mine.push(cell);
-            }
-            None => printer.note(format!("cell {} ({}) is running in another process: left to it", cell.key, cell.label())),
-        }
+    let locks = cells.iter().map(|cell| lock_cell(layout, cell)).collect::<Result<Vec<_>>>()?;
+    for (cell, _) in cells.iter().zip(&locks).filter(|(_, lock)| lock.is_none()) {
+        printer.note(format!("cell {} ({}) is running in another process: left to it", cell.key, cell.label()));
     }
-    let summaries = run_locked_cells(layout, &mine, registry, printer)?;
-    let mut summaries = mine.iter().map(|cell| cell.key.clone()).zip(summaries).collect::<BTreeMap<_, _>>();
-    Ok(cells.iter().map(|cell| summaries.remove(&cell.key)).collect())
+    let mine: Vec<&Cell> = cells.iter().zip(&locks).filter(|(_, lock)| lock.is_some()).map(|(cell, _)| *cell).collect();
+    let mut summaries = run_locked_cells(layout, &mine, registry, printer)?.into_iter();
+    Ok(locks.iter().map(|lock| lock.as_ref().and_then(|_| summaries.next())).collect())
 }
 
 /// [`run_cells`] for the cells this process holds the locks of.
