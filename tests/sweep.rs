@@ -331,6 +331,58 @@ fn a_failing_cell_is_reported_with_its_log_and_the_others_finish() {
     assert!(status.contains("3 cells: 2 done, 0 running, 1 failed") && status.contains(&log), "{status}");
 }
 
+/// A suite reported in parts (each part's report keeps its runs in runs.json) merges into the
+/// report of the whole, table for table and figure for figure, without the sweep folder; a run
+/// held by two of the folders merged is refused.
+#[test]
+fn reports_of_parts_merge_into_the_report_of_the_whole() {
+    let scratch = Scratch::new();
+    let spec = SPEC.replace("seeds = [1, 2]", "seeds = [1]").replace("steps = 600", "steps = 200").replace("eval_every = 300", "eval_every = 200");
+    let path = scratch.dir.path().join("sweep.toml");
+    std::fs::write(&path, spec).unwrap();
+    let (path, sweep) = (path.to_str().unwrap(), scratch.dir.path().join("out"));
+    let sweep = sweep.to_str().unwrap();
+    let output = exid(&["sweep", path, "--out", sweep, "--jobs", "2"]);
+    assert!(output.status.success(), "{}", text(&output.stderr));
+    let report = |name: &str, args: &[&str]| {
+        let out = scratch.dir.path().join(name);
+        let mut all = vec!["report"];
+        all.extend_from_slice(args);
+        all.extend_from_slice(&["--out", out.to_str().unwrap()]);
+        let output = exid(&all);
+        (output, out)
+    };
+    let (whole_output, whole) = report("whole", &[sweep, "--spec", path]);
+    assert!(whole_output.status.success(), "{}", text(&whole_output.stderr));
+    let (a_output, a) = report("part-a", &[sweep, "--spec", path, "--only", "algo=exid"]);
+    let (b_output, b) = report("part-b", &[sweep, "--spec", path, "--only", "algo=cql", "--only", "algo=bc"]);
+    assert!(a_output.status.success() && b_output.status.success(), "{}{}", text(&a_output.stderr), text(&b_output.stderr));
+    // The sweep folder may be gone by the time the parts are merged.
+    std::fs::rename(sweep, scratch.dir.path().join("gone")).unwrap();
+    let (merged_output, merged) = report("merged", &[b.to_str().unwrap(), a.to_str().unwrap()]);
+    assert!(merged_output.status.success(), "{}", text(&merged_output.stderr));
+
+    let tables = |dir: &Path| serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()["report"].clone();
+    let (whole_tables, merged_tables) = (tables(&whole), tables(&merged));
+    assert_eq!(whole_tables, merged_tables);
+    assert_eq!(whole_tables["cells_finished"], 3);
+    assert!(whole_tables["groups"].as_array().unwrap().iter().any(|g| g["algo"] == "cql+DK"), "{whole_tables}");
+    assert_eq!(std::fs::read(whole.join("report.csv")).unwrap(), std::fs::read(merged.join("report.csv")).unwrap());
+    let figures = whole_tables["figures"].as_array().unwrap();
+    assert!(figures.iter().any(|f| f.as_str().unwrap().starts_with("figures/coverage-")), "{figures:?}");
+    for figure in figures {
+        let figure = figure.as_str().unwrap();
+        assert!(std::fs::read(whole.join(figure)).unwrap() == std::fs::read(merged.join(figure)).unwrap(), "{figure} differs");
+    }
+    let markdown = std::fs::read_to_string(merged.join("report.md")).unwrap();
+    assert!(markdown.starts_with(&format!("# Sweep report: `{}`, `{}`", b.display(), a.display())), "{markdown}");
+
+    // A run in two of the folders would count twice: refused, naming both.
+    let (twice, _) = report("twice", &[whole.to_str().unwrap(), a.to_str().unwrap()]);
+    assert_eq!(twice.status.code(), Some(2), "{}", text(&twice.stderr));
+    assert!(text(&twice.stderr).contains("both hold") && text(&twice.stderr).contains("exid"), "{}", text(&twice.stderr));
+}
+
 /// Two sweeps of one folder can pick the same pending cell at once: the process that locks it
 /// first runs it, the other leaves it to that one (a note, not a failure) and runs the rest.
 #[test]

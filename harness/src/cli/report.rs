@@ -9,12 +9,15 @@ use crate::printer::Printer;
 
 #[derive(Debug, Args)]
 pub struct ReportArgs {
-    /// The sweep folder (made by `exid sweep SPEC --out DIR`, locally or by a scheduler).
-    pub dir: PathBuf,
+    /// Sweep folders (made by `exid sweep SPEC --out DIR`, locally or by a scheduler) or report
+    /// folders (made by `exid report`, whose runs.json keeps what they read): several merge into
+    /// one report, as if one folder held all their cells (a suite reported in parts).
+    #[arg(required = true, value_name = "DIR")]
+    pub dirs: Vec<PathBuf>,
     /// Where report.md, report.csv, report.json and figures/ go.
     #[arg(long)]
     pub out: PathBuf,
-    /// Report only this spec's cells (needed when DIR also holds cells of an edited spec).
+    /// Report only this spec's cells (needed when a sweep folder also holds cells of an edited spec).
     #[arg(long)]
     pub spec: Option<PathBuf>,
     /// With --spec: only cells whose FIELD is VALUE, as `exid sweep --only`.
@@ -31,7 +34,7 @@ pub fn run(args: ReportArgs, printer: &Printer) -> Result<()> {
         }
         None => (None, String::new()),
     };
-    crate::report::write(&args.dir, &args.out, keys.as_ref(), &scope, "", printer)?;
+    crate::report::write(&args.dirs, &args.out, keys.as_ref(), &scope, "", printer)?;
     printer.result(format!("wrote {}", args.out.join("report.md").display()));
     Ok(())
 }

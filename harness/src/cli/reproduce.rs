@@ -98,7 +98,7 @@ pub fn run(args: ReproduceArgs, printer: &Printer) -> Result<()> {
     );
     if outcome.done + outcome.already_done > 0 {
         let keys: std::collections::BTreeSet<String> = cells.iter().map(|c| c.key.clone()).collect();
-        crate::report::write(&layout.root, &out, Some(&keys), "", &extra, printer)?;
+        crate::report::write(std::slice::from_ref(&layout.root), &out, Some(&keys), "", &extra, printer)?;
         printer.result(format!("wrote {} ({:.1} min)", out.join("report.md").display(), seconds / 60.0));
     }
     super::sweep::conclude(&outcome, cells.len(), printer)

@@ -2,7 +2,7 @@
 //! bootstrap intervals, performance profiles, coverage maps.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::Result;
 
@@ -146,17 +146,29 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, o
         plot::curves(&stem, &format!("Performance profile — protocol {protocol} ({})", protocol_short(mode)), "normalised final return τ (0 random, 1 behaviour's expert)", "fraction of runs above τ", &curves)?;
         made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
     }
-    // Coverage maps of the datasets (kept versus omitted states).
-    let mut mapped: BTreeMap<(String, String), (&PathBuf, &[String; 2])> = BTreeMap::new();
+    // Coverage maps of the datasets (kept versus omitted states): drawn from a sweep cell's
+    // dataset, or the map a report folder drew from it when that report was made.
+    let mut mapped: BTreeMap<(String, String), (&super::Source, &[String; 2])> = BTreeMap::new();
     for run in runs {
         if let Some(map) = &run.map {
-            mapped.entry((run.env.clone(), run.dataset.clone())).or_insert((&run.dataset_dir, map));
+            mapped.entry((run.env.clone(), run.dataset.clone())).or_insert((&run.source, map));
         }
     }
-    for ((env, dataset), (data_dir, [x, y])) in mapped {
-        let file = dir.join(format!("{}.png", slug(&["coverage", &env, &dataset])));
-        crate::jobs::plots::plot_states(data_dir, x, y, &file)?;
-        made.push(format!("figures/{}", file.file_name().unwrap_or_default().to_string_lossy()));
+    for ((env, dataset), (source, [x, y])) in mapped {
+        let name = format!("{}.png", slug(&["coverage", &env, &dataset]));
+        let file = dir.join(&name);
+        match &source.dataset_dir {
+            Some(data_dir) => crate::jobs::plots::plot_states(data_dir, x, y, &file)?,
+            None => {
+                let drawn = source.folder.join("figures").join(&name);
+                // A report folder reported into itself keeps its map (a copy onto itself would empty it).
+                let same = drawn.canonicalize().ok().is_some_and(|d| file.canonicalize().ok() == Some(d));
+                if !same {
+                    std::fs::copy(&drawn, &file).map_err(|e| crate::input_error!("{}: the coverage map of {env} {dataset} is missing from this report folder ({e}); report its sweep folder again", drawn.display()))?;
+                }
+            }
+        }
+        made.push(format!("figures/{name}"));
     }
     Ok(made)
 }

@@ -1,13 +1,15 @@
 //! The report's input: a sweep folder's finished cells (cell.json, final.json, the evaluation
 //! CSVs) read into [`Run`]s, with their "+DK" evaluations and behaviour controllers, and who
-//! made each cell's bits (run.json's commit, CPU and numerical path).
+//! made each cell's bits (run.json's commit, CPU and numerical path); or the same, as an earlier
+//! report kept it in its runs.json. Several folders' runs merge into one report (a suite run in
+//! parts, on several days or machines, whose work folders need not survive).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
-use super::{BEHAVIOUR, BrokenRun, MadeBy, Maker, Run};
+use super::{BEHAVIOUR, BrokenRun, MadeBy, Maker, Run, Source};
 use crate::run::settings::Protocol;
 
 /// cell.json as the report reads it: the sweep's record with the part of its cell the report uses.
@@ -57,6 +59,7 @@ impl ProvenanceView {
 }
 
 /// What a sweep folder holds for the report.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub(super) struct Loaded {
     pub found: usize,
     pub finished: usize,
@@ -84,7 +87,7 @@ fn csv_column(path: &Path, name: &str) -> Result<Vec<(f64, f64)>> {
 
 /// The finished cells under `dir` (of `keys`, if given): how many cells were found, how many
 /// finished, their runs, and those of them whose learner broke down (no return to report).
-pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> Result<Loaded> {
+fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> Result<Loaded> {
     let cells_dir = dir.join("cells");
     let entries = std::fs::read_dir(&cells_dir).map_err(|e| crate::input_error!("{}: not a sweep folder ({e}); `exid sweep SPEC --out DIR` makes one", dir.display()))?;
     let mut cell_dirs: Vec<PathBuf> = entries
@@ -147,7 +150,7 @@ pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<Str
             in_range: summary.final_in_range,
             curve,
             reference,
-            dataset_dir: record.dataset_dir.clone(),
+            source: Source { folder: dir.to_path_buf(), dataset_dir: Some(record.dataset_dir.clone()) },
             map: cell.map.clone(),
             diverged: summary.diverged.is_some(),
             regularized_share: exid.then(|| counter("regularized_steps").map(|n| n as f64 / (summary.steps as f64).max(1.0))).flatten(),
@@ -192,20 +195,102 @@ pub(super) fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<Str
         runs.push(base);
     }
     runs.extend(behaviour.into_values());
-    // Cells of different settings under the same labels (an edited spec run into the same folder)
-    // would be averaged together: refuse, and say how to choose.
-    let mut seen: BTreeMap<(String, String, String, String, u64), &Run> = BTreeMap::new();
-    for run in &runs {
-        if let Some(other) = seen.insert((run.protocol.clone(), run.env.clone(), run.dataset.clone(), run.algo.clone(), run.seed), run) {
-            if keys.is_none() {
-                return Err(crate::input_error!(
-                    "{}: two finished cells are both {} {} {} {} seed {} (their settings differ: an edited or another spec ran into this folder); report one spec's cells with --spec SPEC",
-                    dir.display(), other.env, other.dataset, other.algo, other.protocol, other.seed
-                ));
+    Ok(Loaded { found, finished, runs, broke_down, made_by: most_first(made_by) })
+}
+
+/// Makers with their cell counts, most cells first (ties in the makers' order).
+fn most_first(made_by: BTreeMap<Option<Maker>, usize>) -> Vec<MadeBy> {
+    let mut made_by: Vec<MadeBy> = made_by.into_iter().map(|(maker, cells)| MadeBy { maker, cells }).collect();
+    made_by.sort_by(|a, b| b.cells.cmp(&a.cells));
+    made_by
+}
+
+/// The file in a report folder that keeps the runs the report read.
+pub(super) const RUNS_FILE: &str = "runs.json";
+
+/// runs.json: what a report read, to merge with other reports' runs later.
+#[derive(serde::Serialize, serde::Deserialize)]
+pub(super) struct RunsFile {
+    /// Bumped when the runs' fields change meaning; a report refuses a format it does not know.
+    format: u32,
+    #[serde(flatten)]
+    loaded: Loaded,
+}
+
+const RUNS_FORMAT: u32 = 1;
+
+impl RunsFile {
+    pub(super) fn of(loaded: &Loaded) -> RunsFile {
+        RunsFile { format: RUNS_FORMAT, loaded: loaded.clone() }
+    }
+}
+
+/// A report folder's runs, as its report read them.
+fn load_report(dir: &Path) -> Result<Loaded> {
+    let file = dir.join(RUNS_FILE);
+    let text = std::fs::read_to_string(&file).map_err(|e| crate::input_error!("{}: cannot read ({e})", file.display()))?;
+    let format = serde_json::from_str::<serde_json::Value>(&text).ok().and_then(|v| v.get("format").and_then(|f| f.as_u64()));
+    if format != Some(RUNS_FORMAT as u64) {
+        return Err(crate::input_error!("{}: not a runs file of format {RUNS_FORMAT} (found {}); report its sweep folder again with this exid", file.display(), format.map_or("none".to_string(), |f| f.to_string())));
+    }
+    let RunsFile { loaded, .. } = serde_json::from_str(&text).map_err(|e| crate::input_error!("{}: malformed runs file: {e}", file.display()))?;
+    let mut loaded = loaded;
+    for run in &mut loaded.runs {
+        run.source = Source { folder: dir.to_path_buf(), dataset_dir: None };
+    }
+    Ok(loaded)
+}
+
+/// Every folder's runs, merged: a sweep folder (`cells/`) is read cell by cell (those of `keys`,
+/// if given), a report folder from its runs.json. A run (protocol, env, dataset, algorithm, seed)
+/// may come from one place only; a dataset's behaviour controller is the same in every folder
+/// that evaluated it, and counted once.
+pub(super) fn load(sources: &[PathBuf], keys: Option<&std::collections::BTreeSet<String>>) -> Result<Loaded> {
+    let mut merged = Loaded { found: 0, finished: 0, runs: Vec::new(), broke_down: Vec::new(), made_by: Vec::new() };
+    let mut made_by: BTreeMap<Option<Maker>, usize> = BTreeMap::new();
+    let mut behaviour_seen = std::collections::BTreeSet::new();
+    let mut given = std::collections::BTreeSet::new();
+    for dir in sources {
+        if !given.insert(dir.canonicalize().unwrap_or_else(|_| dir.clone())) {
+            return Err(crate::input_error!("{}: given twice; name each folder once", dir.display()));
+        }
+        let loaded = if dir.join("cells").is_dir() {
+            load_runs(dir, keys)?
+        } else if dir.join(RUNS_FILE).is_file() {
+            if keys.is_some() {
+                return Err(crate::input_error!("{}: a report folder's runs were chosen when it was made; --spec and --only choose cells of sweep folders only", dir.display()));
+            }
+            load_report(dir)?
+        } else {
+            return Err(crate::input_error!("{}: neither a sweep folder (no cells/; `exid sweep SPEC --out DIR` makes one) nor a report folder (no {RUNS_FILE}; `exid report` writes one)", dir.display()));
+        };
+        merged.found += loaded.found;
+        merged.finished += loaded.finished;
+        merged.broke_down.extend(loaded.broke_down);
+        for m in loaded.made_by {
+            *made_by.entry(m.maker).or_default() += m.cells;
+        }
+        for run in loaded.runs {
+            if run.algo != BEHAVIOUR || behaviour_seen.insert((run.protocol.clone(), run.env.clone(), run.dataset.clone())) {
+                merged.runs.push(run);
             }
         }
     }
-    let mut made_by: Vec<MadeBy> = made_by.into_iter().map(|(maker, cells)| MadeBy { maker, cells }).collect();
-    made_by.sort_by(|a, b| b.cells.cmp(&a.cells));
-    Ok(Loaded { found, finished, runs, broke_down, made_by })
+    merged.made_by = most_first(made_by);
+    // Cells of different settings under the same labels (an edited spec run into the same folder,
+    // or two folders holding the same run) would be averaged together: refuse, and say how to choose.
+    let mut seen: BTreeMap<(String, String, String, String, u64), &Run> = BTreeMap::new();
+    for run in &merged.runs {
+        if let Some(other) = seen.insert((run.protocol.clone(), run.env.clone(), run.dataset.clone(), run.algo.clone(), run.seed), run) {
+            let what = format!("{} {} {} {} seed {}", other.env, other.dataset, other.algo, other.protocol, other.seed);
+            return Err(match other.source.folder == run.source.folder {
+                true => crate::input_error!(
+                    "{}: two finished cells are both {what} (their settings differ: an edited or another spec ran into this folder); report one spec's cells with --spec SPEC",
+                    run.source.folder.display()
+                ),
+                false => crate::input_error!("{} and {} both hold {what}: report each run from one folder only", other.source.folder.display(), run.source.folder.display()),
+            });
+        }
+    }
+    Ok(merged)
 }

@@ -1,7 +1,6 @@
 //! The report's text: report.md's tables and report.csv.
 
 use std::collections::BTreeMap;
-use std::path::Path;
 
 use super::{Aggregate, BEHAVIOUR, Group, Improvement, Report, protocol_caption};
 use crate::run::settings::Protocol;
@@ -51,9 +50,9 @@ fn fmt(value: f64) -> String {
     if value.is_finite() { format!("{value:.1}") } else { "–".to_string() }
 }
 
-pub(super) fn markdown(report: &Report, dir: &Path, scope: &str, contrast_section: &str, scores: &BTreeMap<String, crate::envs::Score>) -> String {
+pub(super) fn markdown(report: &Report, sources: &str, scope: &str, contrast_section: &str, scores: &BTreeMap<String, crate::envs::Score>) -> String {
     let mut md = String::new();
-    md.push_str(&format!("# Sweep report: `{}`\n\n", crate::paths::shown(dir)));
+    md.push_str(&format!("# Sweep report: {sources}\n\n"));
     if !scope.is_empty() {
         md.push_str(&format!("{scope} "));
     }

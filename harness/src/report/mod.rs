@@ -18,20 +18,21 @@ pub mod stats;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::printer::Printer;
 use crate::run::settings::Protocol;
 use aggregate::{aggregate, diverged_normalised, group, improvements, normalised_tasks, summarise, unnormalised_tasks};
 use figures::figures;
-use load::load_runs;
+use load::load;
 use markdown::{csv, markdown, published_scores};
 
 /// The label of a fixed behaviour controller evaluated on the learners' episodes (simglucose).
 pub const BEHAVIOUR: &str = "behaviour";
 
-/// One finished cell (or its "+DK" evaluation, or its data's behaviour controller) as the report sees it.
-#[derive(Debug, Clone)]
+/// One finished cell (or its "+DK" evaluation, or its data's behaviour controller) as the report
+/// sees it; a report keeps every one in its runs.json, from which reports of several parts merge.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 struct Run {
     env: String,
     dataset: String,
@@ -48,8 +49,11 @@ struct Run {
     /// (step or episode, return): frozen-policy evaluations (fair) or the last-10 average (interleaved).
     curve: Vec<(f64, f64)>,
     reference: Option<(f64, f64)>,
-    dataset_dir: PathBuf,
     map: Option<[String; 2]>,
+    /// Where the run was read from: its dataset (for the coverage map) in a sweep folder, or the
+    /// report folder whose runs.json holds it (and whose figures hold that map).
+    #[serde(skip, default)]
+    source: Source,
     /// The run's value estimates left the data's bound (final.json's `diverged`).
     diverged: bool,
     /// ExID: the share of gradient steps that applied its regulariser, and its MC-dropout checks.
@@ -57,6 +61,16 @@ struct Run {
     mc_checks: Option<u64>,
     /// Interleaved protocol: the final policy's frozen evaluation on the fair protocol's episodes.
     frozen_final: Option<f64>,
+}
+
+/// Where a run was read from (not in runs.json: a merged report names its own sources).
+#[derive(Debug, Clone, Default)]
+struct Source {
+    /// The sweep folder or report folder given to `exid report`.
+    folder: PathBuf,
+    /// A sweep cell's dataset folder, to draw its coverage map from; none for a report folder's
+    /// runs, whose map is that report's figure.
+    dataset_dir: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -107,7 +121,7 @@ fn is_zero(count: &usize) -> bool {
 
 /// A finished cell whose learner broke down (final.json's `broke_down`): training stopped where
 /// its values became non-finite, and it has no return to average.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct BrokenRun {
     pub protocol: String,
     pub env: String,
@@ -145,7 +159,7 @@ pub struct Improvement {
 
 /// Finished cells made by one maker (their run.json); no maker for cells without a run.json
 /// (made by hand, or by other tools).
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct MadeBy {
     #[serde(flatten)]
     pub maker: Option<Maker>,
@@ -153,7 +167,7 @@ pub struct MadeBy {
 }
 
 /// The commit, CPU and numerical path that made a run (its run.json's provenance).
-#[derive(Debug, Clone, Serialize, PartialEq, Eq, PartialOrd, Ord)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Eq, PartialOrd, Ord)]
 pub struct Maker {
     pub commit: String,
     pub cpu: String,
@@ -200,14 +214,18 @@ fn protocol_caption(mode: Protocol) -> &'static str {
         Protocol::Interleaved => "interleaved (authors') protocol: online evaluation leaks into training",
     }
 }
-/// Report the sweep folder `dir` into `out` (report.md, report.csv, report.json, figures/);
-/// with `keys`, only those cells (one spec's, when the folder holds several), which `scope` says
-/// in words under the title.
-pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<String>>, scope: &str, extra_markdown: &str, printer: &Printer) -> Result<Report> {
-    let load::Loaded { found, finished, runs, broke_down, made_by } = load_runs(dir, keys)?;
-    if runs.is_empty() && broke_down.is_empty() {
-        return Err(crate::input_error!("{}: no finished cell to report ({found} cells found)", dir.display()));
+/// Report the folders `sources` into `out` (report.md, report.csv, report.json, runs.json,
+/// figures/): each a sweep folder, whose finished cells are read (those of `keys`, if given: one
+/// spec's, when the folder holds several, which `scope` says in words under the title), or a
+/// report folder, whose runs.json holds the runs its report read. The report of several folders
+/// is the report one folder holding all their cells would give.
+pub fn write(sources: &[PathBuf], out: &Path, keys: Option<&std::collections::BTreeSet<String>>, scope: &str, extra_markdown: &str, printer: &Printer) -> Result<Report> {
+    let loaded = load(sources, keys)?;
+    if loaded.runs.is_empty() && loaded.broke_down.is_empty() {
+        return Err(crate::input_error!("{}: no finished cell to report ({} cells found)", shown_sources(sources), loaded.found));
     }
+    let runs_file = serde_json::to_string(&load::RunsFile::of(&loaded))?;
+    let load::Loaded { found, finished, runs, broke_down, made_by } = loaded;
     let grouped = group(&runs);
     let mut groups: Vec<Group> = grouped.iter().map(|(key, runs)| summarise(key, runs)).collect();
     for broken in &broke_down {
@@ -228,11 +246,17 @@ pub fn write(dir: &Path, out: &Path, keys: Option<&std::collections::BTreeSet<St
     let contrast_section = contrast::markdown(&contrasts, &grouped);
     let report = Report { cells_found: found, cells_finished: finished, made_by, broke_down, aggregate: aggregate(&tasks, &diverged_normalised(&runs)), improvement: improvements(&groups), contrasts, unnormalised: unnormalised_tasks(&runs), groups, figures };
     let provenance = crate::provenance::Provenance::collect();
-    let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, dir, scope, &contrast_section, &scores), provenance.markdown());
+    let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, &shown_sources(sources), scope, &contrast_section, &scores), provenance.markdown());
     crate::fsio::write_atomic(&out.join("report.md"), md.as_bytes())?;
     crate::fsio::write_atomic(&out.join("report.csv"), csv(&report).as_bytes())?;
     let json = serde_json::json!({ "report": report, "provenance": provenance });
     crate::fsio::write_atomic(&out.join("report.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
+    crate::fsio::write_atomic(&out.join(load::RUNS_FILE), runs_file.as_bytes())?;
     printer.note(format!("{} groups from {} finished cells; {} figures", report.groups.len(), finished, report.figures.len()));
     Ok(report)
+}
+
+/// The folders a report reads, as its title names them.
+fn shown_sources(sources: &[PathBuf]) -> String {
+    sources.iter().map(|s| format!("`{}`", crate::paths::shown(s))).collect::<Vec<_>>().join(", ")
 }
