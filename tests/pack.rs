@@ -1,8 +1,9 @@
 //! Packs: the seeds of a cell trained as one stacked learner end bit for bit as each seed trained
 //! alone (metrics, evaluations, checkpoints, summaries), also when the pack is killed and resumed
 //! and when one of its seeds had already finished; a pack with a folder of another run is refused
-//! before any folder is written. The learners that do not stack (ExID, the continuous ones) train
-//! `--seeds` one after another, each seed again what it writes alone.
+//! before any folder is written. ExID's seeds stack with a teacher, a gate and refinements each.
+//! The learners that do not stack (the continuous ones) train `--seeds` one after another, each
+//! seed again what it writes alone.
 
 use std::path::Path;
 
@@ -13,7 +14,7 @@ const SEEDS: [&str; 3] = ["1", "2", "3"];
 
 /// Every file a run folder holds that a seed fixes (run.json's provenance names the command and
 /// the time; its identity is compared apart).
-const RUN_FILES: [&str; 6] = ["metrics.csv", "evaluations.csv", "evaluations-with-rules.csv", "final.json", "checkpoint/position.json", "checkpoint/state.safetensors"];
+const RUN_FILES: [&str; 7] = ["metrics.csv", "evaluations.csv", "evaluations-with-rules.csv", "events.jsonl", "final.json", "checkpoint/position.json", "checkpoint/state.safetensors"];
 
 fn assert_same_run(alone: &Path, packed: &Path) {
     for file in RUN_FILES {
@@ -75,25 +76,68 @@ fn seeds_trained_as_a_pack_equal_each_seed_trained_alone_also_after_a_kill() {
     }
 }
 
-/// The learners that do not stack (ExID and the continuous ones): `--seeds` trains them one after
-/// another in one process, and each seed's folder is what `--seed S` alone writes (no state
-/// leaks from one seed to the next).
+/// ExID's seeds in a pack: one stacked critic, a teacher, gate, MC-dropout stream and counters per
+/// seed. With a warm start of 2 units of 20 steps and checks every 2nd unit, the seeds' gates
+/// decide differently within 300 steps (L_r applied or not, teachers refined at different steps),
+/// and each seed still ends as alone, in every form of the regulariser and after a kill.
 #[test]
-fn every_other_learner_trains_its_seeds_in_turn_each_as_alone() {
+fn exids_seeds_pack_each_with_its_own_teacher_and_gate_and_end_as_alone() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = tmp.path();
+    let rules = exid::paths::envs_dir().join("classic/rules/cartpole-teacher.rules");
+    let rules = rules.to_str().unwrap();
+    exid(&["-q", "collect", "--env", "CartPole-v1", "--steps", "1500", "--kinds", "replay", "--seed", "3", "--out", "data"], base);
+    exid(&["-q", "teacher", "--rules", rules, "--dataset", "data/replay", "--out", "teacher", "--epochs", "3", "--episodes", "0"], base);
+    let run = |form: &str, seeds: (&str, &str), out: &str| {
+        let settings = format!("{form}.toml");
+        std::fs::write(
+            base.join(&settings),
+            format!("[train]\nsteps = 300\nlog_every = 50\neval_every = 150\neval_episodes = 2\ncheckpoint_every = 100\nunit_steps = 20\n\n[algo.exid]\nwarm_start = 2\nupdate_every = 2\nform = \"{form}\"\n"),
+        )
+        .unwrap();
+        ["-q", "train", "--algo", "exid", "--dataset", "data/replay", "--teacher", "teacher", "--config", &settings, "--with-rules", rules, seeds.0, seeds.1, "--out", out].iter().map(|s| s.to_string()).collect::<Vec<_>>()
+    };
+    let train = |args: Vec<String>| exid(&args.iter().map(String::as_str).collect::<Vec<_>>(), base);
+    for form in ["code", "paper", "target"] {
+        train(run(form, ("--seeds", "1,2,3"), &format!("{form}/pack")));
+        let mut decisions = Vec::new();
+        for seed in SEEDS {
+            train(run(form, ("--seed", seed), &format!("{form}/alone-{seed}")));
+            assert_same_run(&base.join(format!("{form}/alone-{seed}")), &base.join(format!("{form}/pack/seed-{seed}")));
+            let counters = json(&base.join(format!("{form}/alone-{seed}/final.json")))["counters"].clone();
+            assert!(counters["teacher_updates"].as_u64().unwrap() > 0 && counters["mc_checks"].as_u64().unwrap() > 0, "{form} seed {seed}: {counters}");
+            decisions.push(counters);
+        }
+        assert!(decisions.iter().any(|d| d != &decisions[0]), "{form}: the seeds' gates decided alike ({decisions:?}); the test needs them apart");
+    }
+    // Killed at its first checkpoint, seed 2 finished alone in its pack folder, the pack run again.
+    let killed = "code/killed";
+    let child = common::command().args(run("code", ("--seeds", "1,2,3"), killed)).current_dir(base).spawn().unwrap();
+    assert!(common::kill_once_written(child, &base.join(format!("{killed}/seed-3/checkpoint/position.json"))), "no checkpoint appeared");
+    assert!(!base.join(format!("{killed}/seed-3/final.json")).exists(), "the pack finished before it could be killed");
+    train(run("code", ("--seed", "2"), &format!("{killed}/seed-2")));
+    train(run("code", ("--seeds", "1,2,3"), killed));
+    for seed in SEEDS {
+        assert_same_run(&base.join(format!("code/alone-{seed}")), &base.join(format!("{killed}/seed-{seed}")));
+    }
+}
+
+/// The learners that do not stack (the continuous ones): `--seeds` trains them one after another
+/// in one process, and each seed's folder is what `--seed S` alone writes (no state leaks from
+/// one seed to the next).
+#[test]
+fn the_continuous_learners_train_their_seeds_in_turn_each_as_alone() {
     let tmp = tempfile::tempdir().unwrap();
     let base = tmp.path();
     let envs = exid::paths::envs_dir();
     let path = |relative: &str| envs.join(relative).to_str().unwrap().to_string();
-    exid(&["-q", "collect", "--env", "CartPole-v1", "--steps", "1500", "--kinds", "replay", "--seed", "3", "--out", "cartpole"], base);
     exid(&["-q", "collect", "--env", "salespromotion-v0", "--steps", "500", "--kinds", "expert", "--seed", "3", "--out", "promotion"], base);
-    exid(&["-q", "teacher", "--rules", &path("classic/rules/cartpole-teacher.rules"), "--dataset", "cartpole/replay", "--out", "cartpole-teacher", "--epochs", "3", "--episodes", "0"], base);
     exid(&["-q", "teacher", "--rules", &path("salespromotion/rules/promotion.rules"), "--dataset", "promotion/expert", "--out", "promotion-teacher", "--epochs", "3", "--episodes", "0"], base);
     std::fs::write(base.join("dynamics.toml"), "members = 3\nelites = 2\nhidden = [32, 32]\nmax_epochs = 3\n").unwrap();
     exid(&["-q", "dynamics", "--dataset", "promotion/expert", "--out", "promotion-dynamics", "--config", "dynamics.toml"], base);
     // Few steps, but past a checkpoint and an evaluation (CQL-SAC's and ExID-SAC's steps cost
     // about 0.1 s each here).
     std::fs::write(base.join("settings.toml"), "[train]\nsteps = 60\nlog_every = 30\neval_every = 30\neval_episodes = 1\ncheckpoint_every = 30\n").unwrap();
-    let discrete = [("exid", "cartpole/replay", vec!["--teacher", "cartpole-teacher"])];
     let continuous = ["sac", "cql-sac", "td3-bc", "a2pr", "scq", "cped", "exid-sac", "mopo"].map(|algo| {
         let extra = match algo {
             "exid-sac" => vec!["--teacher", "promotion-teacher"],
@@ -102,7 +146,7 @@ fn every_other_learner_trains_its_seeds_in_turn_each_as_alone() {
         };
         (algo, "promotion/expert", extra)
     });
-    for (algo, dataset, extra) in discrete.into_iter().chain(continuous) {
+    for (algo, dataset, extra) in continuous {
         let train = |seeds: (&str, &str), out: &str| {
             let mut args = vec!["-q", "train", "--algo", algo, "--dataset", dataset, "--config", "settings.toml", seeds.0, seeds.1, "--out", out];
             args.extend(&extra);

@@ -492,14 +492,14 @@ name = "td3-bc"
 }
 
 #[test]
-fn the_seeds_of_a_stacking_cell_share_a_pack_and_every_other_cell_runs_alone() {
+fn the_seeds_of_a_stacking_cell_share_a_pack_unless_packing_is_off() {
     let sweep = Sweep::load(&root().join("tests/sweeps/tiny.toml"), &Registry::load_default().unwrap()).unwrap();
     let all: Vec<usize> = (0..sweep.cells.len()).collect();
     let algos = |packs: Vec<Vec<usize>>| -> Vec<Vec<(String, u64)>> { packs.into_iter().map(|p| p.into_iter().map(|i| (sweep.cells[i].algo.clone(), sweep.cells[i].seed)).collect()).collect() };
     let mut auto = algos(exid::sweep::packs(&sweep.cells, &all, exid::sweep::PackSize::Auto));
     auto.sort();
     let seeds = |algo: &str, seeds: &[u64]| seeds.iter().map(|&s| (algo.to_string(), s)).collect::<Vec<_>>();
-    assert_eq!(auto, vec![seeds("bc", &[1, 2]), seeds("cql", &[1, 2]), seeds("exid", &[1]), seeds("exid", &[2])]);
+    assert_eq!(auto, vec![seeds("bc", &[1, 2]), seeds("cql", &[1, 2]), seeds("exid", &[1, 2])]);
     assert!(exid::sweep::packs(&sweep.cells, &all, exid::sweep::PackSize::AtMost(1)).iter().all(|p| p.len() == 1));
     assert_eq!("off".parse::<exid::sweep::PackSize>(), Ok(exid::sweep::PackSize::AtMost(1)));
     assert!("0".parse::<exid::sweep::PackSize>().is_err());

@@ -29,6 +29,9 @@
 //! A unit is an evaluation episode in the authors' interleaved protocol and `unit_steps` gradient
 //! steps in the fair one (the training loop says which).
 //!
+//! Seeds pack (`ExidPack`, the fair protocol's `--seeds` and sweeps): one stacked critic, and per
+//! seed a `Guide` (rules, teacher, gate, MC-dropout stream, counters) deciding on its slice of Q.
+//!
 //! Deviations and their switches (the authors' choice is the faithful setting):
 //! 1. `form = "code"` by default, the authors' released code rather than the paper's rebuttal
 //!    (`"paper"`), which diverges (see [`Form`] for the evidence); exid's target-network form is
@@ -39,17 +42,19 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use tch::nn::Module;
 use tch::{Kind, Tensor};
 
 use super::gate::{self, GateConfig};
 use super::cql::{Cql, CqlConfig, CqlTerms};
+use super::pack::{self, Pack, Stack};
 use super::teacher::Teacher;
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::knowledge::Program;
+use crate::nets::stack::StackedMlp;
 use crate::nets::{self, adam::Adam};
 
 /// What the regulariser pulls Q_θ(s,a_s) toward, and its factor c. Measured on the quick suite's
@@ -155,8 +160,9 @@ struct RowKnowledge {
     teacher_actions: Tensor,
 }
 
-pub struct Exid {
-    cql: Cql,
+/// ExID's side of one seed beside its critic: the rules, the teacher and its refinements, the
+/// gate's MC-dropout stream and counters. A stack of seeds (`ExidPack`) keeps one per seed.
+struct Guide {
     rules: Program,
     teacher: Teacher,
     rows: Option<RowKnowledge>,
@@ -170,32 +176,17 @@ pub struct Exid {
     events: Vec<serde_json::Value>,
 }
 
-impl Exid {
-    pub fn new(mut spec: Spec, config: &ExidConfig) -> Result<Exid> {
-        let Knowledge { rules, teacher } = spec
-            .knowledge
-            .take()
-            .ok_or_else(|| crate::input_error!("exid needs domain knowledge: a teacher (--teacher DIR, made by `exid teacher`)"))?;
-        let cql = Cql::new(&spec, &config.critic);
-        let teacher_optimizer = Adam::new(&teacher.store, config.gate.teacher_lr);
-        Ok(Exid {
-            cql,
-            rules,
-            teacher,
-            rows: None,
-            teacher_optimizer,
-            dropout_masks: crate::seed::rng(spec.seed, "exid-mc-dropout"),
-            config: config.clone(),
-            teacher_updates: 0,
-            regularized_steps: 0,
-            mc_checks: 0,
-            events: Vec::new(),
-        })
-    }
+/// One step's regulariser and the gate's decision on it.
+struct Regularized {
+    reg: Regularizer,
+    covered: Tensor,
+    apply: bool,
+}
 
+impl Guide {
     /// s ⊨ D and a_t for the batch, gathered from the per-row values of its dataset (made on first
     /// use and after every teacher update).
-    pub fn knowledge_of(&mut self, batch: &Batch) -> (Tensor, Tensor) {
+    fn knowledge_of(&mut self, batch: &Batch) -> (Tensor, Tensor) {
         let fresh = self.rows.as_ref().is_some_and(|rows| rows.source.data_ptr() == batch.source.data_ptr());
         if !fresh {
             let source = batch.source.shallow_clone();
@@ -210,8 +201,19 @@ impl Exid {
         (rows.covered.index_select(0, &batch.index), rows.teacher_actions.index_select(0, &batch.index))
     }
 
+    /// L_r on the batch from the critic's Q_θ(s,·) `q` (with gradient; `q_target`: the target
+    /// network's, for the `target` form), and whether to apply it this step (the gate; `critic`
+    /// runs its MC-dropout check).
+    fn regularize(&mut self, batch: &Batch, q: &Tensor, q_target: &Tensor, critic: &nets::Mlp, progress: Progress) -> Regularized {
+        let (covered, teacher_actions) = self.knowledge_of(batch);
+        let reg = regularizer(q, q_target, &covered, &teacher_actions, self.config.form);
+        let apply = self.gate(batch, q, &reg, critic, progress);
+        self.regularized_steps += apply as u64;
+        Regularized { reg, covered, apply }
+    }
+
     /// Whether to apply L_r this step, and whether the teacher was updated instead.
-    fn gate(&mut self, batch: &Batch, q: &Tensor, reg: &Regularizer, progress: Progress) -> bool {
+    fn gate(&mut self, batch: &Batch, q: &Tensor, reg: &Regularizer, critic: &nets::Mlp, progress: Progress) -> bool {
         let c = &self.config;
         let mismatch_count = f64::try_from(&reg.mismatch_count).unwrap_or(0.0);
         let q = q.detach();
@@ -221,7 +223,7 @@ impl Exid {
             gate::Before::Check { mu_critic, mu_teacher } => (mu_critic, mu_teacher),
         };
         self.mc_checks += 1;
-        let passes = tch::no_grad(|| self.cql.critic.net.mc_dropout(&batch.observations, c.gate.dropout, c.gate.mc_passes, &mut self.dropout_masks));
+        let passes = tch::no_grad(|| critic.mc_dropout(&batch.observations, c.gate.dropout, c.gate.mc_passes, &mut self.dropout_masks));
         let variance = |actions: &Tensor| {
             let chosen = passes.gather(2, &actions.view([1, -1, 1]).expand([c.gate.mc_passes, -1, 1], false), false).squeeze_dim(2);
             masked_mean(&chosen.var_dim([0].as_slice(), true, false), &reg.mismatch)
@@ -249,36 +251,161 @@ impl Exid {
         }));
         false
     }
+
+    /// ExID's statistics of a step, after the critic's.
+    fn stats(&self, step: &Regularized) -> Stats {
+        vec![
+            ("regularizer", step.reg.value.detach()),
+            ("regularizer_applied", Tensor::from(if step.apply { 1.0f32 } else { 0.0 })),
+            ("covered_share", step.covered.to_kind(Kind::Float).mean(Kind::Float)),
+            ("mismatch_share", step.reg.mismatch.mean(Kind::Float)),
+            ("teacher_updates", Tensor::from(self.teacher_updates as f32)),
+            ("mc_checks", Tensor::from(self.mc_checks as f32)),
+        ]
+    }
+
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        vec![("teacher_updates", self.teacher_updates), ("regularized_steps", self.regularized_steps), ("mc_checks", self.mc_checks)]
+    }
+}
+
+pub struct Exid {
+    cql: Cql,
+    guide: Guide,
+}
+
+impl Exid {
+    pub fn new(mut spec: Spec, config: &ExidConfig) -> Result<Exid> {
+        let Knowledge { rules, teacher } = spec
+            .knowledge
+            .take()
+            .ok_or_else(|| crate::input_error!("exid needs domain knowledge: a teacher (--teacher DIR, made by `exid teacher`)"))?;
+        let cql = Cql::new(&spec, &config.critic);
+        let teacher_optimizer = Adam::new(&teacher.store, config.gate.teacher_lr);
+        let guide = Guide {
+            rules,
+            teacher,
+            rows: None,
+            teacher_optimizer,
+            dropout_masks: crate::seed::rng(spec.seed, "exid-mc-dropout"),
+            config: config.clone(),
+            teacher_updates: 0,
+            regularized_steps: 0,
+            mc_checks: 0,
+            events: Vec::new(),
+        };
+        Ok(Exid { cql, guide })
+    }
+
+    /// s ⊨ D and a_t for the batch (see `Guide::knowledge_of`).
+    pub fn knowledge_of(&mut self, batch: &Batch) -> (Tensor, Tensor) {
+        self.guide.knowledge_of(batch)
+    }
+
+    /// Q_target(s,·) where the form needs it (`target`), else an empty tensor.
+    fn target_q<N: Module>(form: Form, critic: &super::dqn::QCritic<N>, observations: &Tensor) -> Tensor {
+        match form {
+            Form::Target => tch::no_grad(|| critic.target.forward(observations)),
+            Form::Paper | Form::Code => Tensor::empty([0], (Kind::Float, tch::Device::Cpu)),
+        }
+    }
+}
+
+/// K seeds of ExID as one pack: their critics stacked (one batched CQL update for all, `cql`'s
+/// stack), their guides (rules, teachers and refinements, gates, MC-dropout streams, counters,
+/// events) each its own, in the member learner of its seed. Seed k's regulariser is computed on
+/// its slice of the stack's Q(s,·) and enters the summed loss only when its own gate applies it,
+/// so the other seeds' gradients never see it: every seed computes the bits it computes alone
+/// (`tests/pack.rs`). Its MC-dropout checks run on a view of its slice of the stacked critic.
+pub struct ExidPack {
+    members: Vec<Exid>,
+    critic: Cql<StackedMlp>,
+    /// Whether member k's critic holds the stack's current state of seed k (its guide always does).
+    synced: Vec<bool>,
+}
+
+impl ExidPack {
+    /// The pack of `members` (each built as its seed's single run builds it).
+    pub fn new(members: Vec<Exid>) -> Result<ExidPack> {
+        let first = members.first().context("a pack needs at least one seed")?;
+        let critic = first.cql.stacked(members.len() as i64);
+        let synced = vec![true; members.len()];
+        let mut pack = ExidPack { members, critic, synced };
+        pack.restack()?;
+        Ok(pack)
+    }
+}
+
+impl Pack for ExidPack {
+    fn len(&self) -> usize {
+        self.members.len()
+    }
+
+    fn update(&mut self, batches: &[Batch], progress: Progress) -> Vec<Stats> {
+        let batch = pack::stack_batches(batches);
+        let terms = self.critic.terms(&batch);
+        let config = self.members[0].guide.config.clone();
+        let q_target = Exid::target_q(config.form, &self.critic.critic, &batch.observations);
+        let seed = |values: &Tensor, k: usize| if values.numel() == 0 { values.shallow_clone() } else { values.get(k as i64) };
+        let steps: Vec<Regularized> = (self.members.iter_mut().zip(batches).enumerate())
+            .map(|(k, (member, batch))| member.guide.regularize(batch, &terms.q.get(k as i64), &seed(&q_target, k), &self.critic.critic.net.member(k as i64), progress))
+            .collect();
+        // The seeds' losses summed (each seed's slice of the gradient is its own loss's), with
+        // L_r only for the seeds whose gate applies it, in the order a single run adds it.
+        let mut loss = self.critic.loss(&terms).sum(Kind::Float);
+        for step in steps.iter().filter(|step| step.apply) {
+            loss = loss + &step.reg.value * config.lambda;
+        }
+        self.critic.critic.step(&loss);
+        self.synced.fill(false);
+        let critic_stats = super::cql::stats(&terms, &batch);
+        (steps.iter().zip(&self.members).enumerate())
+            .map(|(k, (step, member))| {
+                let mut stats: Stats = critic_stats.iter().map(|(name, value)| (*name, seed(value, k))).collect();
+                stats.extend(member.guide.stats(step));
+                stats
+            })
+            .collect()
+    }
+
+    fn member(&mut self, k: usize) -> Result<&mut dyn Learner> {
+        if !self.synced[k] {
+            let state = pack::seed_state(self.critic.critic.state("critic"), k);
+            self.members[k].cql.critic.load_state("critic", &state).context("copying a seed's critic out of its pack")?;
+            self.synced[k] = true;
+        }
+        Ok(&mut self.members[k])
+    }
+
+    fn restack(&mut self) -> Result<()> {
+        let stacked = pack::stack_states(self.members.iter().map(|member| member.cql.critic.state("critic")).collect())?;
+        self.critic.critic.load_state("critic", &stacked).context("stacking the seeds' critics")?;
+        self.synced.fill(true);
+        Ok(())
+    }
+
+    fn take_events(&mut self, k: usize) -> Vec<serde_json::Value> {
+        std::mem::take(&mut self.members[k].guide.events)
+    }
 }
 
 impl Learner for Exid {
     fn update(&mut self, batch: &Batch, progress: Progress) -> Stats {
         let terms: CqlTerms = self.cql.terms(batch);
-        let (covered, teacher_actions) = self.knowledge_of(batch);
-        let q_target = match self.config.form {
-            Form::Target => tch::no_grad(|| self.cql.critic.target.forward(&batch.observations)),
-            Form::Paper | Form::Code => Tensor::empty([0], (Kind::Float, tch::Device::Cpu)),
-        };
-        let reg = regularizer(&terms.q, &q_target, &covered, &teacher_actions, self.config.form);
-        let apply = self.gate(batch, &terms.q, &reg, progress);
-        self.regularized_steps += apply as u64;
+        let q_target = Exid::target_q(self.guide.config.form, &self.cql.critic, &batch.observations);
+        let step = self.guide.regularize(batch, &terms.q, &q_target, &self.cql.critic.net, progress);
         let mut loss = self.cql.loss(&terms);
-        if apply {
-            loss = loss + &reg.value * self.config.lambda;
+        if step.apply {
+            loss = loss + &step.reg.value * self.guide.config.lambda;
         }
         self.cql.critic.step(&loss);
         let mut stats = super::cql::stats(&terms, batch);
-        stats.push(("regularizer", reg.value.detach()));
-        stats.push(("regularizer_applied", Tensor::from(if apply { 1.0f32 } else { 0.0 })));
-        stats.push(("covered_share", covered.to_kind(Kind::Float).mean(Kind::Float)));
-        stats.push(("mismatch_share", reg.mismatch.mean(Kind::Float)));
-        stats.push(("teacher_updates", Tensor::from(self.teacher_updates as f32)));
-        stats.push(("mc_checks", Tensor::from(self.mc_checks as f32)));
+        stats.extend(self.guide.stats(&step));
         stats
     }
 
     fn counters(&self) -> Vec<(&'static str, u64)> {
-        vec![("teacher_updates", self.teacher_updates), ("regularized_steps", self.regularized_steps), ("mc_checks", self.mc_checks)]
+        self.guide.counters()
     }
 
     fn action_scores(&self, states: &Tensor) -> Tensor {
@@ -287,7 +414,7 @@ impl Learner for Exid {
 
     fn state(&self) -> Vec<(String, Tensor)> {
         let mut state = self.cql.critic.state("critic");
-        state.extend(super::trained_state("teacher", &self.teacher.store, &self.teacher_optimizer));
+        state.extend(super::trained_state("teacher", &self.guide.teacher.store, &self.guide.teacher_optimizer));
         for (name, count) in self.counters() {
             state.push(super::count_state(&format!("exid.{name}"), count));
         }
@@ -295,25 +422,26 @@ impl Learner for Exid {
     }
 
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
-        self.rows = None; // the teacher's weights are replaced
+        let guide = &mut self.guide;
+        guide.rows = None; // the teacher's weights are replaced
         self.cql.critic.load_state("critic", state)?;
-        super::load_trained("teacher", &mut self.teacher.store, &mut self.teacher_optimizer, state)?;
-        self.teacher_updates = super::load_count("exid.teacher_updates", state)?;
-        self.regularized_steps = super::load_count("exid.regularized_steps", state)?;
-        self.mc_checks = super::load_count("exid.mc_checks", state)?;
+        super::load_trained("teacher", &mut guide.teacher.store, &mut guide.teacher_optimizer, state)?;
+        guide.teacher_updates = super::load_count("exid.teacher_updates", state)?;
+        guide.regularized_steps = super::load_count("exid.regularized_steps", state)?;
+        guide.mc_checks = super::load_count("exid.mc_checks", state)?;
         Ok(())
     }
 
     fn streams(&self) -> serde_json::Value {
-        serde_json::json!({ "dropout_masks": super::stream_json(&self.dropout_masks) })
+        serde_json::json!({ "dropout_masks": super::stream_json(&self.guide.dropout_masks) })
     }
 
     fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
-        self.dropout_masks = super::stream_from(streams, "dropout_masks")?;
+        self.guide.dropout_masks = super::stream_from(streams, "dropout_masks")?;
         Ok(())
     }
 
     fn take_events(&mut self) -> Vec<serde_json::Value> {
-        std::mem::take(&mut self.events)
+        std::mem::take(&mut self.guide.events)
     }
 }

@@ -239,7 +239,7 @@ impl Algo {
     /// Whether the seeds of a cell can train as one stacked learner ([`build_pack`]); the others
     /// train their seeds one after another.
     pub fn stacks(self) -> bool {
-        matches!(self, Algo::Dqn | Algo::Bc | Algo::Cql | Algo::Bcq | Algo::QrDqn | Algo::Rem | Algo::Crr | Algo::Bve | Algo::Mce)
+        matches!(self, Algo::Dqn | Algo::Bc | Algo::Cql | Algo::Bcq | Algo::QrDqn | Algo::Rem | Algo::Crr | Algo::Bve | Algo::Mce | Algo::Exid)
     }
 
     /// Whether the algorithm learns with a teacher distilled from rules (ExID and ExID-SAC).
@@ -550,7 +550,7 @@ pub fn build(algo: Algo, spec: Spec) -> Result<(Box<dyn Learner>, serde_json::Va
 
 /// The learners of `specs` (one per seed, alike but for the seed) as one stacked pack, when
 /// `algo` stacks (see [`Algo::stacks`]); None otherwise: those seeds train one after another.
-pub fn build_pack(algo: Algo, specs: &[Spec]) -> Result<Option<Box<dyn pack::Pack>>> {
+pub fn build_pack(algo: Algo, specs: Vec<Spec>) -> Result<Option<Box<dyn pack::Pack>>> {
     /// The pack of `new`'s learner for every seed, under the cell's one config.
     fn stacked<C, L>(algo: Algo, specs: &[Spec], new: fn(&Spec, &C) -> L) -> Result<Option<Box<dyn pack::Pack>>>
     where
@@ -561,6 +561,13 @@ pub fn build_pack(algo: Algo, specs: &[Spec]) -> Result<Option<Box<dyn pack::Pac
         let config: C = parse_config(algo, &specs.first().context("a pack needs at least one seed")?.config)?;
         Ok(Some(Box::new(pack::Stacked::new(specs.iter().map(|spec| new(spec, &config)).collect())?)))
     }
+    if algo == Algo::Exid {
+        // Each seed's learner takes its own teacher out of its spec.
+        let config: exid::ExidConfig = parse_config(algo, &specs.first().context("a pack needs at least one seed")?.config)?;
+        let members = specs.into_iter().map(|spec| exid::Exid::new(spec, &config)).collect::<Result<Vec<_>>>()?;
+        return Ok(Some(Box::new(exid::ExidPack::new(members)?)));
+    }
+    let specs = specs.as_slice();
     match algo {
         Algo::Dqn => stacked(algo, specs, dqn::Dqn::new),
         Algo::Bc => stacked(algo, specs, bc::Bc::new),

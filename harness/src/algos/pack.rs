@@ -19,8 +19,8 @@ use crate::data::batch::Batch;
 
 /// A learner whose seeds can stack. Its stacked form reports every statistic per seed ([K]);
 /// its random streams, if it has any, are the seeds' own, as a JSON list of what each seed's
-/// learner writes (REM's mixtures); it keeps no events or counters (a learner with any is not
-/// `Stack` yet: ExID's teacher, for instance).
+/// learner writes (REM's mixtures); it keeps no events or counters. A learner with those packs
+/// by a [`Pack`] of its own that stacks only its critic (`exid::ExidPack`).
 pub trait Stack: Learner + Sized {
     type Stacked: Learner;
 
@@ -152,8 +152,7 @@ impl<L: Stack> Pack for Stacked<L> {
 
     fn member(&mut self, k: usize) -> Result<&mut dyn Learner> {
         if !self.synced[k] {
-            let state: BTreeMap<String, Tensor> = self.stack.state().into_iter().map(|(name, value)| (name, seed_slice(&value, k as i64))).collect();
-            self.members[k].load_state(&state).context("copying a seed's state out of its pack")?;
+            self.members[k].load_state(&seed_state(self.stack.state(), k)).context("copying a seed's state out of its pack")?;
             if let Some(streams) = self.stack.streams().as_array() {
                 self.members[k].load_streams(&streams[k]).context("copying a seed's random streams out of its pack")?;
             }
@@ -163,19 +162,7 @@ impl<L: Stack> Pack for Stacked<L> {
     }
 
     fn restack(&mut self) -> Result<()> {
-        let states: Vec<BTreeMap<String, Tensor>> = self.members.iter().map(|member| member.state().into_iter().collect()).collect();
-        let mut stacked = BTreeMap::new();
-        for (name, first) in &states[0] {
-            let values: Vec<&Tensor> = states.iter().map(|state| state.get(name).context("the seeds of a pack hold the same state")).collect::<Result<_>>()?;
-            let value = if first.dim() == 0 {
-                // Counts (gradient steps, Adam's step): the same for every seed of a pack.
-                anyhow::ensure!(values.iter().all(|v| v.equal(first)), "the seeds of a pack stand at different counts of {name}");
-                first.shallow_clone()
-            } else {
-                Tensor::stack(&values, 0)
-            };
-            stacked.insert(name.clone(), value);
-        }
+        let stacked = stack_states(self.members.iter().map(|member| member.state()).collect())?;
         self.stack.load_state(&stacked).context("stacking the seeds' states")?;
         let streams = self.members.iter().map(|member| member.streams()).collect();
         self.stack.load_streams(&streams).context("stacking the seeds' random streams")?;
@@ -188,13 +175,31 @@ impl<L: Stack> Pack for Stacked<L> {
     }
 }
 
-/// Seed k's part of a stacked state tensor; a count (0-dimensional) is every seed's.
-fn seed_slice(value: &Tensor, k: i64) -> Tensor {
-    if value.dim() == 0 { value.shallow_clone() } else { value.get(k) }
+/// Seed k's part of a stack's state: every tensor's slice k; a count (0-dimensional) is every seed's.
+pub(super) fn seed_state(state: Vec<(String, Tensor)>, k: usize) -> BTreeMap<String, Tensor> {
+    state.into_iter().map(|(name, value)| (name, if value.dim() == 0 { value.shallow_clone() } else { value.get(k as i64) })).collect()
+}
+
+/// The seeds' states (each a single run's, under the same names) as one stack's.
+pub(super) fn stack_states(states: Vec<Vec<(String, Tensor)>>) -> Result<BTreeMap<String, Tensor>> {
+    let states: Vec<BTreeMap<String, Tensor>> = states.into_iter().map(|state| state.into_iter().collect()).collect();
+    let mut stacked = BTreeMap::new();
+    for (name, first) in states.first().context("a pack needs at least one seed")? {
+        let values: Vec<&Tensor> = states.iter().map(|state| state.get(name).context("the seeds of a pack hold the same state")).collect::<Result<_>>()?;
+        let value = if first.dim() == 0 {
+            // Counts (gradient steps, Adam's step): the same for every seed of a pack.
+            anyhow::ensure!(values.iter().all(|v| v.equal(first)), "the seeds of a pack stand at different counts of {name}");
+            first.shallow_clone()
+        } else {
+            Tensor::stack(&values, 0)
+        };
+        stacked.insert(name.clone(), value);
+    }
+    Ok(stacked)
 }
 
 /// The seeds' minibatches as one, each column with a leading seed axis.
-fn stack_batches(batches: &[Batch]) -> Batch {
+pub(super) fn stack_batches(batches: &[Batch]) -> Batch {
     let column = |pick: fn(&Batch) -> &Tensor| Tensor::stack(&batches.iter().map(pick).collect::<Vec<_>>(), 0);
     Batch {
         observations: column(|b| &b.observations),

@@ -55,7 +55,8 @@ fn rounds_per_second(min_seconds: f64, warmup: usize, mut round: impl FnMut()) -
     rounds as f64 / started.elapsed().as_secs_f64()
 }
 
-pub fn run(dataset: &Path, settings: &Settings, printer: &Printer) -> Result<Vec<Row>> {
+/// `teacher`: ExID's teacher folder (made by `exid teacher`), for `exid` among the algorithms.
+pub fn run(dataset: &Path, teacher: Option<&Path>, settings: &Settings, printer: &Printer) -> Result<Vec<Row>> {
     let data = Dataset::load(dataset)?;
     let registry = Registry::load_default()?;
     let env = registry.get(&data.manifest.env.id)?;
@@ -63,15 +64,14 @@ pub fn run(dataset: &Path, settings: &Settings, printer: &Printer) -> Result<Vec
         return Err(crate::input_error!("{}: the pack benchmark times the discrete learners that stack; it needs discrete-action data", dataset.display()));
     }
     let tensors = TensorDataset::new(&data.transitions);
-    let spec = |seed: u64| Spec {
-        observation_dim: env.features.len() as i64,
-        actions: env.actions.len() as i64,
-        seed,
-        config: toml::Table::new(),
-        knowledge: None,
-        continuous: None,
-        dynamics: None,
-        behaviour: None,
+    // Each ExID seed refines a teacher of its own: loaded anew for every learner.
+    let spec = |algo: Algo, seed: u64| -> Result<Spec> {
+        let knowledge = match (algo.needs_teacher(), teacher) {
+            (true, Some(teacher)) => Some(crate::jobs::train::load_knowledge(teacher, None, env)?.0),
+            (true, None) => return Err(crate::input_error!("--algos {}: it needs --teacher DIR (made by `exid teacher` from this dataset's environment)", algo.name())),
+            (false, _) => None,
+        };
+        Ok(Spec { observation_dim: env.features.len() as i64, actions: env.actions.len() as i64, seed, config: toml::Table::new(), knowledge, continuous: None, dynamics: None, behaviour: None })
     };
     let mut rows = Vec::new();
     for &algo in &settings.algos {
@@ -84,14 +84,14 @@ pub fn run(dataset: &Path, settings: &Settings, printer: &Printer) -> Result<Vec
                 for repeat in 0..settings.repeats {
                     let seed_list: Vec<u64> = (0..seeds as u64).map(|k| 1 + k + 100 * repeat as u64).collect();
                     let mut streams: Vec<_> = seed_list.iter().map(|&seed| crate::seed::rng(seed, "minibatches")).collect();
-                    let mut learners = seed_list.iter().map(|&seed| Ok(algos::build(algo, spec(seed))?.0)).collect::<Result<Vec<Box<dyn Learner>>>>()?;
+                    let mut learners = seed_list.iter().map(|&seed| Ok(algos::build(algo, spec(algo, seed)?)?.0)).collect::<Result<Vec<Box<dyn Learner>>>>()?;
                     let alone = rounds_per_second(settings.min_seconds, settings.warmup, || {
                         for (learner, stream) in learners.iter_mut().zip(&mut streams) {
                             let _ = learner.update(&tensors.sample(stream, batch), Progress::default());
                         }
                     });
-                    let specs: Vec<Spec> = seed_list.iter().map(|&seed| spec(seed)).collect();
-                    let mut pack = algos::build_pack(algo, &specs)?.context("an algorithm that stacks builds a pack")?;
+                    let specs: Vec<Spec> = seed_list.iter().map(|&seed| spec(algo, seed)).collect::<Result<_>>()?;
+                    let mut pack = algos::build_pack(algo, specs)?.context("an algorithm that stacks builds a pack")?;
                     let together = rounds_per_second(settings.min_seconds, settings.warmup, || {
                         let batches: Vec<_> = streams.iter_mut().map(|stream| tensors.sample(stream, batch)).collect();
                         let _ = pack.update(&batches, Progress::default());

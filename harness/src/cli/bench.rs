@@ -97,9 +97,12 @@ pub enum BenchCommand {
         /// Discrete-action data (CartPole-v1's reduced replay data for the published figures).
         #[arg(long)]
         dataset: PathBuf,
-        /// Algorithms that stack (by default every one: the discrete learners but ExID).
+        /// Algorithms that stack (by default every discrete one but ExID, which needs --teacher).
         #[arg(long, value_enum, value_delimiter = ',', default_value = "dqn,bc,cql,bcq,qr-dqn,rem,crr,bve,mce")]
         algos: Vec<Algo>,
+        /// ExID's teacher folder (made by `exid teacher`), to bench `exid`.
+        #[arg(long)]
+        teacher: Option<PathBuf>,
         /// Seeds per pack (K).
         #[arg(long, value_delimiter = ',', default_value = "1,2,5,10")]
         packs: Vec<usize>,
@@ -249,13 +252,13 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
             printer.note(format!("wrote {} and {}", out.join("bench.md").display(), out.join("bench.json").display()));
             Ok(())
         }
-        BenchCommand::Pack { dataset, algos, packs, timing, out } => {
+        BenchCommand::Pack { dataset, algos, teacher, packs, timing, out } => {
             let Timing { batches, repeats, seconds } = timing.checked()?;
             if packs.iter().any(|&k| k < 1) {
                 return Err(crate::input_error!("every --packs size must be at least 1"));
             }
             let settings = crate::bench::pack::Settings { algos, packs, batches, repeats, min_seconds: seconds, warmup: 20 };
-            let rows = crate::bench::pack::run(&dataset, &settings, printer)?;
+            let rows = crate::bench::pack::run(&dataset, teacher.as_deref(), &settings, printer)?;
             let provenance = Provenance::collect();
             let mut report = String::from("# Packs: K seeds as one stacked learner beside K single learners\n\n");
             report.push_str(&crate::bench::pack::table(&rows, &settings, threads));

@@ -140,9 +140,15 @@ impl Prepared {
         Ok((Prepared { data, spec, settings, pauses, knowledge, knowledge_identity, dynamics, dynamics_identity, dk_rules, dk_identity, continuous }, env))
     }
 
-    /// The learner's spec for `seed`; the knowledge and the dynamics model move into it.
+    /// The learner's spec for `seed`; the knowledge and the dynamics model move into it (the
+    /// seeds of a pack after the first load the teacher again: each refines a teacher of its own).
     fn learner_spec(&mut self, job: &TrainJob, seed: u64) -> Result<Spec> {
         let behaviour = job.algo.needs_behaviour().then(|| crate::data::behaviour::BehaviourEpisodes::of(&self.data)).transpose()?;
+        if self.knowledge.is_none()
+            && let Some(teacher) = job.teacher.as_deref().filter(|_| job.algo.needs_teacher())
+        {
+            self.knowledge = Some(load_knowledge(teacher, job.rules.as_deref(), &self.spec)?.0);
+        }
         Ok(Spec {
             observation_dim: self.spec.features.len() as i64,
             actions: self.spec.actions.len() as i64,
@@ -256,7 +262,7 @@ pub fn execute_pack(jobs: &[TrainJob], printer: &Printer) -> Result<Vec<crate::r
     let mut summaries: Vec<Option<crate::run::Summary>> = jobs.iter().map(|_| None).collect();
     for members in groups.into_values() {
         let specs = members.iter().map(|&index| prepared.learner_spec(&jobs[index], jobs[index].seed)).collect::<Result<Vec<_>>>()?;
-        let mut pack = algos::build_pack(first.algo, &specs)?.context("an algorithm that stacks builds a pack")?;
+        let mut pack = algos::build_pack(first.algo, specs)?.context("an algorithm that stacks builds a pack")?;
         let runs: Vec<(&Path, u64)> = members.iter().map(|&index| (jobs[index].out.as_path(), jobs[index].seed)).collect();
         let watch = prepared.watch(&config);
         let training = crate::run::PackTraining { runs: &runs, pack: pack.as_mut(), data: &tensors, env: &mut env, printer };

@@ -47,6 +47,13 @@ impl StackedMlp {
     pub fn head(&self, features: &Tensor) -> Tensor {
         linear(features, &self.output)
     }
+
+    /// Seed k's network as an [`Mlp`] whose weights are views of the stack's (no copy): what
+    /// seed k computes alone, for a step of one seed only (ExID's MC-dropout checks).
+    pub fn member(&self, k: i64) -> Mlp {
+        let layer = |(weight, bias): &(Tensor, Tensor)| nn::Linear { ws: weight.get(k), bs: Some(bias.get(k)) };
+        Mlp { hidden: self.hidden.iter().map(layer).collect(), output: layer(&self.output), activation: self.activation }
+    }
 }
 
 impl Module for StackedMlp {
@@ -86,6 +93,17 @@ mod tests {
         let mut rng = crate::seed::rng(99, "stack-test-inputs");
         let inputs = (0..seeds).map(|_| super::super::normal(&mut rng, &[batch, 4], 1.0)).collect();
         (singles, stacked_store, stacked, inputs)
+    }
+
+    #[test]
+    fn a_members_view_computes_what_the_seed_computes_alone() {
+        let (singles, _store, stacked, inputs) = problem(3, 32);
+        for (k, ((_, net), input)) in singles.iter().zip(&inputs).enumerate() {
+            let member = stacked.member(k as i64);
+            assert!(member.forward(input).equal(&net.forward(input)), "seed {k}: outputs differ");
+            let draws = |net: &Mlp| net.mc_dropout(input, 0.1, 4, &mut crate::seed::rng(5, "member-test"));
+            assert!(tch::no_grad(|| draws(&member).equal(&draws(net))), "seed {k}: MC-dropout passes differ");
+        }
     }
 
     #[test]
