@@ -181,6 +181,34 @@ fn bve_and_mce_train_on_a_reduction_made_with_relative_paths() {
     }
 }
 
+/// `exid bench pack` times every learner that stacks (BVE and MCE with their behaviour columns,
+/// ExID with its teacher) and tables each; ExID without a teacher is refused before any timing.
+#[test]
+fn bench_pack_times_every_learner_that_stacks() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = dir.path();
+    exid_ok(&["-q", "collect", "--env", "CartPole-v1", "--steps", "600", "--kinds", "replay", "--seed", "2", "--out", "full"], base);
+    let omission = exid::paths::envs_dir().join("classic/omission/cartpole-replay.toml");
+    exid_ok(&["-q", "reduce", "--dataset", "full/replay", "--spec", omission.to_str().unwrap(), "--out", "reduced"], base);
+    let rules = exid::paths::envs_dir().join("classic/rules/cartpole-teacher.rules");
+    exid_ok(&["-q", "teacher", "--rules", rules.to_str().unwrap(), "--dataset", "reduced", "--out", "teacher", "--epochs", "1", "--episodes", "0"], base);
+    let algos = "dqn,bc,cql,bcq,qr-dqn,rem,crr,bve,mce,exid";
+    let timing = ["--packs", "1,2", "--batches", "8", "--repeats", "1", "--seconds", "0.01"];
+    let refused = common::command().args(["bench", "pack", "--dataset", "reduced", "--algos", "exid", "--out", "none"]).args(timing).current_dir(base).output().unwrap();
+    assert_eq!(refused.status.code(), Some(2), "{}", text(&refused.stderr));
+    assert!(text(&refused.stderr).contains("--algos exid: it needs --teacher DIR"), "{}", text(&refused.stderr));
+    assert!(!base.join("none").exists(), "nothing written");
+    let mut args = vec!["-q", "bench", "pack", "--dataset", "reduced", "--algos", algos, "--teacher", "teacher", "--out", "report"];
+    args.extend(timing);
+    exid_ok(&args, base);
+    let table = std::fs::read_to_string(base.join("report/pack-bench.md")).unwrap();
+    for algo in algos.split(',') {
+        for seeds in [1, 2] {
+            assert!(table.lines().any(|line| line.starts_with(&format!("| {algo} | 8 | {seeds} |"))), "no {algo} K {seeds} row: {table}");
+        }
+    }
+}
+
 #[test]
 fn bench_learners_refuses_continuous_learners_without_continuous_data_and_writes_nothing() {
     let dir = tempfile::tempdir().unwrap();

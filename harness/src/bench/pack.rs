@@ -64,6 +64,9 @@ pub fn run(dataset: &Path, teacher: Option<&Path>, settings: &Settings, printer:
         return Err(crate::input_error!("{}: the pack benchmark times the discrete learners that stack; it needs discrete-action data", dataset.display()));
     }
     let tensors = TensorDataset::new(&data.transitions);
+    // BVE's next actions and MCE's returns-to-go, from the behaviour's episodes (a reduced
+    // dataset's parents).
+    let behaviour = settings.algos.iter().any(|a| a.needs_behaviour()).then(|| crate::data::behaviour::BehaviourEpisodes::of(&data)).transpose()?;
     // Each ExID seed refines a teacher of its own: loaded anew for every learner.
     let spec = |algo: Algo, seed: u64| -> Result<Spec> {
         let knowledge = match (algo.needs_teacher(), teacher) {
@@ -71,7 +74,8 @@ pub fn run(dataset: &Path, teacher: Option<&Path>, settings: &Settings, printer:
             (true, None) => return Err(crate::input_error!("--algos {}: it needs --teacher DIR (made by `exid teacher` from this dataset's environment)", algo.name())),
             (false, _) => None,
         };
-        Ok(Spec { observation_dim: env.features.len() as i64, actions: env.actions.len() as i64, seed, config: toml::Table::new(), knowledge, continuous: None, dynamics: None, behaviour: None })
+        let behaviour = behaviour.clone().filter(|_| algo.needs_behaviour());
+        Ok(Spec { observation_dim: env.features.len() as i64, actions: env.actions.len() as i64, seed, config: toml::Table::new(), knowledge, continuous: None, dynamics: None, behaviour })
     };
     let mut rows = Vec::new();
     for &algo in &settings.algos {
