@@ -376,6 +376,9 @@ fn reports_of_parts_merge_into_the_report_of_the_whole() {
     }
     let markdown = std::fs::read_to_string(merged.join("report.md")).unwrap();
     assert!(markdown.starts_with(&format!("# Sweep report: `{}`, `{}`", b.display(), a.display())), "{markdown}");
+    // It lists its parts: each report folder, the sweep folder it read and which of its cells.
+    let part = |report: &Path, algos: &str, cells: usize| format!("- `{}`, reporting the cells of `{sweep}`: The cells of `{path}` with algo = {algos}. {cells} of {cells} cells finished.", report.display());
+    assert!(markdown.contains(&part(&b, "cql or bc", 2)) && markdown.contains(&part(&a, "exid", 1)), "{markdown}");
 
     // A run in two of the folders would count twice: refused, naming both.
     let (twice, _) = report("twice", &[whole.to_str().unwrap(), a.to_str().unwrap()]);

@@ -67,6 +67,24 @@ pub(super) struct Loaded {
     pub broke_down: Vec<BrokenRun>,
     /// Finished cells per (commit, CPU, numerical path), most first.
     pub made_by: Vec<MadeBy>,
+    /// The sweep folders the cells were read from, each with its scope and counts (a report
+    /// merged from others lists theirs).
+    #[serde(default)]
+    pub parts: Vec<Part>,
+}
+
+/// One sweep folder's share of a report.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub(super) struct Part {
+    /// The sweep folder, as the report that read its cells named it.
+    pub cells: String,
+    /// The report folder these runs were merged from (none where the cells were read directly).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub report: Option<String>,
+    /// Which of the folder's cells, in words (`exid report --spec … --only …`); empty for all.
+    pub scope: String,
+    pub found: usize,
+    pub finished: usize,
 }
 
 /// Rows of a CSV as (first column, column `name`).
@@ -195,7 +213,8 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> R
         runs.push(base);
     }
     runs.extend(behaviour.into_values());
-    Ok(Loaded { found, finished, runs, broke_down, made_by: most_first(made_by) })
+    let parts = vec![Part { cells: crate::paths::shown(dir), report: None, scope: String::new(), found, finished }];
+    Ok(Loaded { found, finished, runs, broke_down, made_by: most_first(made_by), parts })
 }
 
 /// Makers with their cell counts, most cells first (ties in the makers' order).
@@ -238,6 +257,9 @@ fn load_report(dir: &Path) -> Result<Loaded> {
     for run in &mut loaded.runs {
         run.source = Source { folder: dir.to_path_buf(), dataset_dir: None };
     }
+    for part in loaded.parts.iter_mut().filter(|part| part.report.is_none()) {
+        part.report = Some(crate::paths::shown(dir));
+    }
     Ok(loaded)
 }
 
@@ -245,8 +267,8 @@ fn load_report(dir: &Path) -> Result<Loaded> {
 /// if given), a report folder from its runs.json. A run (protocol, env, dataset, algorithm, seed)
 /// may come from one place only; a dataset's behaviour controller is the same in every folder
 /// that evaluated it, and counted once.
-pub(super) fn load(sources: &[PathBuf], keys: Option<&std::collections::BTreeSet<String>>) -> Result<Loaded> {
-    let mut merged = Loaded { found: 0, finished: 0, runs: Vec::new(), broke_down: Vec::new(), made_by: Vec::new() };
+pub(super) fn load(sources: &[PathBuf], keys: Option<&std::collections::BTreeSet<String>>, scope: &str) -> Result<Loaded> {
+    let mut merged = Loaded { found: 0, finished: 0, runs: Vec::new(), broke_down: Vec::new(), made_by: Vec::new(), parts: Vec::new() };
     let mut made_by: BTreeMap<Option<Maker>, usize> = BTreeMap::new();
     let mut behaviour_seen = std::collections::BTreeSet::new();
     let mut given = std::collections::BTreeSet::new();
@@ -255,18 +277,23 @@ pub(super) fn load(sources: &[PathBuf], keys: Option<&std::collections::BTreeSet
             return Err(crate::input_error!("{}: given twice; name each folder once", dir.display()));
         }
         let loaded = if dir.join("cells").is_dir() {
-            load_runs(dir, keys)?
+            let mut loaded = load_runs(dir, keys)?;
+            loaded.parts[0].scope = scope.to_string();
+            loaded
         } else if dir.join(RUNS_FILE).is_file() {
             if keys.is_some() {
                 return Err(crate::input_error!("{}: a report folder's runs were chosen when it was made; --spec and --only choose cells of sweep folders only", dir.display()));
             }
             load_report(dir)?
+        } else if dir.join("report.json").is_file() {
+            return Err(crate::input_error!("{}: a report made before reports kept their runs ({RUNS_FILE}); report its sweep folder again to merge it", dir.display()));
         } else {
             return Err(crate::input_error!("{}: neither a sweep folder (no cells/; `exid sweep SPEC --out DIR` makes one) nor a report folder (no {RUNS_FILE}; `exid report` writes one)", dir.display()));
         };
         merged.found += loaded.found;
         merged.finished += loaded.finished;
         merged.broke_down.extend(loaded.broke_down);
+        merged.parts.extend(loaded.parts);
         for m in loaded.made_by {
             *made_by.entry(m.maker).or_default() += m.cells;
         }

@@ -50,7 +50,7 @@ fn fmt(value: f64) -> String {
     if value.is_finite() { format!("{value:.1}") } else { "–".to_string() }
 }
 
-pub(super) fn markdown(report: &Report, sources: &str, scope: &str, contrast_section: &str, scores: &BTreeMap<String, crate::envs::Score>) -> String {
+pub(super) fn markdown(report: &Report, sources: &str, scope: &str, parts: &[super::load::Part], contrast_section: &str, scores: &BTreeMap<String, crate::envs::Score>) -> String {
     let mut md = String::new();
     md.push_str(&format!("# Sweep report: {sources}\n\n"));
     if !scope.is_empty() {
@@ -65,6 +65,16 @@ pub(super) fn markdown(report: &Report, sources: &str, scope: &str, contrast_sec
     }
     md.push_str(&made_by(&report.made_by));
     md.push_str("\n\n");
+    // A report of several parts (sweep folders, or reports of them) says what each held.
+    if parts.len() > 1 || parts.iter().any(|part| part.report.is_some()) {
+        md.push_str("Its parts:\n\n");
+        for part in parts {
+            let report = part.report.as_ref().map(|r| format!("`{r}`, reporting ")).unwrap_or_default();
+            let scope = if part.scope.is_empty() { String::new() } else { format!(" {}", part.scope) };
+            md.push_str(&format!("- {report}the cells of `{}`:{scope} {} of {} cells finished.\n", part.cells, part.finished, part.found));
+        }
+        md.push('\n');
+    }
     md.push_str(
         "Per group: *final* is the last frozen-policy evaluation (fair protocol) or the average of the last 10 episodes \
          (interleaved); *best* the best such figure during training (reported, never used to stop); mean ± std over seeds; \

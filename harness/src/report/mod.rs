@@ -220,12 +220,12 @@ fn protocol_caption(mode: Protocol) -> &'static str {
 /// report folder, whose runs.json holds the runs its report read. The report of several folders
 /// is the report one folder holding all their cells would give.
 pub fn write(sources: &[PathBuf], out: &Path, keys: Option<&std::collections::BTreeSet<String>>, scope: &str, extra_markdown: &str, printer: &Printer) -> Result<Report> {
-    let loaded = load(sources, keys)?;
+    let loaded = load(sources, keys, scope)?;
     if loaded.runs.is_empty() && loaded.broke_down.is_empty() {
         return Err(crate::input_error!("{}: no finished cell to report ({} cells found)", shown_sources(sources), loaded.found));
     }
     let runs_file = serde_json::to_string(&load::RunsFile::of(&loaded))?;
-    let load::Loaded { found, finished, runs, broke_down, made_by } = loaded;
+    let load::Loaded { found, finished, runs, broke_down, made_by, parts } = loaded;
     let grouped = group(&runs);
     let mut groups: Vec<Group> = grouped.iter().map(|(key, runs)| summarise(key, runs)).collect();
     for broken in &broke_down {
@@ -246,7 +246,7 @@ pub fn write(sources: &[PathBuf], out: &Path, keys: Option<&std::collections::BT
     let contrast_section = contrast::markdown(&contrasts, &grouped);
     let report = Report { cells_found: found, cells_finished: finished, made_by, broke_down, aggregate: aggregate(&tasks, &diverged_normalised(&runs)), improvement: improvements(&groups), contrasts, unnormalised: unnormalised_tasks(&runs), groups, figures };
     let provenance = crate::provenance::Provenance::collect();
-    let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, &shown_sources(sources), scope, &contrast_section, &scores), provenance.markdown());
+    let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, &shown_sources(sources), scope, &parts, &contrast_section, &scores), provenance.markdown());
     crate::fsio::write_atomic(&out.join("report.md"), md.as_bytes())?;
     crate::fsio::write_atomic(&out.join("report.csv"), csv(&report).as_bytes())?;
     let json = serde_json::json!({ "report": report, "provenance": provenance });
