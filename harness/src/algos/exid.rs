@@ -40,6 +40,7 @@
 //! 3. network initialisation changes with the run seed (the authors reseed inside constructors).
 //! With λ = 0 the critic's updates are those of CQL bit for bit (same streams, same losses + 0).
 
+use std::borrow::Borrow;
 use std::collections::BTreeMap;
 
 use anyhow::{Context, Result};
@@ -203,8 +204,8 @@ impl Guide {
 
     /// L_r on the batch from the critic's Q_θ(s,·) `q` (with gradient; `q_target`: the target
     /// network's, for the `target` form), and whether to apply it this step (the gate; `critic`
-    /// runs its MC-dropout check).
-    fn regularize(&mut self, batch: &Batch, q: &Tensor, q_target: &Tensor, critic: &nets::Mlp, progress: Progress) -> Regularized {
+    /// gives the network its MC-dropout check runs, asked for only when a check runs).
+    fn regularize<C: Borrow<nets::Mlp>>(&mut self, batch: &Batch, q: &Tensor, q_target: &Tensor, critic: impl FnOnce() -> C, progress: Progress) -> Regularized {
         let (covered, teacher_actions) = self.knowledge_of(batch);
         let reg = regularizer(q, q_target, &covered, &teacher_actions, self.config.form);
         let apply = self.gate(batch, q, &reg, critic, progress);
@@ -213,7 +214,7 @@ impl Guide {
     }
 
     /// Whether to apply L_r this step, and whether the teacher was updated instead.
-    fn gate(&mut self, batch: &Batch, q: &Tensor, reg: &Regularizer, critic: &nets::Mlp, progress: Progress) -> bool {
+    fn gate<C: Borrow<nets::Mlp>>(&mut self, batch: &Batch, q: &Tensor, reg: &Regularizer, critic: impl FnOnce() -> C, progress: Progress) -> bool {
         let c = &self.config;
         let mismatch_count = f64::try_from(&reg.mismatch_count).unwrap_or(0.0);
         let q = q.detach();
@@ -223,7 +224,7 @@ impl Guide {
             gate::Before::Check { mu_critic, mu_teacher } => (mu_critic, mu_teacher),
         };
         self.mc_checks += 1;
-        let passes = tch::no_grad(|| critic.mc_dropout(&batch.observations, c.gate.dropout, c.gate.mc_passes, &mut self.dropout_masks));
+        let passes = tch::no_grad(|| critic().borrow().mc_dropout(&batch.observations, c.gate.dropout, c.gate.mc_passes, &mut self.dropout_masks));
         let variance = |actions: &Tensor| {
             let chosen = passes.gather(2, &actions.view([1, -1, 1]).expand([c.gate.mc_passes, -1, 1], false), false).squeeze_dim(2);
             masked_mean(&chosen.var_dim([0].as_slice(), true, false), &reg.mismatch)
@@ -344,24 +345,24 @@ impl Pack for ExidPack {
     fn update(&mut self, batches: &[Batch], progress: Progress) -> Vec<Stats> {
         let batch = pack::stack_batches(batches);
         let terms = self.critic.terms(&batch);
-        let config = self.members[0].guide.config.clone();
-        let q_target = Exid::target_q(config.form, &self.critic.critic, &batch.observations);
-        let seed = |values: &Tensor, k: usize| if values.numel() == 0 { values.shallow_clone() } else { values.get(k as i64) };
+        let (form, lambda) = (self.members[0].guide.config.form, self.members[0].guide.config.lambda);
+        let q_target = Exid::target_q(form, &self.critic.critic, &batch.observations);
+        let net = &self.critic.critic.net;
         let steps: Vec<Regularized> = (self.members.iter_mut().zip(batches).enumerate())
-            .map(|(k, (member, batch))| member.guide.regularize(batch, &terms.q.get(k as i64), &seed(&q_target, k), &self.critic.critic.net.member(k as i64), progress))
+            .map(|(k, (member, batch))| member.guide.regularize(batch, &terms.q.get(k as i64), &pack::seed_value(&q_target, k), || net.member(k as i64), progress))
             .collect();
         // The seeds' losses summed (each seed's slice of the gradient is its own loss's), with
         // L_r only for the seeds whose gate applies it, in the order a single run adds it.
         let mut loss = self.critic.loss(&terms).sum(Kind::Float);
         for step in steps.iter().filter(|step| step.apply) {
-            loss = loss + &step.reg.value * config.lambda;
+            loss = loss + &step.reg.value * lambda;
         }
         self.critic.critic.step(&loss);
         self.synced.fill(false);
         let critic_stats = super::cql::stats(&terms, &batch);
         (steps.iter().zip(&self.members).enumerate())
             .map(|(k, (step, member))| {
-                let mut stats: Stats = critic_stats.iter().map(|(name, value)| (*name, seed(value, k))).collect();
+                let mut stats: Stats = critic_stats.iter().map(|(name, value)| (*name, pack::seed_value(value, k))).collect();
                 stats.extend(member.guide.stats(step));
                 stats
             })
@@ -393,7 +394,7 @@ impl Learner for Exid {
     fn update(&mut self, batch: &Batch, progress: Progress) -> Stats {
         let terms: CqlTerms = self.cql.terms(batch);
         let q_target = Exid::target_q(self.guide.config.form, &self.cql.critic, &batch.observations);
-        let step = self.guide.regularize(batch, &terms.q, &q_target, &self.cql.critic.net, progress);
+        let step = self.guide.regularize(batch, &terms.q, &q_target, || &self.cql.critic.net, progress);
         let mut loss = self.cql.loss(&terms);
         if step.apply {
             loss = loss + &step.reg.value * self.guide.config.lambda;

@@ -146,7 +146,7 @@ impl<L: Stack> Pack for Stacked<L> {
         let stats = self.stack.update(&stack_batches(batches), progress);
         self.synced.fill(false);
         (0..batches.len() as i64)
-            .map(|k| stats.iter().map(|(name, value)| (*name, if value.numel() == 0 { value.shallow_clone() } else { value.get(k) })).collect())
+            .map(|k| stats.iter().map(|(name, value)| (*name, seed_value(value, k as usize))).collect())
             .collect()
     }
 
@@ -173,6 +173,12 @@ impl<L: Stack> Pack for Stacked<L> {
     fn take_events(&mut self, _k: usize) -> Vec<serde_json::Value> {
         Vec::new()
     }
+}
+
+/// Seed k's part of a stack's per-seed value ([K, …]); an empty one (a statistic not measured at
+/// this step, a tensor a form does not use) is every seed's.
+pub(super) fn seed_value(value: &Tensor, k: usize) -> Tensor {
+    if value.numel() == 0 { value.shallow_clone() } else { value.get(k as i64) }
 }
 
 /// Seed k's part of a stack's state: every tensor's slice k; a count (0-dimensional) is every seed's.

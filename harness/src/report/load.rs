@@ -103,9 +103,10 @@ fn csv_column(path: &Path, name: &str) -> Result<Vec<(f64, f64)>> {
         .collect()
 }
 
-/// The finished cells under `dir` (of `keys`, if given): how many cells were found, how many
-/// finished, their runs, and those of them whose learner broke down (no return to report).
-fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> Result<Loaded> {
+/// The finished cells under `dir` (of `keys`, if given, which `scope` says in words): how many
+/// cells were found, how many finished, their runs, and those of them whose learner broke down
+/// (no return to report).
+fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>, scope: &str) -> Result<Loaded> {
     let cells_dir = dir.join("cells");
     let entries = std::fs::read_dir(&cells_dir).map_err(|e| crate::input_error!("{}: not a sweep folder ({e}); `exid sweep SPEC --out DIR` makes one", dir.display()))?;
     let mut cell_dirs: Vec<PathBuf> = entries
@@ -213,7 +214,7 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>) -> R
         runs.push(base);
     }
     runs.extend(behaviour.into_values());
-    let parts = vec![Part { cells: crate::paths::shown(dir), report: None, scope: String::new(), found, finished }];
+    let parts = vec![Part { cells: crate::paths::shown(dir), report: None, scope: scope.to_string(), found, finished }];
     Ok(Loaded { found, finished, runs, broke_down, made_by: most_first(made_by), parts })
 }
 
@@ -248,12 +249,12 @@ impl RunsFile {
 fn load_report(dir: &Path) -> Result<Loaded> {
     let file = dir.join(RUNS_FILE);
     let text = std::fs::read_to_string(&file).map_err(|e| crate::input_error!("{}: cannot read ({e})", file.display()))?;
-    let format = serde_json::from_str::<serde_json::Value>(&text).ok().and_then(|v| v.get("format").and_then(|f| f.as_u64()));
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| crate::input_error!("{}: malformed runs file: {e}", file.display()))?;
+    let format = value.get("format").and_then(|f| f.as_u64());
     if format != Some(RUNS_FORMAT as u64) {
         return Err(crate::input_error!("{}: not a runs file of format {RUNS_FORMAT} (found {}); report its sweep folder again with this exid", file.display(), format.map_or("none".to_string(), |f| f.to_string())));
     }
-    let RunsFile { loaded, .. } = serde_json::from_str(&text).map_err(|e| crate::input_error!("{}: malformed runs file: {e}", file.display()))?;
-    let mut loaded = loaded;
+    let RunsFile { mut loaded, .. } = serde_json::from_value(value).map_err(|e| crate::input_error!("{}: malformed runs file: {e}", file.display()))?;
     for run in &mut loaded.runs {
         run.source = Source { folder: dir.to_path_buf(), dataset_dir: None };
     }
@@ -277,9 +278,7 @@ pub(super) fn load(sources: &[PathBuf], keys: Option<&std::collections::BTreeSet
             return Err(crate::input_error!("{}: given twice; name each folder once", dir.display()));
         }
         let loaded = if dir.join("cells").is_dir() {
-            let mut loaded = load_runs(dir, keys)?;
-            loaded.parts[0].scope = scope.to_string();
-            loaded
+            load_runs(dir, keys, scope)?
         } else if dir.join(RUNS_FILE).is_file() {
             if keys.is_some() {
                 return Err(crate::input_error!("{}: a report folder's runs were chosen when it was made; --spec and --only choose cells of sweep folders only", dir.display()));
