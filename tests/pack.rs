@@ -2,8 +2,8 @@
 //! alone (metrics, evaluations, checkpoints, summaries), also when the pack is killed and resumed
 //! and when one of its seeds had already finished; a pack with a folder of another run is refused
 //! before any folder is written. ExID's seeds stack with a teacher, a gate and refinements each.
-//! The learners that do not stack (the continuous ones) train `--seeds` one after another, each
-//! seed again what it writes alone.
+//! The continuous learners stack too where they can (SAC, CQL-SAC, TD3+BC); the others train
+//! `--seeds` one after another; either way each seed writes what it writes alone.
 
 use std::path::Path;
 
@@ -122,11 +122,12 @@ fn exids_seeds_pack_each_with_its_own_teacher_and_gate_and_end_as_alone() {
     }
 }
 
-/// The learners that do not stack (the continuous ones): `--seeds` trains them one after another
-/// in one process, and each seed's folder is what `--seed S` alone writes (no state leaks from
-/// one seed to the next).
+/// The continuous learners: those that stack train `--seeds` as one stacked learner (their twin
+/// critics' one-output heads, which MKL computes otherwise when batched, per seed), the others one
+/// after another in one process; each seed's folder is what `--seed S` alone writes (no state
+/// leaks from one seed to the next).
 #[test]
-fn the_continuous_learners_train_their_seeds_in_turn_each_as_alone() {
+fn the_continuous_learners_seeds_stacked_or_in_turn_end_as_alone() {
     let tmp = tempfile::tempdir().unwrap();
     let base = tmp.path();
     let envs = exid::paths::envs_dir();
@@ -153,9 +154,10 @@ fn the_continuous_learners_train_their_seeds_in_turn_each_as_alone() {
             exid(&args, base);
         };
         train(("--seeds", "1,2"), &format!("{algo}/seeds"));
-        // The second seed: the one that a first seed's leftovers would reach.
-        train(("--seed", "2"), &format!("{algo}/alone-2"));
-        assert_same_run(&base.join(format!("{algo}/alone-2")), &base.join(format!("{algo}/seeds/seed-2")));
+        for seed in ["1", "2"] {
+            train(("--seed", seed), &format!("{algo}/alone-{seed}"));
+            assert_same_run(&base.join(format!("{algo}/alone-{seed}")), &base.join(format!("{algo}/seeds/seed-{seed}")));
+        }
         assert!(read(&base.join(format!("{algo}/seeds/seed-1/metrics.csv"))) != read(&base.join(format!("{algo}/seeds/seed-2/metrics.csv"))), "{algo}: the seeds differ");
     }
 }

@@ -200,11 +200,13 @@ impl Learner for A2pr {
     }
 
     fn streams(&self) -> serde_json::Value {
-        serde_json::json!({ "target_noise": self.td3.noise_stream(), "vae_latent": super::stream_json(&self.latent_noise) })
+        let mut streams = self.td3.noise.json();
+        streams["vae_latent"] = super::stream_json(&self.latent_noise);
+        streams
     }
 
     fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
-        self.td3.load_noise_stream(streams)?;
+        self.td3.noise.load(streams)?;
         self.latent_noise = super::stream_from(streams, "vae_latent")?;
         Ok(())
     }

@@ -14,18 +14,22 @@
 use std::collections::BTreeMap;
 
 use anyhow::Result;
-use rand::RngExt;
 use serde::{Deserialize, Serialize};
-use tch::{Kind, Tensor};
+use tch::nn::Module;
+use tch::Tensor;
 
+use super::pack::{self, SeedStreams, Stack};
 use super::sac::{CriticTerms, Sac, SacConfig};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
+use crate::nets::stack::StackedMlp;
+use crate::nets::{self, Mlp};
 
 /// One critic's P_k = mean_s [ log Σ_j exp(Q_k(s, a_j) − log μ(a_j)) − Q_k(s, a_data) ], from the
-/// proposals' importance-weighted values Q_k(s, a_j) − log μ(a_j), [B, M], and Q_k(s, a_data), [B].
+/// proposals' importance-weighted values Q_k(s, a_j) − log μ(a_j), [B, M], and Q_k(s, a_data), [B]
+/// (a stack's with a leading seed axis).
 pub fn conservative_penalty(weighted: &Tensor, data: &Tensor) -> Tensor {
-    (weighted.logsumexp([1], false) - data).mean(Kind::Float)
+    nets::batch_mean(&(weighted.logsumexp([-1], false) - data))
 }
 
 /// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
@@ -48,10 +52,10 @@ impl Default for CqlSacConfig {
     }
 }
 
-pub struct CqlSac {
-    pub sac: Sac,
+pub struct CqlSac<N: Module = Mlp> {
+    pub sac: Sac<N>,
     /// Uniform proposal actions.
-    proposals: rand_pcg::Pcg64,
+    proposals: SeedStreams,
     alpha: f64,
     samples: i64,
 }
@@ -60,27 +64,44 @@ impl CqlSac {
     pub fn new(spec: &Spec, config: &CqlSacConfig) -> Result<CqlSac> {
         Ok(CqlSac {
             sac: Sac::new(spec, &config.sac)?,
-            proposals: crate::seed::rng(spec.seed, "cql-uniform-actions"),
+            proposals: SeedStreams::single("proposals", crate::seed::rng(spec.seed, "cql-uniform-actions")),
             alpha: config.cql_alpha,
             samples: config.cql_samples.max(1),
         })
     }
+}
 
+impl Stack for CqlSac {
+    type Stacked = CqlSac<StackedMlp>;
+
+    fn stacked(&self, seeds: i64) -> CqlSac<StackedMlp> {
+        CqlSac { sac: self.sac.stacked(seeds), proposals: self.proposals.stacked(seeds), alpha: self.alpha, samples: self.samples }
+    }
+}
+
+impl<N: Module> CqlSac<N> {
     /// P_1 + P_2 on the batch (with gradient into the critics).
     pub fn penalty(&mut self, terms: &CriticTerms, batch: &Batch) -> Tensor {
-        let (b, n, d) = (terms.states.size()[0], self.samples, self.sac.space.dims);
-        let repeat = |x: &Tensor| x.unsqueeze(1).expand([b, n, x.size()[1]], false).reshape([b * n, x.size()[1]]);
+        // Shapes lead with a stack's seed axis, if any: `lead` is [] or [K].
+        let size = terms.states.size();
+        let (lead, b) = (&size[..size.len() - 2], size[size.len() - 2]);
+        let (n, d) = (self.samples, self.sac.space.dims);
+        let shape = |tail: &[i64]| [lead, tail].concat();
+        let repeat = |x: &Tensor| {
+            let width = *x.size().last().expect("rows of values");
+            x.unsqueeze(-2).expand(shape(&[b, n, width]), false).reshape(shape(&[b * n, width]))
+        };
         let states = repeat(&terms.states);
         let next = repeat(&self.sac.space.standardise(&batch.next_observations));
-        let draws: Vec<f32> = (0..b * n * d).map(|_| self.proposals.random::<f32>() * 2.0 - 1.0).collect();
-        let uniform = Tensor::from_slice(&draws).view([b * n, d]);
+        let uniform = self.proposals.uniform_tensor(&shape(&[b * n, d]), |u| u * 2.0 - 1.0);
         let uniform_density = d as f64 * 0.5f64.ln();
         let ((here, here_log), (there, there_log)) = tch::no_grad(|| (self.sac.actor.sample(&states, &mut self.sac.noise), self.sac.actor.sample(&next, &mut self.sac.noise)));
         let (u1, u2) = self.sac.critic.q(&states, &uniform);
         let (h1, h2) = self.sac.critic.q(&states, &here);
         let (t1, t2) = self.sac.critic.q(&states, &there);
         let per_critic = |u: &Tensor, h: &Tensor, t: &Tensor, data: &Tensor| {
-            let weighted = Tensor::cat(&[(u - uniform_density).view([b, n]), (h - &here_log).view([b, n]), (t - &there_log).view([b, n])], 1);
+            let rows = shape(&[b, n]);
+            let weighted = Tensor::cat(&[(u - uniform_density).view(rows.as_slice()), (h - &here_log).view(rows.as_slice()), (t - &there_log).view(rows.as_slice())], -1);
             conservative_penalty(&weighted, data)
         };
         per_critic(&u1, &h1, &t1, &terms.q1) + per_critic(&u2, &h2, &t2, &terms.q2)
@@ -91,17 +112,16 @@ impl CqlSac {
     }
 
     pub fn streams(&self) -> serde_json::Value {
-        serde_json::json!({ "policy_noise": super::stream_json(&self.sac.noise), "proposals": super::stream_json(&self.proposals) })
+        pack::streams_json(&[&self.sac.noise, &self.proposals])
     }
 
     pub fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
-        self.sac.noise = super::stream_from(streams, "policy_noise")?;
-        self.proposals = super::stream_from(streams, "proposals")?;
-        Ok(())
+        self.sac.noise.load(streams)?;
+        self.proposals.load(streams)
     }
 }
 
-impl Learner for CqlSac {
+impl<N: Module> Learner for CqlSac<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
         let terms = self.sac.critic_terms(batch);
         let penalty = self.penalty(&terms, batch);

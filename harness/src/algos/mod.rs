@@ -187,11 +187,11 @@ pub(crate) use acts_through;
 macro_rules! streams_are_td3s_noise {
     () => {
         fn streams(&self) -> serde_json::Value {
-            serde_json::json!({ "target_noise": self.td3.noise_stream() })
+            self.td3.noise.json()
         }
 
         fn load_streams(&mut self, streams: &serde_json::Value) -> anyhow::Result<()> {
-            self.td3.load_noise_stream(streams)
+            self.td3.noise.load(streams)
         }
     };
 }
@@ -239,7 +239,7 @@ impl Algo {
     /// Whether the seeds of a cell can train as one stacked learner ([`build_pack`]); the others
     /// train their seeds one after another.
     pub fn stacks(self) -> bool {
-        matches!(self, Algo::Dqn | Algo::Bc | Algo::Cql | Algo::Bcq | Algo::QrDqn | Algo::Rem | Algo::Crr | Algo::Bve | Algo::Mce | Algo::Exid)
+        matches!(self, Algo::Dqn | Algo::Bc | Algo::Cql | Algo::Bcq | Algo::QrDqn | Algo::Rem | Algo::Crr | Algo::Bve | Algo::Mce | Algo::Exid | Algo::Sac | Algo::CqlSac | Algo::Td3Bc)
     }
 
     /// Whether the algorithm learns with a teacher distilled from rules (ExID and ExID-SAC).
@@ -552,14 +552,14 @@ pub fn build(algo: Algo, spec: Spec) -> Result<(Box<dyn Learner>, serde_json::Va
 /// `algo` stacks (see [`Algo::stacks`]); None otherwise: those seeds train one after another.
 pub fn build_pack(algo: Algo, specs: Vec<Spec>) -> Result<Option<Box<dyn pack::Pack>>> {
     /// The pack of `new`'s learner for every seed, under the cell's one config.
-    fn stacked<C, L>(algo: Algo, specs: &[Spec], new: fn(&Spec, &C) -> L) -> Result<Option<Box<dyn pack::Pack>>>
+    fn stacked<C, L>(algo: Algo, specs: &[Spec], new: impl Fn(&Spec, &C) -> Result<L>) -> Result<Option<Box<dyn pack::Pack>>>
     where
         C: serde::de::DeserializeOwned + Serialize + Default,
         L: pack::Stack + 'static,
         L::Stacked: 'static,
     {
         let config: C = parse_config(algo, &specs.first().context("a pack needs at least one seed")?.config)?;
-        Ok(Some(Box::new(pack::Stacked::new(specs.iter().map(|spec| new(spec, &config)).collect())?)))
+        Ok(Some(Box::new(pack::Stacked::new(specs.iter().map(|spec| new(spec, &config)).collect::<Result<_>>()?)?)))
     }
     if algo == Algo::Exid {
         // Each seed's learner takes its own teacher out of its spec.
@@ -569,15 +569,18 @@ pub fn build_pack(algo: Algo, specs: Vec<Spec>) -> Result<Option<Box<dyn pack::P
     }
     let specs = specs.as_slice();
     match algo {
-        Algo::Dqn => stacked(algo, specs, dqn::Dqn::new),
-        Algo::Bc => stacked(algo, specs, bc::Bc::new),
-        Algo::Cql => stacked(algo, specs, cql::Cql::new),
-        Algo::Bcq => stacked(algo, specs, bcq::Bcq::new),
-        Algo::QrDqn => stacked(algo, specs, qrdqn::QrDqn::new),
-        Algo::Rem => stacked(algo, specs, rem::Rem::new),
-        Algo::Crr => stacked(algo, specs, crr::Crr::new),
-        Algo::Bve => stacked(algo, specs, bve::Bve::new),
-        Algo::Mce => stacked(algo, specs, mce::Mce::new),
+        Algo::Dqn => stacked(algo, specs, |spec, config| Ok(dqn::Dqn::new(spec, config))),
+        Algo::Bc => stacked(algo, specs, |spec, config| Ok(bc::Bc::new(spec, config))),
+        Algo::Cql => stacked(algo, specs, |spec, config| Ok(cql::Cql::new(spec, config))),
+        Algo::Bcq => stacked(algo, specs, |spec, config| Ok(bcq::Bcq::new(spec, config))),
+        Algo::QrDqn => stacked(algo, specs, |spec, config| Ok(qrdqn::QrDqn::new(spec, config))),
+        Algo::Rem => stacked(algo, specs, |spec, config| Ok(rem::Rem::new(spec, config))),
+        Algo::Crr => stacked(algo, specs, |spec, config| Ok(crr::Crr::new(spec, config))),
+        Algo::Bve => stacked(algo, specs, |spec, config| Ok(bve::Bve::new(spec, config))),
+        Algo::Mce => stacked(algo, specs, |spec, config| Ok(mce::Mce::new(spec, config))),
+        Algo::Sac => stacked(algo, specs, sac::Sac::new),
+        Algo::CqlSac => stacked(algo, specs, cql_sac::CqlSac::new),
+        Algo::Td3Bc => stacked(algo, specs, td3bc::Td3Bc::new),
         _ => Ok(None),
     }
 }

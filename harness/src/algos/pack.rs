@@ -53,6 +53,13 @@ impl SeedStreams {
         self.streams.iter_mut().flat_map(|stream| (0..per_seed).map(|_| stream.random::<f32>()).collect::<Vec<_>>()).collect()
     }
 
+    /// Uniform draws in [0, 1) passed through `map`, shaped `shape` (a stack's shape leads with the
+    /// seed axis), each seed's from its own stream.
+    pub fn uniform_tensor(&mut self, shape: &[i64], map: impl Fn(f32) -> f32) -> Tensor {
+        let per_seed = shape[self.stacked as usize..].iter().product::<i64>() as usize;
+        Tensor::from_slice(&self.uniforms(per_seed).into_iter().map(map).collect::<Vec<_>>()).view(shape)
+    }
+
     /// Whether these are a stack's (draws then carry a leading seed axis).
     pub fn is_stacked(&self) -> bool {
         self.stacked
@@ -71,6 +78,37 @@ impl SeedStreams {
             self.streams = vec![super::stream_from(streams, self.name)?];
         }
         Ok(())
+    }
+}
+
+impl crate::nets::Normal for SeedStreams {
+    fn normal(&mut self, shape: &[i64], std: f64) -> Tensor {
+        if !self.stacked {
+            return crate::nets::normal(&mut self.streams[0], shape, std);
+        }
+        let per_seed: Vec<Tensor> = self.streams.iter_mut().map(|stream| crate::nets::normal(stream, &shape[1..], std)).collect();
+        Tensor::stack(&per_seed, 0)
+    }
+}
+
+/// A learner's named streams (each a [`SeedStreams`]) as its `Learner::streams` JSON: one object
+/// naming every stream in a single run, a list of such objects (one per seed) in a stack.
+pub fn streams_json(streams: &[&SeedStreams]) -> serde_json::Value {
+    let merge = |objects: Vec<serde_json::Value>| {
+        let mut merged = serde_json::Map::new();
+        for object in objects {
+            if let serde_json::Value::Object(entries) = object {
+                merged.extend(entries);
+            }
+        }
+        serde_json::Value::Object(merged)
+    };
+    let each: Vec<serde_json::Value> = streams.iter().map(|stream| stream.json()).collect();
+    match each.first() {
+        Some(serde_json::Value::Array(first)) => {
+            (0..first.len()).map(|k| merge(each.iter().map(|seeds| seeds[k].clone()).collect())).collect()
+        }
+        _ => merge(each),
     }
 }
 

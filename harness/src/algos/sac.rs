@@ -21,11 +21,13 @@ use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
+use super::pack::{SeedStreams, Stack};
 use super::{ContinuousSpace, Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::input_error;
 use crate::nets::adam::Adam;
-use crate::nets::{self, Activation, Mlp};
+use crate::nets::stack::StackedMlp;
+use crate::nets::{self, Activation, Mlp, Normal};
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -83,6 +85,11 @@ impl Space {
         })
     }
 
+    /// The same space (its tensors shared), for a stack of the learner that acts in it.
+    pub fn shared(&self) -> Space {
+        Space { low: self.low.shallow_clone(), high: self.high.shallow_clone(), mean: self.mean.shallow_clone(), std: self.std.shallow_clone(), dims: self.dims }
+    }
+
     pub fn standardise(&self, observations: &Tensor) -> Tensor {
         (observations - &self.mean) / &self.std
     }
@@ -102,10 +109,21 @@ impl Space {
     }
 }
 
-/// A tanh-squashed Gaussian policy.
-pub struct Actor {
+/// Backward and an Adam step on a loss of one value per seed (a single run's: one value); their
+/// sum gives each seed's parameters its own loss's gradient.
+pub fn seeds_step(optimizer: &mut Adam, loss: &Tensor) {
+    optimizer.backward_step(&loss.sum(Kind::Float));
+}
+
+/// The mean over a batch of rows of `d` values each ([B, d] → a scalar, a stack's [K, B, d] → [K]).
+pub fn rows_mean(values: &Tensor) -> Tensor {
+    nets::batch_mean(&values.flatten(-2, -1))
+}
+
+/// A tanh-squashed Gaussian policy; `N` is one seed's [`Mlp`] or a stack's ([`StackedMlp`]).
+pub struct Actor<N: Module = Mlp> {
     pub store: nn::VarStore,
-    pub net: Mlp,
+    pub net: N,
     pub optimizer: Adam,
     dims: i64,
 }
@@ -118,18 +136,28 @@ impl Actor {
         Actor { store, net, optimizer, dims: spec.actions }
     }
 
+    /// An actor of `seeds` stacked copies of this one's shape (values set from the members' states).
+    pub fn stacked(&self, seeds: i64) -> Actor<StackedMlp> {
+        let store = nn::VarStore::new(Device::Cpu);
+        let net = StackedMlp::like(&(store.root() / "actor"), &self.net, seeds);
+        let optimizer = Adam::new(&store, self.optimizer.lr);
+        Actor { store, net, optimizer, dims: self.dims }
+    }
+}
+
+impl<N: Module> Actor<N> {
     fn mean_log_std(&self, states: &Tensor) -> (Tensor, Tensor) {
         let out = self.net.forward(states);
-        let mean = out.narrow(1, 0, self.dims);
-        let log_std = out.narrow(1, self.dims, self.dims).clamp(-5.0, 2.0);
+        let mean = out.narrow(-1, 0, self.dims);
+        let log_std = out.narrow(-1, self.dims, self.dims).clamp(-5.0, 2.0);
         (mean, log_std)
     }
 
     /// A reparameterised sample in [−1, 1]^d and its log-density (with tanh's correction), noise
-    /// from `rng`.
-    pub fn sample(&self, states: &Tensor, rng: &mut impl rand::Rng) -> (Tensor, Tensor) {
+    /// from `noise`.
+    pub fn sample(&self, states: &Tensor, noise: &mut impl Normal) -> (Tensor, Tensor) {
         let (mean, log_std) = self.mean_log_std(states);
-        let noise = nets::normal(rng, &mean.size(), 1.0);
+        let noise = noise.normal(&mean.size(), 1.0);
         let pre = &mean + log_std.exp() * &noise;
         let action = pre.tanh();
         let log_prob = squashed_log_prob(&noise, &log_std, &action);
@@ -145,16 +173,21 @@ impl Actor {
     pub fn squashed(&self, states: &Tensor) -> Tensor {
         self.net.forward(states).tanh()
     }
+
+    /// A step on the actor's loss (one value per seed).
+    pub fn step(&mut self, loss: &Tensor) {
+        seeds_step(&mut self.optimizer, loss);
+    }
 }
 
 /// Two Q-networks over (s, a), their Polyak targets and one optimizer.
-pub struct TwinCritic {
+pub struct TwinCritic<N: Module = Mlp> {
     pub store: nn::VarStore,
-    pub q1: Mlp,
-    pub q2: Mlp,
+    pub q1: N,
+    pub q2: N,
     target_store: nn::VarStore,
-    t1: Mlp,
-    t2: Mlp,
+    t1: N,
+    t2: N,
     pub optimizer: Adam,
     tau: f64,
 }
@@ -173,20 +206,35 @@ impl TwinCritic {
         TwinCritic { store, q1, q2, target_store, t1, t2, optimizer, tau }
     }
 
-    /// Q₁(s, a), Q₂(s, a), each [B].
+    /// Critics of `seeds` stacked copies of these ones' shape (values set from the members' states).
+    pub fn stacked(&self, seeds: i64) -> TwinCritic<StackedMlp> {
+        let store = nn::VarStore::new(Device::Cpu);
+        let q1 = StackedMlp::like(&(store.root() / "q1"), &self.q1, seeds);
+        let q2 = StackedMlp::like(&(store.root() / "q2"), &self.q2, seeds);
+        let target_store = nn::VarStore::new(Device::Cpu);
+        let t1 = StackedMlp::like(&(target_store.root() / "q1"), &self.t1, seeds);
+        let t2 = StackedMlp::like(&(target_store.root() / "q2"), &self.t2, seeds);
+        let optimizer = Adam::new(&store, self.optimizer.lr);
+        TwinCritic { store, q1, q2, target_store, t1, t2, optimizer, tau: self.tau }
+    }
+}
+
+impl<N: Module> TwinCritic<N> {
+    /// Q₁(s, a), Q₂(s, a), each [B] (a stack's [K, B]).
     pub fn q(&self, states: &Tensor, actions: &Tensor) -> (Tensor, Tensor) {
-        let input = Tensor::cat(&[states, actions], 1);
-        (self.q1.forward(&input).squeeze_dim(1), self.q2.forward(&input).squeeze_dim(1))
+        let input = Tensor::cat(&[states, actions], -1);
+        (self.q1.forward(&input).squeeze_dim(-1), self.q2.forward(&input).squeeze_dim(-1))
     }
 
     /// min_k Q'_k(s, a) of the targets, [B].
     pub fn target_min(&self, states: &Tensor, actions: &Tensor) -> Tensor {
-        let input = Tensor::cat(&[states, actions], 1);
-        self.t1.forward(&input).minimum(&self.t2.forward(&input)).squeeze_dim(1)
+        let input = Tensor::cat(&[states, actions], -1);
+        self.t1.forward(&input).minimum(&self.t2.forward(&input)).squeeze_dim(-1)
     }
 
+    /// A step on the critics' loss (one value per seed).
     pub fn step(&mut self, loss: &Tensor) {
-        self.optimizer.backward_step(loss);
+        seeds_step(&mut self.optimizer, loss);
     }
 
     pub fn update_targets(&mut self) {
@@ -223,13 +271,22 @@ impl Temperature {
         Temperature { store, log_alpha, optimizer, target_entropy: -(dims as f64) }
     }
 
+    /// The temperatures of `seeds` stacked seeds, log α of shape [K, 1] (values set from the
+    /// members' states).
+    pub fn stacked(&self, seeds: i64) -> Temperature {
+        let store = nn::VarStore::new(Device::Cpu);
+        let log_alpha = store.root().zeros("log_alpha", &[seeds, 1]);
+        let optimizer = Adam::new(&store, self.optimizer.lr);
+        Temperature { store, log_alpha, optimizer, target_entropy: self.target_entropy }
+    }
+
     pub fn alpha(&self) -> Tensor {
         self.log_alpha.exp().detach()
     }
 
     pub fn step(&mut self, log_prob: &Tensor) {
         let loss = temperature_loss(&self.log_alpha, log_prob, self.target_entropy);
-        self.optimizer.backward_step(&loss);
+        seeds_step(&mut self.optimizer, &loss);
     }
 }
 
@@ -239,26 +296,29 @@ pub fn soft_target(rewards: &Tensor, terminated: &Tensor, next_min_q: &Tensor, n
     rewards + (1.0 - terminated) * soft * gamma
 }
 
+// The losses below reduce over the batch (the last axis), so that they serve one learner ([B]
+// rows) and a stack of seeds ([K, B]) alike, one value per seed.
+
 /// L_Q = Σ_k mean (Q_k(s,a) − y)² (SAC's and TD3's twin critics).
 pub fn twin_td_loss(q1: &Tensor, q2: &Tensor, target: &Tensor) -> Tensor {
-    (q1 - target).square().mean(Kind::Float) + (q2 - target).square().mean(Kind::Float)
+    nets::batch_mean(&(q1 - target).square()) + nets::batch_mean(&(q2 - target).square())
 }
 
 /// L_π = mean (α log π(a|s) − min_k Q_k(s, a)).
 pub fn actor_loss(alpha: &Tensor, log_prob: &Tensor, q1: &Tensor, q2: &Tensor) -> Tensor {
-    (alpha * log_prob - q1.minimum(q2)).mean(Kind::Float)
+    nets::batch_mean(&(alpha * log_prob - q1.minimum(q2)))
 }
 
 /// L_α = −mean log α · (log π(a|s) + H̄), log π without gradient.
 pub fn temperature_loss(log_alpha: &Tensor, log_prob: &Tensor, target_entropy: f64) -> Tensor {
-    -(log_alpha * (log_prob.detach() + target_entropy)).mean(Kind::Float)
+    -nets::batch_mean(&(log_alpha * (log_prob.detach() + target_entropy)))
 }
 
 /// log π(a|s) of a tanh-squashed Gaussian sample a = tanh(μ + σ·ε): the Gaussian's log-density of
 /// ε per dimension minus tanh's log-Jacobian log(1 − a² + 10⁻⁶), summed over dimensions.
 pub fn squashed_log_prob(noise: &Tensor, log_std: &Tensor, action: &Tensor) -> Tensor {
-    let gaussian = (noise.square() * -0.5 - log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist([1].as_slice(), false, Kind::Float);
-    let squash = (action.square().neg() + (1.0 + 1e-6)).log().sum_dim_intlist([1].as_slice(), false, Kind::Float);
+    let gaussian = (noise.square() * -0.5 - log_std - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist([-1].as_slice(), false, Kind::Float);
+    let squash = (action.square().neg() + (1.0 + 1e-6)).log().sum_dim_intlist([-1].as_slice(), false, Kind::Float);
     gaussian - squash
 }
 
@@ -271,13 +331,13 @@ pub struct CriticTerms {
     pub td: Tensor,
 }
 
-pub struct Sac {
+pub struct Sac<N: Module = Mlp> {
     pub space: Space,
-    pub actor: Actor,
-    pub critic: TwinCritic,
+    pub actor: Actor<N>,
+    pub critic: TwinCritic<N>,
     pub temperature: Temperature,
     /// Policy noise (reparameterisation) stream.
-    pub noise: rand_pcg::Pcg64,
+    pub noise: SeedStreams,
     gamma: f64,
 }
 
@@ -289,11 +349,33 @@ impl Sac {
             actor: Actor::new(spec, &config.hidden, config.actor_lr, 2, &mut rng),
             critic: TwinCritic::new(spec, &config.hidden, config.critic_lr, config.tau, &mut rng),
             temperature: Temperature::new(config.initial_alpha, config.alpha_lr, spec.actions),
-            noise: crate::seed::rng(spec.seed, "sac-policy-noise"),
+            noise: SeedStreams::single("policy_noise", crate::seed::rng(spec.seed, "sac-policy-noise")),
             gamma: config.gamma,
         })
     }
 
+    /// The SAC of `seeds` stacked copies of this one (values set from the members' states).
+    pub fn stacked(&self, seeds: i64) -> Sac<StackedMlp> {
+        Sac {
+            space: self.space.shared(),
+            actor: self.actor.stacked(seeds),
+            critic: self.critic.stacked(seeds),
+            temperature: self.temperature.stacked(seeds),
+            noise: self.noise.stacked(seeds),
+            gamma: self.gamma,
+        }
+    }
+}
+
+impl Stack for Sac {
+    type Stacked = Sac<StackedMlp>;
+
+    fn stacked(&self, seeds: i64) -> Sac<StackedMlp> {
+        Sac::stacked(self, seeds)
+    }
+}
+
+impl<N: Module> Sac<N> {
     pub fn critic_terms(&mut self, batch: &Batch) -> CriticTerms {
         let (states, next, actions) = self.space.inputs(batch);
         let target = tch::no_grad(|| {
@@ -310,17 +392,17 @@ impl Sac {
         let (actions, log_prob) = self.actor.sample(states, &mut self.noise);
         let (q1, q2) = self.critic.q(states, &actions);
         let loss = actor_loss(&self.temperature.alpha(), &log_prob, &q1, &q2);
-        self.actor.optimizer.backward_step(&loss);
+        self.actor.step(&loss);
         self.temperature.step(&log_prob);
-        (loss.detach(), log_prob.mean(Kind::Float).detach())
+        (loss.detach(), nets::batch_mean(&log_prob).detach())
     }
 
     pub fn stats(&self, terms: &CriticTerms, actor_loss: Tensor, log_prob: Tensor) -> Stats {
         vec![
             ("td_loss", terms.td.detach()),
             ("actor_loss", actor_loss),
-            ("q_mean", terms.q1.mean(Kind::Float).detach()),
-            ("alpha", self.temperature.alpha().squeeze()),
+            ("q_mean", nets::batch_mean(&terms.q1).detach()),
+            ("alpha", self.temperature.alpha().squeeze_dim(-1)),
             ("log_prob", log_prob),
         ]
     }
@@ -347,11 +429,11 @@ impl Sac {
     pub fn value(&self, states: &Tensor) -> Tensor {
         let states = self.space.standardise(states);
         let (q1, q2) = self.critic.q(&states, &self.actor.deterministic(&states));
-        q1.minimum(&q2).unsqueeze(1)
+        q1.minimum(&q2).unsqueeze(-1)
     }
 }
 
-impl Learner for Sac {
+impl<N: Module> Learner for Sac<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
         let terms = self.critic_terms(batch);
         self.critic.step(&terms.td);
@@ -377,12 +459,11 @@ impl Learner for Sac {
     }
 
     fn streams(&self) -> serde_json::Value {
-        serde_json::json!({ "policy_noise": super::stream_json(&self.noise) })
+        self.noise.json()
     }
 
     fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
-        self.noise = super::stream_from(streams, "policy_noise")?;
-        Ok(())
+        self.noise.load(streams)
     }
 }
 

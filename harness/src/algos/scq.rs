@@ -159,11 +159,13 @@ impl Learner for Scq {
     }
 
     fn streams(&self) -> serde_json::Value {
-        serde_json::json!({ "policy_noise": super::stream_json(&self.sac.noise), "vae_latent": super::stream_json(&self.latent_noise) })
+        let mut streams = self.sac.noise.json();
+        streams["vae_latent"] = super::stream_json(&self.latent_noise);
+        streams
     }
 
     fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
-        self.sac.noise = super::stream_from(streams, "policy_noise")?;
+        self.sac.noise.load(streams)?;
         self.latent_noise = super::stream_from(streams, "vae_latent")?;
         Ok(())
     }

@@ -18,22 +18,29 @@ use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
+use super::pack::{SeedStreams, Stack};
 use super::sac::{Actor, Space, TwinCritic};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
-use crate::nets::{self, Activation, Mlp};
+use crate::nets::stack::StackedMlp;
+use crate::nets::{self, Activation, Mlp, Normal};
 
-/// λ = α / mean|Q| (no gradient, at least 10⁻⁶ in the denominator): TD3+BC's weight of the Q term,
-/// which makes the actor's loss independent of the scale of the returns (A2PR uses it too).
-pub fn q_weight(q: &Tensor, alpha: f64) -> f64 {
-    alpha / f64::try_from(q.abs().mean(Kind::Float).detach()).unwrap_or(1.0).max(1e-6)
+/// λ = α / mean|Q| (no gradient, at least 10⁻⁶ in the denominator), one per seed ([] or a
+/// stack's [K]): TD3+BC's weight of the Q term, which makes the actor's loss independent of the
+/// scale of the returns (A2PR uses it too). The quotient is taken in f64 and rounded to f32, as
+/// the f32 loss reads an f64 weight.
+pub fn q_weight(q: &Tensor, alpha: f64) -> Tensor {
+    let scale = nets::batch_mean(&q.abs()).detach().to_kind(Kind::Double);
+    // max(scale, 1e-6), a NaN scale taking 1e-6 (as f64::max does).
+    let scale = scale.where_self(&scale.ge(1e-6), &Tensor::from(1e-6f64));
+    (Tensor::from(alpha) / scale).to_kind(Kind::Float)
 }
 
 /// L_π = −λ·mean Q_1(s, π(s)) + mean (π(s) − a)², λ = [`q_weight`]; returns (L_π, the BC term).
 pub fn actor_loss(q: &Tensor, policy: &Tensor, actions: &Tensor, alpha: f64) -> (Tensor, Tensor) {
     let lambda = q_weight(q, alpha);
-    let bc = (policy - actions).square().mean(Kind::Float);
-    (-q.mean(Kind::Float) * lambda + &bc, bc)
+    let bc = super::sac::rows_mean(&(policy - actions).square());
+    (-nets::batch_mean(q) * lambda + &bc, bc)
 }
 
 /// TD3's settings, shared by the learners built on [`Td3`]; each of them nests these flat (keys
@@ -85,14 +92,14 @@ impl Default for Td3BcConfig {
 /// TD3's actor-critic (Fujimoto, van Hoof & Meger 2018), the part TD3+BC, A2PR and CPED share: a
 /// deterministic tanh actor with its Polyak target, twin critics, and target policy smoothing.
 /// It keeps TD3's settings; each learner adds its own, and its actor loss.
-pub struct Td3 {
+pub struct Td3<N: Module = Mlp> {
     pub space: Space,
-    pub actor: Actor,
+    pub actor: Actor<N>,
     target_store: nn::VarStore,
-    target_actor: Mlp,
-    pub critic: TwinCritic,
+    target_actor: N,
+    pub critic: TwinCritic<N>,
     /// Target policy smoothing noise.
-    noise: rand_pcg::Pcg64,
+    pub noise: SeedStreams,
     pub settings: Td3Config,
     /// Critic steps taken (the actor's delay counts them).
     pub updates: u64,
@@ -113,18 +120,36 @@ impl Td3 {
             actor,
             target_store,
             target_actor,
-            noise: crate::seed::rng(spec.seed, "td3-target-noise"),
+            noise: SeedStreams::single("target_noise", crate::seed::rng(spec.seed, "td3-target-noise")),
             settings: settings.clone(),
             updates: 0,
         })
     }
 
+    /// The actor-critic of `seeds` stacked copies of this one (values set from the members' states).
+    pub fn stacked(&self, seeds: i64) -> Td3<StackedMlp> {
+        let target_store = nn::VarStore::new(Device::Cpu);
+        let target_actor = StackedMlp::like(&(target_store.root() / "actor"), &self.target_actor, seeds);
+        Td3 {
+            space: self.space.shared(),
+            actor: self.actor.stacked(seeds),
+            target_store,
+            target_actor,
+            critic: self.critic.stacked(seeds),
+            noise: self.noise.stacked(seeds),
+            settings: self.settings.clone(),
+            updates: 0,
+        }
+    }
+}
+
+impl<N: Module> Td3<N> {
     /// a′ = clip(π′(s′) + clip(ε, −c, c), −1, 1), ε ~ N(0, σ²) (no gradient).
     pub fn smoothed_next_actions(&mut self, next: &Tensor) -> Tensor {
         let (sigma, clip) = (self.settings.policy_noise, self.settings.noise_clip);
         tch::no_grad(|| {
             let policy = self.target_actor.forward(next).tanh();
-            let smoothing = nets::normal(&mut self.noise, &policy.size(), sigma).clamp(-clip, clip);
+            let smoothing = self.noise.normal(&policy.size(), sigma).clamp(-clip, clip);
             (policy + smoothing).clamp(-1.0, 1.0)
         })
     }
@@ -154,7 +179,7 @@ impl Td3 {
     /// Q_1(s, π(s)) of raw states, [B, 1].
     pub fn action_scores(&self, states: &Tensor) -> Tensor {
         let states = self.space.standardise(states);
-        self.critic.q(&states, &self.actor.squashed(&states)).0.unsqueeze(1)
+        self.critic.q(&states, &self.actor.squashed(&states)).0.unsqueeze(-1)
     }
 
     /// π(s) of raw states, in environment units.
@@ -181,18 +206,10 @@ impl Td3 {
         Ok(())
     }
 
-    pub fn noise_stream(&self) -> serde_json::Value {
-        super::stream_json(&self.noise)
-    }
-
-    pub fn load_noise_stream(&mut self, streams: &serde_json::Value) -> Result<()> {
-        self.noise = super::stream_from(streams, "target_noise")?;
-        Ok(())
-    }
 }
 
-pub struct Td3Bc {
-    td3: Td3,
+pub struct Td3Bc<N: Module = Mlp> {
+    td3: Td3<N>,
     config: Td3BcConfig,
 }
 
@@ -203,7 +220,15 @@ impl Td3Bc {
     }
 }
 
-impl Learner for Td3Bc {
+impl Stack for Td3Bc {
+    type Stacked = Td3Bc<StackedMlp>;
+
+    fn stacked(&self, seeds: i64) -> Td3Bc<StackedMlp> {
+        Td3Bc { td3: self.td3.stacked(seeds), config: self.config.clone() }
+    }
+}
+
+impl<N: Module> Learner for Td3Bc<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
         let c = &self.config;
         let td3 = &mut self.td3;
@@ -213,12 +238,12 @@ impl Learner for Td3Bc {
         let (q1, q2) = td3.critic.q(&states, &actions);
         let td = super::sac::twin_td_loss(&q1, &q2, &target);
         td3.critic_step(&td);
-        let mut stats = vec![("td_loss", td.detach()), ("q_mean", q1.mean(Kind::Float).detach())];
+        let mut stats = vec![("td_loss", td.detach()), ("q_mean", nets::batch_mean(&q1).detach())];
         if td3.actor_due() {
             let policy = td3.actor.squashed(&states);
             let q = td3.critic.q(&states, &policy).0;
             let (loss, bc) = actor_loss(&q, &policy, &actions, c.alpha);
-            td3.actor.optimizer.backward_step(&loss);
+            td3.actor.step(&loss);
             td3.update_targets();
             stats.push(("actor_loss", loss.detach()));
             stats.push(("bc_loss", bc.detach()));

@@ -34,8 +34,9 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Several seeds at once (`--seeds 1,42,76`), one run folder each, OUT/seed-S, each what
-    /// `--seed S --out OUT/seed-S` writes: the discrete learners but ExID train them as one
-    /// stacked learner (fair protocol), ExID and the continuous ones one after another.
+    /// `--seed S --out OUT/seed-S` writes: the learners that stack (every discrete one, SAC,
+    /// CQL-SAC and TD3+BC) train them as one stacked learner (fair protocol), the others one after
+    /// another.
     #[arg(long, value_delimiter = ',', conflicts_with = "seed")]
     pub seeds: Vec<u64>,
     /// Override [train] steps (fair protocol).

@@ -116,6 +116,19 @@ pub fn normal(rng: &mut impl Rng, shape: &[i64], std: f64) -> Tensor {
     Tensor::from_slice(&values).view(shape)
 }
 
+/// A source of Gaussian noise for a learner's sampling: one seed's stream, or the streams of a
+/// stack's seeds (`algos::pack::SeedStreams`), each seed's slice drawn from its own.
+pub trait Normal {
+    /// N(0, std²) values shaped `shape` (a stack's shape leads with its seed axis).
+    fn normal(&mut self, shape: &[i64], std: f64) -> Tensor;
+}
+
+impl Normal for rand_pcg::Pcg64 {
+    fn normal(&mut self, shape: &[i64], std: f64) -> Tensor {
+        normal(self, shape, std)
+    }
+}
+
 /// `count` uniform indices in [0, high) from `rng`, as an i64 tensor (a minibatch's rows).
 pub fn sample_indices(rng: &mut impl Rng, high: i64, count: i64) -> Tensor {
     let rows: Vec<i64> = (0..count).map(|_| rng.random_range(0..high)).collect();
