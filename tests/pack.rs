@@ -2,7 +2,7 @@
 //! alone (metrics, evaluations, checkpoints, summaries), also when the pack is killed and resumed
 //! and when one of its seeds had already finished; a pack with a folder of another run is refused
 //! before any folder is written. ExID's seeds stack with a teacher, a gate and refinements each.
-//! The continuous learners stack too where they can (SAC, CQL-SAC, TD3+BC); the others train
+//! The continuous learners stack too where they can (SAC, CQL-SAC, TD3+BC, A2PR, SCQ); the others train
 //! `--seeds` one after another; either way each seed writes what it writes alone.
 
 use std::path::Path;
@@ -122,10 +122,10 @@ fn exids_seeds_pack_each_with_its_own_teacher_and_gate_and_end_as_alone() {
     }
 }
 
-/// The continuous learners: those that stack train `--seeds` as one stacked learner (their twin
-/// critics' one-output heads, which MKL computes otherwise when batched, per seed), the others one
-/// after another in one process; each seed's folder is what `--seed S` alone writes (no state
-/// leaks from one seed to the next).
+/// The continuous learners: those that stack (SAC, CQL-SAC, TD3+BC, A2PR, SCQ) train `--seeds` as
+/// one stacked learner (their one-output heads, which MKL computes otherwise when batched, per
+/// seed), the others one after another in one process; each seed's folder is what `--seed S`
+/// alone writes (no state leaks from one seed to the next), also after a kill.
 #[test]
 fn the_continuous_learners_seeds_stacked_or_in_turn_end_as_alone() {
     let tmp = tempfile::tempdir().unwrap();
@@ -159,6 +159,40 @@ fn the_continuous_learners_seeds_stacked_or_in_turn_end_as_alone() {
             assert_same_run(&base.join(format!("{algo}/alone-{seed}")), &base.join(format!("{algo}/seeds/seed-{seed}")));
         }
         assert!(read(&base.join(format!("{algo}/seeds/seed-1/metrics.csv"))) != read(&base.join(format!("{algo}/seeds/seed-2/metrics.csv"))), "{algo}: the seeds differ");
+    }
+
+    // A stacked pack killed at its first checkpoint resumes each seed's state and both of its
+    // streams (CQL-SAC's policy noise and uniform proposals), and ends as each seed alone.
+    let killed = ["-q", "train", "--algo", "cql-sac", "--dataset", "promotion/expert", "--config", "settings.toml", "--seeds", "1,2", "--out", "cql-sac/killed"];
+    let child = common::command().args(killed).current_dir(base).spawn().unwrap();
+    assert!(common::kill_once_written(child, &base.join("cql-sac/killed/seed-2/checkpoint/position.json")), "no checkpoint appeared");
+    assert!(!base.join("cql-sac/killed/seed-2/final.json").exists(), "the pack finished before it could be killed");
+    exid(&killed, base);
+    for seed in ["1", "2"] {
+        assert_same_run(&base.join(format!("cql-sac/alone-{seed}")), &base.join(format!("cql-sac/killed/seed-{seed}")));
+    }
+}
+
+/// On the native numerical path MKL sums some batched products otherwise than one seed's (a first
+/// layer's weight gradient at batch 32 and 256 here); the stack finds those layers and runs each
+/// seed's own product there, so packs equal single runs on that path too.
+#[test]
+fn packs_equal_single_runs_on_the_native_numerical_path_too() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = tmp.path();
+    exid(&["-q", "collect", "--env", "CartPole-v1", "--steps", "1500", "--kinds", "replay", "--seed", "3", "--out", "data"], base);
+    for batch in [32, 256] {
+        std::fs::write(base.join("settings.toml"), format!("[train]\nsteps = 200\nbatch = {batch}\nlog_every = 50\neval_every = 100\neval_episodes = 1\ncheckpoint_every = 100\n")).unwrap();
+        let train = |seeds: (&str, &str), out: &str| {
+            let args = ["-q", "train", "--algo", "cql", "--dataset", "data/replay", "--config", "settings.toml", seeds.0, seeds.1, "--out", out];
+            let output = common::command().args(args).env("EXID_NUMERICS", "native").current_dir(base).output().unwrap();
+            assert!(output.status.success(), "{}", common::text(&output.stderr));
+        };
+        train(("--seeds", "1,2"), &format!("{batch}/pack"));
+        for seed in ["1", "2"] {
+            train(("--seed", seed), &format!("{batch}/alone-{seed}"));
+            assert_same_run(&base.join(format!("{batch}/alone-{seed}")), &base.join(format!("{batch}/pack/seed-{seed}")));
+        }
     }
 }
 

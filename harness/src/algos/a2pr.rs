@@ -39,11 +39,14 @@ use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use super::action_vae::{kl_to_standard_normal, ActionVae};
+use super::pack::{self, SeedStreams, Stack};
+use super::sac::rows_mean;
 use super::td3bc::{self, Td3, Td3Config};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::nets::adam::Adam;
-use crate::nets::{Activation, Mlp};
+use crate::nets::stack::StackedMlp;
+use crate::nets::{self, Activation, Mlp};
 
 /// y_V = min(y, y_online): the value's target is the more pessimistic of the two estimates.
 pub fn value_target(target: &Tensor, online: &Tensor) -> Tensor {
@@ -53,8 +56,8 @@ pub fn value_target(target: &Tensor, online: &Tensor) -> Tensor {
 /// L_VAE = w·mean (1[A > 0]·(ã − a)²) + ½·KL, with KL the mean of KL(N(μ, σ²) ‖ N(0, 1)) over the
 /// latent values (A2PR's reference averages where SCQ's sums); `positive` is 1[A(s, a) > 0] as 0/1, [B]. Returns (L_VAE, reconstruction, KL).
 pub fn vae_loss(reconstruction: &Tensor, actions: &Tensor, mean: &Tensor, log_std: &Tensor, positive: &Tensor, weight: f64) -> (Tensor, Tensor, Tensor) {
-    let recon = (positive.unsqueeze(1) * (reconstruction - actions).square()).mean(Kind::Float) * weight;
-    let kl = kl_to_standard_normal(mean, log_std).mean(Kind::Float);
+    let recon = rows_mean(&(positive.unsqueeze(-1) * (reconstruction - actions).square())) * weight;
+    let kl = rows_mean(&kl_to_standard_normal(mean, log_std));
     (&recon + &kl * 0.5, recon, kl)
 }
 
@@ -63,7 +66,7 @@ pub fn vae_loss(reconstruction: &Tensor, actions: &Tensor, mean: &Tensor, log_st
 /// choice of the VAE's action, [B].
 pub fn guided_action(generated: &Tensor, actions: &Tensor, q_generated: &Tensor, q_data: &Tensor) -> (Tensor, Tensor) {
     let take_generated = q_generated.ge_tensor(q_data);
-    (generated.where_self(&take_generated.unsqueeze(1), actions), take_generated.to_kind(Kind::Float))
+    (generated.where_self(&take_generated.unsqueeze(-1), actions), take_generated.to_kind(Kind::Float))
 }
 
 /// ε_A = m·(1[A(s, ã) ≥ 0] + 1[A(s, a) > 0]), [B].
@@ -75,8 +78,8 @@ pub fn guidance_weight(q_generated: &Tensor, q_data: &Tensor, value: &Tensor, ma
 /// returns (L_π, the guided BC term).
 pub fn actor_loss(q: &Tensor, policy: &Tensor, guided: &Tensor, weight: &Tensor, alpha: f64) -> (Tensor, Tensor) {
     let lambda = td3bc::q_weight(q, alpha);
-    let bc = (weight.unsqueeze(1) * (policy - guided).square()).mean(Kind::Float);
-    (-q.mean(Kind::Float) * lambda + &bc, bc)
+    let bc = rows_mean(&(weight.unsqueeze(-1) * (policy - guided).square()));
+    (-nets::batch_mean(q) * lambda + &bc, bc)
 }
 
 /// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
@@ -106,14 +109,14 @@ impl Default for A2prConfig {
     }
 }
 
-pub struct A2pr {
-    td3: Td3,
+pub struct A2pr<N: Module = Mlp> {
+    td3: Td3<N>,
     value_store: nn::VarStore,
-    value: Mlp,
+    value: N,
     value_optimizer: Adam,
-    vae: ActionVae,
+    vae: ActionVae<N>,
     /// The VAE's latent draws.
-    latent_noise: rand_pcg::Pcg64,
+    latent_noise: SeedStreams,
     config: A2prConfig,
 }
 
@@ -125,11 +128,31 @@ impl A2pr {
         let value = Mlp::with_activation(&(value_store.root() / "value"), spec.observation_dim, &config.td3.hidden, 1, Activation::Relu, &mut rng);
         let value_optimizer = Adam::new(&value_store, config.value_lr);
         let vae = ActionVae::new(spec, &config.vae_hidden, config.vae_lr, &mut rng);
-        Ok(A2pr { td3, value_store, value, value_optimizer, vae, latent_noise: crate::seed::rng(spec.seed, "a2pr-vae-latent"), config: config.clone() })
+        let latent_noise = SeedStreams::single("vae_latent", crate::seed::rng(spec.seed, "a2pr-vae-latent"));
+        Ok(A2pr { td3, value_store, value, value_optimizer, vae, latent_noise, config: config.clone() })
     }
 }
 
-impl Learner for A2pr {
+impl Stack for A2pr {
+    type Stacked = A2pr<StackedMlp>;
+
+    fn stacked(&self, seeds: i64) -> A2pr<StackedMlp> {
+        let value_store = nn::VarStore::new(Device::Cpu);
+        let value = StackedMlp::like(&(value_store.root() / "value"), &self.value, seeds);
+        let value_optimizer = Adam::new(&value_store, self.value_optimizer.lr);
+        A2pr {
+            td3: self.td3.stacked(seeds),
+            value_store,
+            value,
+            value_optimizer,
+            vae: self.vae.stacked(seeds),
+            latent_noise: self.latent_noise.stacked(seeds),
+            config: self.config.clone(),
+        }
+    }
+}
+
+impl<N: Module> Learner for A2pr<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
         let c = &self.config;
         let td3 = &mut self.td3;
@@ -145,20 +168,20 @@ impl Learner for A2pr {
             let (n1, n2) = td3.critic.q(&next, &next_actions);
             value_target(&target, &(&batch.rewards + &continues * n1.minimum(&n2)))
         });
-        let value = self.value.forward(&states).squeeze_dim(1);
-        let value_loss = (&value - value_goal).square().mean(Kind::Float);
-        self.value_optimizer.backward_step(&value_loss);
+        let value = self.value.forward(&states).squeeze_dim(-1);
+        let value_loss = nets::batch_mean(&(&value - value_goal).square());
+        super::sac::seeds_step(&mut self.value_optimizer, &value_loss);
         let value = value.detach();
 
         let q_data = tch::no_grad(|| td3.critic.q(&states, &actions).0);
         let (reconstruction, mean, log_std) = self.vae.reconstruct(&states, &actions, &mut self.latent_noise);
         let positive = q_data.gt_tensor(&value).to_kind(Kind::Float);
         let (vae_loss, _, kl) = vae_loss(&reconstruction, &actions, &mean, &log_std, &positive, c.vae_weight);
-        self.vae.optimizer.backward_step(&vae_loss);
+        self.vae.step(&vae_loss);
 
         let mut stats = vec![
             ("td_loss", td.detach()),
-            ("q_mean", q1.mean(Kind::Float).detach()),
+            ("q_mean", nets::batch_mean(&q1).detach()),
             ("value_loss", value_loss.detach()),
             ("vae_loss", vae_loss.detach()),
             ("vae_kl", kl.detach()),
@@ -173,11 +196,11 @@ impl Learner for A2pr {
                 (guided, took, guidance_weight(&q_generated, &q_data, &value, c.mask))
             });
             let (loss, bc) = actor_loss(&q, &policy, &guided, &weight, c.alpha);
-            td3.actor.optimizer.backward_step(&loss);
+            td3.actor.step(&loss);
             td3.update_targets();
             stats.push(("actor_loss", loss.detach()));
             stats.push(("bc_loss", bc.detach()));
-            stats.push(("generated_fraction", took_generated.mean(Kind::Float)));
+            stats.push(("generated_fraction", nets::batch_mean(&took_generated)));
         } else {
             stats.extend(["actor_loss", "bc_loss", "generated_fraction"].map(|name| (name, super::unmeasured())));
         }
@@ -200,15 +223,12 @@ impl Learner for A2pr {
     }
 
     fn streams(&self) -> serde_json::Value {
-        let mut streams = self.td3.noise.json();
-        streams["vae_latent"] = super::stream_json(&self.latent_noise);
-        streams
+        pack::streams_json(&[&self.td3.noise, &self.latent_noise])
     }
 
     fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
         self.td3.noise.load(streams)?;
-        self.latent_noise = super::stream_from(streams, "vae_latent")?;
-        Ok(())
+        self.latent_noise.load(streams)
     }
 }
 

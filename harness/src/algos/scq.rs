@@ -33,18 +33,22 @@ use std::collections::BTreeMap;
 
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
+use tch::nn::Module;
 use tch::{Kind, Tensor};
 
 use super::action_vae::{kl_to_standard_normal, ActionVae};
+use super::pack::{self, SeedStreams, Stack};
 use super::sac::{Sac, SacConfig};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
+use crate::nets::stack::StackedMlp;
+use crate::nets::{self, Mlp};
 
 /// L_VAE = mean_s [Σ_d (ã − a)² + Σ_latent KL(N(μ, σ²) ‖ N(0, 1))]. Returns (L_VAE, the KL term).
 pub fn vae_loss(reconstruction: &Tensor, actions: &Tensor, mean: &Tensor, log_std: &Tensor) -> (Tensor, Tensor) {
-    let rows = [1].as_slice();
-    let recon = (reconstruction - actions).square().sum_dim_intlist(rows, false, Kind::Float).mean(Kind::Float);
-    let kl = kl_to_standard_normal(mean, log_std).sum_dim_intlist(rows, false, Kind::Float).mean(Kind::Float);
+    let rows = [-1].as_slice();
+    let recon = nets::batch_mean(&(reconstruction - actions).square().sum_dim_intlist(rows, false, Kind::Float));
+    let kl = nets::batch_mean(&kl_to_standard_normal(mean, log_std).sum_dim_intlist(rows, false, Kind::Float));
     (recon + &kl, kl)
 }
 
@@ -60,7 +64,7 @@ pub fn td_target(rewards: &Tensor, terminated: &Tensor, next_min_q: &Tensor, gam
 
 /// λ·Σ_k mean c·Q_k(s̄, ā): the penalty on the out-of-distribution policy actions' values.
 pub fn ood_penalty(q1: &Tensor, q2: &Tensor, ood: &Tensor, weight: f64) -> Tensor {
-    ((ood * q1).mean(Kind::Float) + (ood * q2).mean(Kind::Float)) * weight
+    (nets::batch_mean(&(ood * q1)) + nets::batch_mean(&(ood * q2))) * weight
 }
 
 /// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
@@ -85,11 +89,11 @@ impl Default for ScqConfig {
     }
 }
 
-pub struct Scq {
-    sac: Sac,
-    vae: ActionVae,
+pub struct Scq<N: Module = Mlp> {
+    sac: Sac<N>,
+    vae: ActionVae<N>,
     /// The VAE's latent draws.
-    latent_noise: rand_pcg::Pcg64,
+    latent_noise: SeedStreams,
     config: ScqConfig,
 }
 
@@ -97,25 +101,34 @@ impl Scq {
     pub fn new(spec: &Spec, config: &ScqConfig) -> Result<Scq> {
         let sac = Sac::new(spec, &config.sac)?;
         let vae = ActionVae::new(spec, &config.vae_hidden, config.vae_lr, &mut crate::seed::rng(spec.seed, "scq-vae-init"));
-        Ok(Scq { sac, vae, latent_noise: crate::seed::rng(spec.seed, "scq-vae-latent"), config: config.clone() })
+        Ok(Scq { sac, vae, latent_noise: SeedStreams::single("vae_latent", crate::seed::rng(spec.seed, "scq-vae-latent")), config: config.clone() })
     }
 }
 
-impl Learner for Scq {
+impl Stack for Scq {
+    type Stacked = Scq<StackedMlp>;
+
+    fn stacked(&self, seeds: i64) -> Scq<StackedMlp> {
+        Scq { sac: self.sac.stacked(seeds), vae: self.vae.stacked(seeds), latent_noise: self.latent_noise.stacked(seeds), config: self.config.clone() }
+    }
+}
+
+impl<N: Module> Learner for Scq<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
         let c = &self.config;
         let (states, next, actions) = self.sac.space.inputs(batch);
 
         let (reconstruction, mean, log_std) = self.vae.reconstruct(&states, &actions, &mut self.latent_noise);
         let (vae_loss, _) = vae_loss(&reconstruction, &actions, &mean, &log_std);
-        self.vae.optimizer.backward_step(&vae_loss);
+        self.vae.step(&vae_loss);
 
         let (target, both_states, both_actions, ood) = tch::no_grad(|| {
-            let threshold = self.vae.reconstruction_distance(&states, &actions, &mut self.latent_noise).mean(Kind::Float);
+            // δ per seed, against each of its 2B pairs' distances.
+            let threshold = nets::batch_mean(&self.vae.reconstruction_distance(&states, &actions, &mut self.latent_noise)).unsqueeze(-1);
             let (next_actions, _) = self.sac.actor.sample(&next, &mut self.sac.noise);
             let (here_actions, _) = self.sac.actor.sample(&states, &mut self.sac.noise);
-            let both_states = Tensor::cat(&[&states, &next], 0);
-            let both_actions = Tensor::cat(&[&here_actions, &next_actions], 0);
+            let both_states = Tensor::cat(&[&states, &next], -2);
+            let both_actions = Tensor::cat(&[&here_actions, &next_actions], -2);
             let ood = out_of_distribution(&self.vae.reconstruction_distance(&both_states, &both_actions, &mut self.latent_noise), &threshold);
             let target = td_target(&batch.rewards, &batch.terminated, &self.sac.critic.target_min(&next, &next_actions), c.sac.gamma);
             (target, both_states, both_actions, ood)
@@ -130,17 +143,17 @@ impl Learner for Scq {
         self.sac.temperature.step(&log_prob);
         let (p1, p2) = self.sac.critic.q(&states, &sampled);
         let actor_loss = super::sac::actor_loss(&self.sac.temperature.alpha(), &log_prob, &p1, &p2);
-        self.sac.actor.optimizer.backward_step(&actor_loss);
+        self.sac.actor.step(&actor_loss);
         self.sac.critic.update_targets();
 
         vec![
             ("td_loss", td.detach()),
             ("actor_loss", actor_loss.detach()),
-            ("q_mean", q1.mean(Kind::Float).detach()),
-            ("alpha", self.sac.temperature.alpha().squeeze()),
-            ("log_prob", log_prob.mean(Kind::Float).detach()),
+            ("q_mean", nets::batch_mean(&q1).detach()),
+            ("alpha", self.sac.temperature.alpha().squeeze_dim(-1)),
+            ("log_prob", nets::batch_mean(&log_prob).detach()),
             ("ood_penalty", penalty.detach()),
-            ("ood_share", ood.mean(Kind::Float)),
+            ("ood_share", nets::batch_mean(&ood)),
             ("vae_loss", vae_loss.detach()),
         ]
     }
@@ -159,15 +172,12 @@ impl Learner for Scq {
     }
 
     fn streams(&self) -> serde_json::Value {
-        let mut streams = self.sac.noise.json();
-        streams["vae_latent"] = super::stream_json(&self.latent_noise);
-        streams
+        pack::streams_json(&[&self.sac.noise, &self.latent_noise])
     }
 
     fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
         self.sac.noise.load(streams)?;
-        self.latent_noise = super::stream_from(streams, "vae_latent")?;
-        Ok(())
+        self.latent_noise.load(streams)
     }
 }
 
