@@ -2,7 +2,7 @@
 //! alone (metrics, evaluations, checkpoints, summaries), also when the pack is killed and resumed
 //! and when one of its seeds had already finished; a pack with a folder of another run is refused
 //! before any folder is written. ExID's seeds stack with a teacher, a gate and refinements each.
-//! The continuous learners stack too where they can (SAC, CQL-SAC, TD3+BC, A2PR, SCQ); the others train
+//! The continuous learners stack too where they can (SAC, CQL-SAC, TD3+BC, A2PR, SCQ, CPED); the others train
 //! `--seeds` one after another; either way each seed writes what it writes alone.
 
 use std::path::Path;
@@ -122,7 +122,7 @@ fn exids_seeds_pack_each_with_its_own_teacher_and_gate_and_end_as_alone() {
     }
 }
 
-/// The continuous learners: those that stack (SAC, CQL-SAC, TD3+BC, A2PR, SCQ) train `--seeds` as
+/// The continuous learners: those that stack (SAC, CQL-SAC, TD3+BC, A2PR, SCQ, CPED) train `--seeds` as
 /// one stacked learner (their one-output heads, which MKL computes otherwise when batched, per
 /// seed), the others one after another in one process; each seed's folder is what `--seed S`
 /// alone writes (no state leaks from one seed to the next), also after a kill.

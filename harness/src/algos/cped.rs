@@ -43,31 +43,35 @@ use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
+use super::pack::Stack;
 use super::td3bc::{Td3, Td3Config};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::nets::adam::Adam;
-use crate::nets::{Activation, Mlp};
+use crate::nets::stack::StackedMlp;
+use crate::nets::{self, Activation, Mlp};
 
 /// One affine coupling layer: y = m⊙x + (1 − m)⊙(x⊙exp(log_scale) + shift), with log_scale and
-/// shift already masked to the transformed features. Returns (y, log|det| per row).
+/// shift already masked to the transformed features. Returns (y, log|det| per row). Rows lie
+/// along the last axis (a stack's with a leading seed axis), as in the functions below.
 pub fn coupling(x: &Tensor, mask: &Tensor, log_scale: &Tensor, shift: &Tensor) -> (Tensor, Tensor) {
     let kept = x * mask;
     let y = &kept + (1.0 - mask) * (x * log_scale.exp() + shift);
-    (y, log_scale.sum_dim_intlist([1].as_slice(), false, Kind::Float))
+    (y, log_scale.sum_dim_intlist([-1].as_slice(), false, Kind::Float))
 }
 
 /// log N(z; 0, I) + log|det|, per row.
 pub fn log_density(z: &Tensor, log_det: &Tensor) -> Tensor {
-    let dims = z.size()[1] as f64;
-    z.square().sum_dim_intlist([1].as_slice(), false, Kind::Float) * -0.5 - 0.5 * dims * (2.0 * std::f64::consts::PI).ln() + log_det
+    let dims = *z.size().last().expect("rows of features") as f64;
+    z.square().sum_dim_intlist([-1].as_slice(), false, Kind::Float) * -0.5 - 0.5 * dims * (2.0 * std::f64::consts::PI).ln() + log_det
 }
 
-/// L_π = −mean Q(s, π(s)) + α·mean (−log p̂(s, π(s)) − ε); returns (L_π, the density gap
-/// mean (−log p̂(s, π(s))) − ε, positive where the policy leaves the data's density).
-pub fn actor_loss(q: &Tensor, policy_log_density: &Tensor, threshold: f64, weight: f64) -> (Tensor, Tensor) {
-    let gap = (-policy_log_density).mean(Kind::Float) - threshold;
-    (-q.mean(Kind::Float) + &gap * weight, gap)
+/// L_π = −mean Q(s, π(s)) + α·mean (−log p̂(s, π(s)) − ε), ε the flow's loss on the data (one per
+/// seed); returns (L_π, the density gap mean (−log p̂(s, π(s))) − ε, positive where the policy
+/// leaves the data's density).
+pub fn actor_loss(q: &Tensor, policy_log_density: &Tensor, threshold: &Tensor, weight: f64) -> (Tensor, Tensor) {
+    let gap = nets::batch_mean(&-policy_log_density) - threshold;
+    (-nets::batch_mean(q) + &gap * weight, gap)
 }
 
 /// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
@@ -94,10 +98,10 @@ impl Default for CpedConfig {
     }
 }
 
-/// A RealNVP density over (s, a).
-pub struct Flow {
+/// A RealNVP density over (s, a); `N` is one seed's [`Mlp`] or a stack's.
+pub struct Flow<N: Module = Mlp> {
     pub store: nn::VarStore,
-    layers: Vec<(Tensor, Mlp)>,
+    layers: Vec<(Tensor, N)>,
     pub optimizer: Adam,
     features: i64,
 }
@@ -116,15 +120,26 @@ impl Flow {
         Flow { store, layers, optimizer, features }
     }
 
+    /// The flows of `seeds` stacked seeds (values set from the members' states).
+    pub fn stacked(&self, seeds: i64) -> Flow<StackedMlp> {
+        let store = nn::VarStore::new(Device::Cpu);
+        let layers = self.layers.iter().enumerate().map(|(k, (mask, net))| (mask.shallow_clone(), StackedMlp::like(&(store.root() / format!("coupling{k}")), net, seeds))).collect();
+        let optimizer = Adam::new(&store, self.optimizer.lr);
+        Flow { store, layers, optimizer, features: self.features }
+    }
+}
+
+impl<N: Module> Flow<N> {
     /// log p̂(s, a) per row.
     pub fn log_density(&self, states: &Tensor, actions: &Tensor) -> Tensor {
-        let mut x = Tensor::cat(&[states, actions], 1);
-        let mut log_det = Tensor::zeros([x.size()[0]], (Kind::Float, Device::Cpu));
+        let mut x = Tensor::cat(&[states, actions], -1);
+        let rows = x.size();
+        let mut log_det = Tensor::zeros(&rows[..rows.len() - 1], (Kind::Float, Device::Cpu));
         for (mask, net) in &self.layers {
             let out = net.forward(&(&x * mask));
             let free = 1.0 - mask;
-            let log_scale = out.narrow(1, 0, self.features).tanh() * &free;
-            let shift = out.narrow(1, self.features, self.features) * &free;
+            let log_scale = out.narrow(-1, 0, self.features).tanh() * &free;
+            let shift = out.narrow(-1, self.features, self.features) * &free;
             let (y, layer_log_det) = coupling(&x, mask, &log_scale, &shift);
             x = y;
             log_det = log_det + layer_log_det;
@@ -133,9 +148,9 @@ impl Flow {
     }
 }
 
-pub struct Cped {
-    td3: Td3,
-    flow: Flow,
+pub struct Cped<N: Module = Mlp> {
+    td3: Td3<N>,
+    flow: Flow<N>,
     config: CpedConfig,
 }
 
@@ -148,15 +163,23 @@ impl Cped {
     }
 }
 
-impl Learner for Cped {
+impl Stack for Cped {
+    type Stacked = Cped<StackedMlp>;
+
+    fn stacked(&self, seeds: i64) -> Cped<StackedMlp> {
+        Cped { td3: self.td3.stacked(seeds), flow: self.flow.stacked(seeds), config: self.config.clone() }
+    }
+}
+
+impl<N: Module> Learner for Cped<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
         let c = &self.config;
         let td3 = &mut self.td3;
         let (states, next, actions) = td3.space.inputs(batch);
 
-        let flow_loss = -self.flow.log_density(&states, &actions).mean(Kind::Float);
-        self.flow.optimizer.backward_step(&flow_loss);
-        let threshold = f64::try_from(&flow_loss.detach()).unwrap_or(0.0);
+        let flow_loss = -nets::batch_mean(&self.flow.log_density(&states, &actions));
+        super::sac::seeds_step(&mut self.flow.optimizer, &flow_loss);
+        let threshold = flow_loss.detach();
 
         let next_actions = td3.smoothed_next_actions(&next);
         let target = td3.target(batch, &next, &next_actions);
@@ -164,14 +187,14 @@ impl Learner for Cped {
         let td = super::sac::twin_td_loss(&q1, &q2, &target);
         td3.critic_step(&td);
 
-        let mut stats = vec![("td_loss", td.detach()), ("q_mean", q1.mean(Kind::Float).detach()), ("flow_nll", flow_loss.detach())];
+        let mut stats = vec![("td_loss", td.detach()), ("q_mean", nets::batch_mean(&q1).detach()), ("flow_nll", flow_loss.detach())];
         if td3.actor_due() {
             let policy = td3.actor.squashed(&states);
             let (p1, p2) = td3.critic.q(&states, &policy);
-            let (loss, gap) = actor_loss(&p1.minimum(&p2), &self.flow.log_density(&states, &policy), threshold, c.density_weight);
+            let (loss, gap) = actor_loss(&p1.minimum(&p2), &self.flow.log_density(&states, &policy), &threshold, c.density_weight);
             // The actor's loss also leaves gradients in the flow's and critics' parameters; each of
             // their optimizers zeroes its own before its next backward, so none leaks into a step.
-            td3.actor.optimizer.backward_step(&loss);
+            td3.actor.step(&loss);
             td3.update_targets();
             stats.push(("actor_loss", loss.detach()));
             stats.push(("density_gap", gap.detach()));
@@ -228,7 +251,7 @@ mod tests {
     #[test]
     fn actor_loss_by_hand() {
         // Q = [1, 3] → −2; log p̂(π) = [−1, −3] → NLL 2, ε = 1.5: gap 0.5, α 10 → −2 + 5 = 3.
-        let (loss, gap) = actor_loss(&Tensor::from_slice(&[1.0f32, 3.0]), &Tensor::from_slice(&[-1.0f32, -3.0]), 1.5, 10.0);
+        let (loss, gap) = actor_loss(&Tensor::from_slice(&[1.0f32, 3.0]), &Tensor::from_slice(&[-1.0f32, -3.0]), &Tensor::from(1.5f32), 10.0);
         assert!((gap.double_value(&[]) - 0.5).abs() < 1e-7);
         assert!((loss.double_value(&[]) - 3.0).abs() < 1e-6);
     }

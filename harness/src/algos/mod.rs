@@ -239,7 +239,7 @@ impl Algo {
     /// Whether the seeds of a cell can train as one stacked learner ([`build_pack`]); the others
     /// train their seeds one after another.
     pub fn stacks(self) -> bool {
-        matches!(self, Algo::Dqn | Algo::Bc | Algo::Cql | Algo::Bcq | Algo::QrDqn | Algo::Rem | Algo::Crr | Algo::Bve | Algo::Mce | Algo::Exid | Algo::Sac | Algo::CqlSac | Algo::Td3Bc | Algo::A2pr | Algo::Scq)
+        matches!(self, Algo::Dqn | Algo::Bc | Algo::Cql | Algo::Bcq | Algo::QrDqn | Algo::Rem | Algo::Crr | Algo::Bve | Algo::Mce | Algo::Exid | Algo::Sac | Algo::CqlSac | Algo::Td3Bc | Algo::A2pr | Algo::Scq | Algo::Cped)
     }
 
     /// Whether the algorithm learns with a teacher distilled from rules (ExID and ExID-SAC).
@@ -583,6 +583,7 @@ pub fn build_pack(algo: Algo, specs: Vec<Spec>) -> Result<Option<Box<dyn pack::P
         Algo::Td3Bc => stacked(algo, specs, td3bc::Td3Bc::new),
         Algo::A2pr => stacked(algo, specs, a2pr::A2pr::new),
         Algo::Scq => stacked(algo, specs, scq::Scq::new),
+        Algo::Cped => stacked(algo, specs, cped::Cped::new),
         _ => Ok(None),
     }
 }
