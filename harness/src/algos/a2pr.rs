@@ -40,7 +40,6 @@ use tch::{Device, Kind, Tensor};
 
 use super::action_vae::{kl_to_standard_normal, ActionVae};
 use super::pack::{self, SeedStreams, Stack};
-use super::sac::rows_mean;
 use super::td3bc::{self, Td3, Td3Config};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
@@ -56,8 +55,8 @@ pub fn value_target(target: &Tensor, online: &Tensor) -> Tensor {
 /// L_VAE = w·mean (1[A > 0]·(ã − a)²) + ½·KL, with KL the mean of KL(N(μ, σ²) ‖ N(0, 1)) over the
 /// latent values (A2PR's reference averages where SCQ's sums); `positive` is 1[A(s, a) > 0] as 0/1, [B]. Returns (L_VAE, reconstruction, KL).
 pub fn vae_loss(reconstruction: &Tensor, actions: &Tensor, mean: &Tensor, log_std: &Tensor, positive: &Tensor, weight: f64) -> (Tensor, Tensor, Tensor) {
-    let recon = rows_mean(&(positive.unsqueeze(-1) * (reconstruction - actions).square())) * weight;
-    let kl = rows_mean(&kl_to_standard_normal(mean, log_std));
+    let recon = nets::rows_mean(&(positive.unsqueeze(-1) * (reconstruction - actions).square())) * weight;
+    let kl = nets::rows_mean(&kl_to_standard_normal(mean, log_std));
     (&recon + &kl * 0.5, recon, kl)
 }
 
@@ -78,7 +77,7 @@ pub fn guidance_weight(q_generated: &Tensor, q_data: &Tensor, value: &Tensor, ma
 /// returns (L_π, the guided BC term).
 pub fn actor_loss(q: &Tensor, policy: &Tensor, guided: &Tensor, weight: &Tensor, alpha: f64) -> (Tensor, Tensor) {
     let lambda = td3bc::q_weight(q, alpha);
-    let bc = rows_mean(&(weight.unsqueeze(-1) * (policy - guided).square()));
+    let bc = nets::rows_mean(&(weight.unsqueeze(-1) * (policy - guided).square()));
     (-nets::batch_mean(q) * lambda + &bc, bc)
 }
 
@@ -170,7 +169,7 @@ impl<N: Module> Learner for A2pr<N> {
         });
         let value = self.value.forward(&states).squeeze_dim(-1);
         let value_loss = nets::batch_mean(&(&value - value_goal).square());
-        super::sac::seeds_step(&mut self.value_optimizer, &value_loss);
+        self.value_optimizer.seeds_step(&value_loss);
         let value = value.detach();
 
         let q_data = tch::no_grad(|| td3.critic.q(&states, &actions).0);

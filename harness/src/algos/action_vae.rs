@@ -64,6 +64,6 @@ impl<N: Module> ActionVae<N> {
 
     /// A step on the VAE's loss (one value per seed).
     pub fn step(&mut self, loss: &Tensor) {
-        super::sac::seeds_step(&mut self.optimizer, loss);
+        self.optimizer.seeds_step(loss);
     }
 }

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
-use tch::{Device, Kind, Tensor};
+use tch::{Device, Tensor};
 
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
@@ -69,7 +69,7 @@ pub fn cross_entropy(logits: &Tensor, actions: &Tensor) -> Tensor {
 impl<N: Module> Learner for Bc<N> {
     fn update(&mut self, batch: &Batch, _progress: Progress) -> Stats {
         let loss = cross_entropy(&self.policy.forward(&batch.observations), &batch.actions);
-        self.optimizer.backward_step(&loss.sum(Kind::Float));
+        self.optimizer.seeds_step(&loss);
         vec![("bc_loss", loss.detach())]
     }
 

@@ -113,7 +113,7 @@ impl<N: Module> Learner for Bcq<N> {
         let imitation = super::bc::cross_entropy(&logits, &batch.actions);
         let logit_penalty = logits.square().mean_dim([-2i64, -1].as_slice(), false, Kind::Float);
         let loss = &td + &imitation + logit_penalty * 1e-2;
-        self.optimizer.backward_step(&loss.sum(Kind::Float));
+        self.optimizer.seeds_step(&loss);
         // The target follows only the Q-network (the imitation network has no target).
         nets::soft_update(&mut self.target_store, &self.store, self.config.polyak);
         vec![("td_loss", td.detach()), ("imitation_loss", imitation.detach()), ("q_mean", nets::batch_mean(&q_data).detach())]

@@ -178,7 +178,7 @@ impl<N: Module> Learner for Cped<N> {
         let (states, next, actions) = td3.space.inputs(batch);
 
         let flow_loss = -nets::batch_mean(&self.flow.log_density(&states, &actions));
-        super::sac::seeds_step(&mut self.flow.optimizer, &flow_loss);
+        self.flow.optimizer.seeds_step(&flow_loss);
         let threshold = flow_loss.detach();
 
         let next_actions = td3.smoothed_next_actions(&next);

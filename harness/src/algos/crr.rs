@@ -160,7 +160,7 @@ impl<N: Module> Learner for Crr<N> {
             filter_weights(&advantage(&q, &batch.actions, &sampled), self.config.filter, self.config.beta)
         });
         let policy_loss = weighted_cloning_loss(&logits, &batch.actions, &weights);
-        self.optimizer.backward_step(&policy_loss.sum(Kind::Float));
+        self.optimizer.seeds_step(&policy_loss);
 
         let y = tch::no_grad(|| {
             let next_logits = self.target_policy.forward(&batch.next_observations);

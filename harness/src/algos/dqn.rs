@@ -127,10 +127,9 @@ impl<N: Module> QCritic<N> {
         })
     }
 
-    /// Backward, Adam step, and the target copy when due. A stack's loss holds one value per seed;
-    /// their sum gives each seed's parameters its own loss's gradient.
+    /// Backward, Adam step, and the target copy when due (a stack's loss holds one value per seed).
     pub fn step(&mut self, loss: &Tensor) {
-        self.optimizer.backward_step(&loss.sum(tch::Kind::Float));
+        self.optimizer.seeds_step(loss);
         self.updates += 1;
         if self.updates % self.target_every == 0 {
             nets::hard_update(&mut self.target_store, &self.store);

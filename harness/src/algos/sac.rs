@@ -109,17 +109,6 @@ impl Space {
     }
 }
 
-/// Backward and an Adam step on a loss of one value per seed (a single run's: one value); their
-/// sum gives each seed's parameters its own loss's gradient.
-pub fn seeds_step(optimizer: &mut Adam, loss: &Tensor) {
-    optimizer.backward_step(&loss.sum(Kind::Float));
-}
-
-/// The mean over a batch of rows of `d` values each ([B, d] → a scalar, a stack's [K, B, d] → [K]).
-pub fn rows_mean(values: &Tensor) -> Tensor {
-    nets::batch_mean(&values.flatten(-2, -1))
-}
-
 /// A tanh-squashed Gaussian policy; `N` is one seed's [`Mlp`] or a stack's ([`StackedMlp`]).
 pub struct Actor<N: Module = Mlp> {
     pub store: nn::VarStore,
@@ -176,7 +165,7 @@ impl<N: Module> Actor<N> {
 
     /// A step on the actor's loss (one value per seed).
     pub fn step(&mut self, loss: &Tensor) {
-        seeds_step(&mut self.optimizer, loss);
+        self.optimizer.seeds_step(loss);
     }
 }
 
@@ -234,7 +223,7 @@ impl<N: Module> TwinCritic<N> {
 
     /// A step on the critics' loss (one value per seed).
     pub fn step(&mut self, loss: &Tensor) {
-        seeds_step(&mut self.optimizer, loss);
+        self.optimizer.seeds_step(loss);
     }
 
     pub fn update_targets(&mut self) {
@@ -286,7 +275,7 @@ impl Temperature {
 
     pub fn step(&mut self, log_prob: &Tensor) {
         let loss = temperature_loss(&self.log_alpha, log_prob, self.target_entropy);
-        seeds_step(&mut self.optimizer, &loss);
+        self.optimizer.seeds_step(&loss);
     }
 }
 
@@ -353,9 +342,12 @@ impl Sac {
             gamma: config.gamma,
         })
     }
+}
 
-    /// The SAC of `seeds` stacked copies of this one (values set from the members' states).
-    pub fn stacked(&self, seeds: i64) -> Sac<StackedMlp> {
+impl Stack for Sac {
+    type Stacked = Sac<StackedMlp>;
+
+    fn stacked(&self, seeds: i64) -> Sac<StackedMlp> {
         Sac {
             space: self.space.shared(),
             actor: self.actor.stacked(seeds),
@@ -364,14 +356,6 @@ impl Sac {
             noise: self.noise.stacked(seeds),
             gamma: self.gamma,
         }
-    }
-}
-
-impl Stack for Sac {
-    type Stacked = Sac<StackedMlp>;
-
-    fn stacked(&self, seeds: i64) -> Sac<StackedMlp> {
-        Sac::stacked(self, seeds)
     }
 }
 

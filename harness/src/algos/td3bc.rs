@@ -39,7 +39,7 @@ pub fn q_weight(q: &Tensor, alpha: f64) -> Tensor {
 /// L_π = −λ·mean Q_1(s, π(s)) + mean (π(s) − a)², λ = [`q_weight`]; returns (L_π, the BC term).
 pub fn actor_loss(q: &Tensor, policy: &Tensor, actions: &Tensor, alpha: f64) -> (Tensor, Tensor) {
     let lambda = q_weight(q, alpha);
-    let bc = super::sac::rows_mean(&(policy - actions).square());
+    let bc = nets::rows_mean(&(policy - actions).square());
     (-nets::batch_mean(q) * lambda + &bc, bc)
 }
 
@@ -205,7 +205,6 @@ impl<N: Module> Td3<N> {
         self.updates = super::load_count(counter, state)?;
         Ok(())
     }
-
 }
 
 pub struct Td3Bc<N: Module = Mlp> {

@@ -111,6 +111,12 @@ impl Adam {
         self.step();
     }
 
+    /// A step on a loss of one value per seed (a stack's [K]; a single run's: one value): their
+    /// sum gives each seed's parameters its own loss's gradient.
+    pub fn seeds_step(&mut self, loss: &Tensor) {
+        self.backward_step(&loss.sum(Kind::Float));
+    }
+
     /// The state as named tensors, for a checkpoint (prefix them to share a file).
     pub fn state(&self) -> Vec<(String, Tensor)> {
         let mut state = vec![("step".to_string(), Tensor::from(self.step))];

@@ -165,6 +165,11 @@ pub fn batch_mean(values: &Tensor) -> Tensor {
     values.mean_dim([-1i64].as_slice(), false, Kind::Float)
 }
 
+/// The mean over a batch of rows of `d` values each ([B, d] → a scalar, a stack's [K, B, d] → [K]).
+pub fn rows_mean(values: &Tensor) -> Tensor {
+    batch_mean(&values.flatten(-2, -1))
+}
+
 /// The largest entry of a batch of rows ([B, n] → a scalar, [K, B, n] → [K]).
 pub fn batch_max(values: &Tensor) -> Tensor {
     values.flatten(-2, -1).amax([-1i64].as_slice(), false)
