@@ -81,7 +81,8 @@ pub enum BenchCommand {
         /// Steps per bridge run (0 leaves the bridge out).
         #[arg(long, default_value_t = 50_000)]
         bridge_steps: usize,
-        /// Also time this reproduction suite from an empty folder (`quick`).
+        /// Also time this reproduction suite from an empty folder (`quick`), with `--pack off`
+        /// and packed, one after the other.
         #[arg(long)]
         suite: Option<String>,
         /// Cells at once for --suite (default: the cores).
@@ -234,11 +235,11 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
                 Some(name) => {
                     let scratch = tempfile::tempdir()?;
                     let jobs = crate::sweep::pool::jobs_or_cores(jobs);
-                    printer.note(format!("timing `exid reproduce --suite {name}` from an empty folder"));
-                    let timing = crate::bench::suite::run(&name, jobs, scratch.path())?;
+                    printer.note(format!("timing `exid reproduce --suite {name}` from an empty folder, with --pack off and packed"));
+                    let comparison = crate::bench::suite::compare(&name, jobs, scratch.path())?;
                     report.push_str("\n## Reproduction suite\n\n");
-                    report.push_str(&crate::bench::suite::markdown(&timing));
-                    Some(timing)
+                    report.push_str(&crate::bench::suite::markdown(&comparison));
+                    Some(comparison)
                 }
                 None => None,
             };
