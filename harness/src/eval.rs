@@ -3,7 +3,7 @@
 
 use serde::Serialize;
 
-use crate::envs::{Env, EnvError, Policy};
+use crate::envs::{Action, Env, EnvError, Policy};
 use crate::seed;
 
 #[derive(Debug, Clone, Copy)]
@@ -44,36 +44,129 @@ pub fn episode_seed(settings: &EvalSettings, index: usize) -> u64 {
 }
 
 pub fn evaluate(env: &mut Env, policy: &mut dyn Policy, settings: &EvalSettings) -> Result<EvalReport, EnvError> {
-    let measure = env.spec().in_range.clone().map(|m| {
-        let column = crate::envs::feature_index(&env.spec().features, &m.feature).expect("checked when the registry loaded");
-        (column, m)
-    });
-    let time_limit = env.spec().config.get("max_episode_steps").and_then(serde_json::Value::as_u64).map(|l| l as usize);
+    let scoring = Scoring::of(env);
     let mut episodes = Vec::with_capacity(settings.episodes);
     for index in 0..settings.episodes {
         let seed = episode_seed(settings, index);
         let mut observation = env.reset(Some(seed))?;
-        let (mut return_, mut steps, mut inside) = (0.0, 0, 0usize);
-        let terminated = loop {
+        let mut tally = Tally::new(seed);
+        loop {
             let step = env.step(&policy.act(&observation))?;
-            return_ += step.reward;
-            steps += 1;
-            if let Some((column, m)) = &measure {
-                inside += usize::from(m.contains(step.observation[*column]));
-            }
-            if step.terminated || step.truncated {
-                break step.terminated;
+            if let Some(episode) = tally.add(&step, &scoring) {
+                episodes.push(episode);
+                break;
             }
             observation = step.observation;
-        };
-        let lived_or_limit = if terminated { time_limit.map_or(steps, |limit| limit.max(steps)) } else { steps };
-        let in_range = measure.as_ref().map(|_| inside as f64 / lived_or_limit.max(1) as f64);
-        episodes.push(Episode { seed, return_, steps, terminated, in_range });
+        }
     }
+    Ok(report(episodes, &scoring))
+}
+
+/// A policy acting in several environments at once, one per seed of a pack: `observations[k]`
+/// is environment k's current observation where `live[k]` (its action is then `Some`), a stale
+/// one elsewhere (acted on or not, its action is ignored).
+pub trait SideBySide {
+    fn act(&mut self, observations: &[Vec<f32>], live: &[bool]) -> anyhow::Result<Vec<Option<Action>>>;
+}
+
+/// The evaluation of [`evaluate`] in every environment of `envs` whose `wanted` is set, stepped
+/// side by side: each environment runs the same episodes (seeds) as alone, one after another,
+/// and every tick asks `policy` once for all the environments still running. Each environment
+/// sees exactly the resets and actions it would see alone, so each report is what [`evaluate`]
+/// gives for that environment's policy.
+pub fn evaluate_side_by_side(envs: &mut [&mut Env], wanted: &[bool], policy: &mut dyn SideBySide, settings: &EvalSettings) -> anyhow::Result<Vec<Option<EvalReport>>> {
+    anyhow::ensure!(envs.len() == wanted.len(), "{} environments for {} seeds", envs.len(), wanted.len());
+    let scorings: Vec<Scoring> = envs.iter().map(|env| Scoring::of(env)).collect();
+    let mut episodes: Vec<Vec<Episode>> = envs.iter().map(|_| Vec::with_capacity(settings.episodes)).collect();
+    let mut tallies: Vec<Option<Tally>> = envs.iter().map(|_| None).collect();
+    let mut observations: Vec<Vec<f32>> = envs.iter().map(|env| vec![0.0; env.observation_dim()]).collect();
+    // Start (or go on to) environment k's next episode, if it has one left.
+    let next_episode = |env: &mut Env, episodes: &[Episode], tally: &mut Option<Tally>, observation: &mut Vec<f32>| -> Result<(), EnvError> {
+        *tally = None;
+        if episodes.len() < settings.episodes {
+            let seed = episode_seed(settings, episodes.len());
+            *observation = env.reset(Some(seed))?;
+            *tally = Some(Tally::new(seed));
+        }
+        Ok(())
+    };
+    for k in (0..envs.len()).filter(|&k| wanted[k]) {
+        next_episode(envs[k], &episodes[k], &mut tallies[k], &mut observations[k])?;
+    }
+    loop {
+        let live: Vec<bool> = tallies.iter().map(Option::is_some).collect();
+        if !live.contains(&true) {
+            break;
+        }
+        let actions = policy.act(&observations, &live)?;
+        for k in (0..envs.len()).filter(|&k| live[k]) {
+            let action = actions[k].as_ref().ok_or_else(|| anyhow::anyhow!("no action for the running environment {k}"))?;
+            let step = envs[k].step(action)?;
+            let tally = tallies[k].as_mut().expect("live");
+            if let Some(episode) = tally.add(&step, &scorings[k]) {
+                episodes[k].push(episode);
+                next_episode(envs[k], &episodes[k], &mut tallies[k], &mut observations[k])?;
+            } else {
+                observations[k] = step.observation;
+            }
+        }
+    }
+    Ok(episodes.into_iter().zip(wanted).zip(&scorings).map(|((episodes, &wanted), scoring)| wanted.then(|| report(episodes, scoring))).collect())
+}
+
+/// How an environment's episodes are scored beyond their return: its in-range measure (the
+/// observation column it reads) and its time limit.
+struct Scoring {
+    measure: Option<(usize, crate::envs::InRange)>,
+    time_limit: Option<usize>,
+}
+
+impl Scoring {
+    fn of(env: &Env) -> Scoring {
+        let measure = env.spec().in_range.clone().map(|m| {
+            let column = crate::envs::feature_index(&env.spec().features, &m.feature).expect("checked when the registry loaded");
+            (column, m)
+        });
+        let time_limit = env.spec().config.get("max_episode_steps").and_then(serde_json::Value::as_u64).map(|l| l as usize);
+        Scoring { measure, time_limit }
+    }
+}
+
+/// One episode's return, length and in-range steps so far.
+struct Tally {
+    seed: u64,
+    return_: f64,
+    steps: usize,
+    inside: usize,
+}
+
+impl Tally {
+    fn new(seed: u64) -> Tally {
+        Tally { seed, return_: 0.0, steps: 0, inside: 0 }
+    }
+
+    /// Count one step; the finished episode when the step ended it.
+    fn add(&mut self, step: &crate::envs::Step, scoring: &Scoring) -> Option<Episode> {
+        self.return_ += step.reward;
+        self.steps += 1;
+        if let Some((column, m)) = &scoring.measure {
+            self.inside += usize::from(m.contains(step.observation[*column]));
+        }
+        if !(step.terminated || step.truncated) {
+            return None;
+        }
+        let terminated = step.terminated;
+        let lived_or_limit = if terminated { scoring.time_limit.map_or(self.steps, |limit| limit.max(self.steps)) } else { self.steps };
+        let in_range = scoring.measure.as_ref().map(|_| self.inside as f64 / lived_or_limit.max(1) as f64);
+        Some(Episode { seed: self.seed, return_: self.return_, steps: self.steps, terminated, in_range })
+    }
+}
+
+fn report(episodes: Vec<Episode>, scoring: &Scoring) -> EvalReport {
     let returns: Vec<f64> = episodes.iter().map(|e| e.return_).collect();
     let (mean_return, std_return) = mean_std(&returns);
-    let mean_in_range = measure.as_ref().map(|_| mean_std(&episodes.iter().filter_map(|e| e.in_range).collect::<Vec<_>>()).0);
-    Ok(EvalReport { episodes, mean_return, std_return, mean_in_range })
+    let mean_in_range = scoring.measure.as_ref().map(|_| mean_std(&episodes.iter().filter_map(|e| e.in_range).collect::<Vec<_>>()).0);
+    EvalReport { episodes, mean_return, std_return, mean_in_range }
 }
 
 pub fn mean_std(values: &[f64]) -> (f64, f64) {

@@ -388,6 +388,10 @@ impl Pack for ExidPack {
     fn take_events(&mut self, k: usize) -> Vec<serde_json::Value> {
         std::mem::take(&mut self.members[k].guide.events)
     }
+
+    fn greedy_actions(&mut self, states: &Tensor) -> Result<Tensor> {
+        Ok(nets::greedy(&self.critic.critic.q(states)))
+    }
 }
 
 impl Learner for Exid {

@@ -128,6 +128,16 @@ pub trait Pack {
 
     /// Seed k's events since the last call (see [`Learner::take_events`]).
     fn take_events(&mut self, k: usize) -> Vec<serde_json::Value>;
+
+    /// Every seed's greedy discrete action for its rows of `states` ([K, B, d]): i64 [K, B], seed
+    /// k's what its member learner chooses for `states[k]` alone. A stack answers with one
+    /// batched forward; by default each member acts in turn. (For continuous actions the run loop
+    /// asks the members: a stack's final tanh over K·dims values takes ATen's vectorised path
+    /// where one seed's few values take the scalar one, and the two differ in the last bit.)
+    fn greedy_actions(&mut self, states: &Tensor) -> Result<Tensor> {
+        let actions = (0..self.len()).map(|k| Ok(self.member(k)?.act(&states.get(k as i64)))).collect::<Result<Vec<_>>>()?;
+        Ok(Tensor::stack(&actions, 0))
+    }
 }
 
 /// One run's learner as a pack of one.
@@ -210,6 +220,10 @@ impl<L: Stack> Pack for Stacked<L> {
 
     fn take_events(&mut self, _k: usize) -> Vec<serde_json::Value> {
         Vec::new()
+    }
+
+    fn greedy_actions(&mut self, states: &Tensor) -> Result<Tensor> {
+        Ok(self.stack.act(states))
     }
 }
 

@@ -5,6 +5,12 @@
 //! Both sides do the same work per round: every seed samples its own minibatch (from its own
 //! stream, as in a run) and takes one gradient step; measurements alternate side by side, so
 //! drift on a shared machine hits both, and ratios are paired by repeat.
+//!
+//! The frozen-policy evaluations likewise: K seeds' greedy evaluations in turn, each seed's
+//! episodes one after another in one environment (`eval::evaluate`, a single run's), beside the
+//! same evaluations side by side in one environment per seed with one batched forward of the
+//! pack per tick (`eval::evaluate_side_by_side`, a packed run's), in environment steps per second
+//! and per seed.
 
 use std::path::Path;
 use std::time::Instant;
@@ -27,6 +33,21 @@ pub struct Settings {
     pub repeats: usize,
     pub min_seconds: f64,
     pub warmup: usize,
+    /// Episodes per seed and measurement of the evaluation benchmark (0 leaves it out).
+    pub eval_episodes: usize,
+}
+
+/// The evaluations of one pack size: environment steps per second and per seed.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalRow {
+    pub algo: Algo,
+    pub seeds: usize,
+    /// Copies of one seed (episodes of equal length) rather than K seeds.
+    pub alike: bool,
+    pub in_turn: Summary,
+    pub side_by_side: Summary,
+    /// side by side / in turn, paired by repeat.
+    pub speedup: Summary,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -56,7 +77,7 @@ fn rounds_per_second(min_seconds: f64, warmup: usize, mut round: impl FnMut()) -
 }
 
 /// `teacher`: ExID's teacher folder (made by `exid teacher`), for `exid` among the algorithms.
-pub fn run(dataset: &Path, teacher: Option<&Path>, settings: &Settings, printer: &Printer) -> Result<Vec<Row>> {
+pub fn run(dataset: &Path, teacher: Option<&Path>, settings: &Settings, printer: &Printer) -> Result<(Vec<Row>, Vec<EvalRow>)> {
     let data = Dataset::load(dataset)?;
     let registry = Registry::load_default()?;
     let env = registry.get(&data.manifest.env.id)?;
@@ -110,7 +131,58 @@ pub fn run(dataset: &Path, teacher: Option<&Path>, settings: &Settings, printer:
             }
         }
     }
-    Ok(rows)
+    let mut evaluations = Vec::new();
+    if settings.eval_episodes > 0 {
+        let algo = settings.algos[0];
+        let eval = crate::eval::EvalSettings { episodes: settings.eval_episodes, seed: 7 };
+        let mut envs: Vec<crate::envs::Env> = Vec::new();
+        for (alike, &seeds) in [false, true].into_iter().flat_map(|alike| settings.packs.iter().map(move |k| (alike, k))) {
+            while envs.len() < seeds {
+                envs.push(crate::envs::Env::make(env)?);
+            }
+            let (mut in_turn, mut side_by_side, mut speedup) = (Vec::new(), Vec::new(), Vec::new());
+            for repeat in 0..settings.repeats {
+                // Alike: one seed's weights K times, so every seed's episodes are as long (the most a
+                // side-by-side evaluation can gain); else K seeds, whose episodes differ in length.
+                let seed_list: Vec<u64> = if alike { vec![1 + 100 * repeat as u64; seeds] } else { (0..seeds as u64).map(|k| 1 + k + 100 * repeat as u64).collect() };
+                let specs: Vec<Spec> = seed_list.iter().map(|&seed| spec(algo, seed)).collect::<Result<_>>()?;
+                let mut pack = algos::build_pack(algo, specs)?.context("an algorithm that stacks builds a pack")?;
+                // Each side evaluates its K seeds again and again until `min_seconds` have passed.
+                let timed = |evaluate_all: &mut dyn FnMut() -> Result<usize>| -> Result<(f64, usize)> {
+                    let started = Instant::now();
+                    let (mut steps, mut first) = (0, None);
+                    while steps == 0 || started.elapsed().as_secs_f64() < settings.min_seconds {
+                        let taken = evaluate_all()?;
+                        first.get_or_insert(taken);
+                        steps += taken;
+                    }
+                    Ok((steps as f64 / started.elapsed().as_secs_f64() / seeds as f64, first.unwrap_or(0)))
+                };
+                let steps_of = |report: &crate::eval::EvalReport| report.episodes.iter().map(|e| e.steps).sum::<usize>();
+                let (alone, steps) = timed(&mut || {
+                    let mut steps = 0;
+                    for k in 0..seeds {
+                        steps += steps_of(&crate::eval::evaluate(&mut envs[0], &mut crate::run::policy::Greedy { learner: &*pack.member(k)? }, &eval)?);
+                    }
+                    Ok(steps)
+                })?;
+                let (together, together_steps) = timed(&mut || {
+                    let mut views: Vec<&mut crate::envs::Env> = envs.iter_mut().take(seeds).collect();
+                    let mut policy = crate::run::policy::PackPolicy::new(pack.as_mut(), true, None); // discrete: checked above
+                    let reports = crate::eval::evaluate_side_by_side(&mut views, &vec![true; seeds], &mut policy, &eval)?;
+                    Ok(reports.iter().flatten().map(steps_of).sum())
+                })?;
+                anyhow::ensure!(together_steps == steps, "the side-by-side evaluations took {together_steps} steps, the evaluations in turn {steps}: they should be the same episodes");
+                in_turn.push(alone);
+                side_by_side.push(together);
+                speedup.push(together / alone);
+            }
+            let row = EvalRow { algo, seeds, alike, in_turn: Summary::of(&in_turn), side_by_side: Summary::of(&side_by_side), speedup: Summary::of(&speedup) };
+            printer.note(format!("{} evaluation, {seeds} {}: {:.0} steps/s per seed side by side, {:.0} in turn ({:.2}×)", algo.name(), if alike { "copies of one seed" } else { "seeds" }, row.side_by_side.median, row.in_turn.median, row.speedup.median));
+            evaluations.push(row);
+        }
+    }
+    Ok((rows, evaluations))
 }
 
 /// The explanation and the table, without heading or provenance.
@@ -133,6 +205,30 @@ pub fn table(rows: &[Row], settings: &Settings, threads: i32) -> String {
         };
         let verdict = goal.map_or("–".to_string(), |goal| format!("≥ {goal}: {}", if row.speedup.median >= goal { "met" } else { "missed" }));
         text.push_str(&format!("| {} | {} | {} | {} | {} | {} | {verdict} |\n", row.algo.name(), row.batch, row.seeds, row.single.show(0), row.packed.show(0), row.speedup.show(2)));
+    }
+    text
+}
+
+/// The evaluation table, without heading.
+pub fn eval_table(rows: &[EvalRow], settings: &Settings) -> String {
+    let mut text = format!(
+        "Frozen-policy evaluations of K freshly built seeds ({}): {} episodes per seed, greedy, \
+         in turn in one environment (a single run's evaluation, seed after seed) beside side by \
+         side in one environment per seed with one batched forward per tick (a packed run's); \
+         environment steps per second and per seed, each measurement at least {} s (the \
+         evaluations repeated), {} repeats alternating; medians with [min, max]; ratios paired by repeat. Both sides step the same \
+         episodes (checked). *K seeds*: distinct seeds, whose episodes differ in length, as \
+         in a sweep; *K copies*: one seed's weights K times, every episode as long, the most side \
+         by side can gain. While fewer than half of the seeds still run, the side-by-side policy \
+         acts seed by seed (a stack's forward at batch 1 reads every seed's weights).\n\n",
+        rows.first().map_or("–", |row| row.algo.name()),
+        settings.eval_episodes,
+        settings.min_seconds,
+        settings.repeats
+    );
+    text.push_str("| policies | K | in turn: steps/s per seed | side by side: steps/s per seed | side by side / in turn |\n|---|---|---|---|---|\n");
+    for row in rows {
+        text.push_str(&format!("| {} | {} | {} | {} | {} |\n", if row.alike { "K copies" } else { "K seeds" }, row.seeds, row.in_turn.show(0), row.side_by_side.show(0), row.speedup.show(2)));
     }
     text
 }

@@ -93,7 +93,8 @@ pub enum BenchCommand {
         out: PathBuf,
     },
     /// Per-seed updates per second of K seeds trained as one stacked pack beside the same seeds
-    /// as single learners, alternated; writes pack-bench.md and pack-bench.json.
+    /// as single learners, alternated, and their evaluations side by side beside in turn; writes
+    /// pack-bench.md and pack-bench.json.
     Pack {
         /// Discrete-action data (CartPole-v1's reduced replay data for the published figures).
         #[arg(long)]
@@ -107,6 +108,10 @@ pub enum BenchCommand {
         /// Seeds per pack (K).
         #[arg(long, value_delimiter = ',', default_value = "1,2,5,10")]
         packs: Vec<usize>,
+        /// Episodes per seed of the evaluation benchmark (the first algorithm's greedy policies,
+        /// in turn and side by side); 0 leaves it out.
+        #[arg(long, default_value_t = 20)]
+        eval_episodes: usize,
         #[command(flatten)]
         timing: Timing,
         /// Folder for the report.
@@ -253,19 +258,23 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
             printer.note(format!("wrote {} and {}", out.join("bench.md").display(), out.join("bench.json").display()));
             Ok(())
         }
-        BenchCommand::Pack { dataset, algos, teacher, packs, timing, out } => {
+        BenchCommand::Pack { dataset, algos, teacher, packs, eval_episodes, timing, out } => {
             let Timing { batches, repeats, seconds } = timing.checked()?;
             if packs.iter().any(|&k| k < 1) {
                 return Err(crate::input_error!("every --packs size must be at least 1"));
             }
-            let settings = crate::bench::pack::Settings { algos, packs, batches, repeats, min_seconds: seconds, warmup: 20 };
-            let rows = crate::bench::pack::run(&dataset, teacher.as_deref(), &settings, printer)?;
+            let settings = crate::bench::pack::Settings { algos, packs, batches, repeats, min_seconds: seconds, warmup: 20, eval_episodes };
+            let (rows, evaluations) = crate::bench::pack::run(&dataset, teacher.as_deref(), &settings, printer)?;
             let provenance = Provenance::collect();
             let mut report = String::from("# Packs: K seeds as one stacked learner beside K single learners\n\n");
             report.push_str(&crate::bench::pack::table(&rows, &settings, threads));
+            if !evaluations.is_empty() {
+                report.push_str("\n## Evaluations\n\n");
+                report.push_str(&crate::bench::pack::eval_table(&evaluations, &settings));
+            }
             report.push_str("\n## Made by\n\n");
             report.push_str(&provenance.markdown());
-            let json = serde_json::json!({ "rows": rows, "settings": settings, "threads": threads, "provenance": provenance });
+            let json = serde_json::json!({ "rows": rows, "evaluations": evaluations, "settings": settings, "threads": threads, "provenance": provenance });
             write_atomic(&out.join("pack-bench.md"), report.as_bytes())?;
             write_atomic(&out.join("pack-bench.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
             printer.result(report.trim_end());

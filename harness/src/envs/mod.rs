@@ -5,4 +5,4 @@ pub mod check;
 mod registry;
 
 pub use bridge::{Action, Cause, Env, EnvError, Policy, RandomPolicy, Space, Step};
-pub use registry::{ActionType, CollectDefaults, EnvSpec, Registry, Score, feature_index};
+pub use registry::{ActionType, CollectDefaults, EnvSpec, InRange, Registry, Score, feature_index};

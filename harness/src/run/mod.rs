@@ -36,11 +36,11 @@ use crate::algos::pack::{Pack, Solo};
 use crate::algos::{Learner, Progress, Stats};
 use crate::data::batch::TensorDataset;
 use crate::envs::Env;
-use crate::eval::{EvalReport, EvalSettings, evaluate};
+use crate::eval::{EvalReport, EvalSettings, evaluate, evaluate_side_by_side};
 use crate::interrupt::Interrupted;
 use crate::knowledge::Program;
 use crate::printer::Printer;
-use policy::{Greedy, WithKnowledge};
+use policy::{Greedy, PackPolicy};
 use settings::{Protocol, TrainSettings};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -461,7 +461,12 @@ pub fn train_pack(training: PackTraining, settings: &TrainSettings, watch: &Watc
     anyhow::ensure!(lanes.iter().all(|lane| lane.cursor.position.step == step), "the runs of a pack stand at different steps (pack only runs whose checkpoints agree)");
     let plan = Plan { settings, eval: EvalSettings { episodes: settings.eval_episodes, seed: settings.eval_seed }, watch };
     match settings.protocol {
-        Protocol::Fair => train_fair(pack, &mut lanes, data, env, printer, &plan)?,
+        Protocol::Fair => {
+            // One environment per seed, so that the seeds' evaluations step side by side.
+            let mut more = (1..runs.len()).map(|_| Env::make(env.spec())).collect::<Result<Vec<Env>, _>>()?;
+            let mut envs: Vec<&mut Env> = std::iter::once(&mut *env).chain(more.iter_mut()).collect();
+            train_fair(pack, &mut lanes, data, &mut envs, printer, &plan)?
+        }
         Protocol::Interleaved => train_interleaved(&mut lanes[0], pack.member(0)?, data, env, printer, &plan)?,
     }
     let mut summaries = Vec::new();
@@ -592,8 +597,9 @@ fn keep_best_and_last(best: &mut Option<(u64, f64)>, last: &mut Option<(f64, f64
 }
 
 /// The fair protocol: a fixed budget of gradient steps, every run of the pack on its own
-/// minibatches, frozen-policy evaluations every `eval_every` steps.
-fn train_fair(pack: &mut dyn Pack, lanes: &mut [Lane], data: &TensorDataset, env: &mut Env, printer: &Printer, plan: &Plan) -> Result<()> {
+/// minibatches, frozen-policy evaluations every `eval_every` steps (the seeds' side by side, one
+/// environment each: `envs[k]` is seed k's).
+fn train_fair(pack: &mut dyn Pack, lanes: &mut [Lane], data: &TensorDataset, envs: &mut [&mut Env], printer: &Printer, plan: &Plan) -> Result<()> {
     let settings = plan.settings;
     let mut step = lanes[0].cursor.position.step;
     let bar = printer.progress(settings.steps, "training");
@@ -605,11 +611,7 @@ fn train_fair(pack: &mut dyn Pack, lanes: &mut [Lane], data: &TensorDataset, env
         step += 1;
         bar.inc(1);
         let stop = crate::interrupt::requested() && step % settings.log_every == 0 && step < settings.steps;
-        for (k, (lane, stats)) in lanes.iter_mut().zip(stats).enumerate() {
-            if lane.active {
-                lane.active = fair_step(lane, pack, k, stats, step, stop, env, plan).inspect_err(|_| bar.finish_and_clear())?;
-            }
-        }
+        fair_step(pack, lanes, stats, step, stop, envs, plan).inspect_err(|_| bar.finish_and_clear())?;
         if step % settings.eval_every == 0
             && let Some((last, _)) = lanes.iter().find_map(|lane| lane.cursor.position.last)
         {
@@ -625,59 +627,83 @@ fn train_fair(pack: &mut dyn Pack, lanes: &mut [Lane], data: &TensorDataset, env
     Ok(())
 }
 
-/// What a run of the fair loop does after gradient step `step`: log, evaluate and checkpoint when
-/// due (checkpoint also when a stop was asked for). False when the run broke down.
-#[allow(clippy::too_many_arguments)]
-fn fair_step(lane: &mut Lane, pack: &mut dyn Pack, k: usize, stats: Stats, step: u64, stop: bool, env: &mut Env, plan: &Plan) -> Result<bool> {
-    let (settings, eval, watch) = (plan.settings, &plan.eval, plan.watch);
-    let dir = lane.dir;
-    lane.accumulator.add(stats);
-    log_events(dir, pack.take_events(k))?;
-    let position = &mut lane.cursor.position;
-    position.step = step;
-    if step % settings.log_every == 0 || step == settings.steps {
-        let means = match lane.accumulator.take() {
-            Ok(means) => means,
-            Err((name, value)) => {
-                position.broke_down = Some(broke_down(name, value, step));
-                return Ok(false);
-            }
-        };
-        check_bound(&means.measured(), watch.value_bound, step, &mut position.diverged);
-        let (header, row) = means.csv("step", step);
-        append(&dir.join("metrics.csv"), &header, &row)?;
+/// What the runs of the fair loop do after gradient step `step`: log, evaluate and checkpoint when
+/// due (checkpoint also when a stop was asked for). A run that broke down stops (`active`).
+fn fair_step(pack: &mut dyn Pack, lanes: &mut [Lane], stats: Vec<Stats>, step: u64, stop: bool, envs: &mut [&mut Env], plan: &Plan) -> Result<()> {
+    let (settings, watch) = (plan.settings, plan.watch);
+    for (k, (lane, stats)) in lanes.iter_mut().zip(stats).enumerate().filter(|(_, (lane, _))| lane.active) {
+        lane.accumulator.add(stats);
+        log_events(lane.dir, pack.take_events(k))?;
+        let position = &mut lane.cursor.position;
+        position.step = step;
+        if step % settings.log_every == 0 || step == settings.steps {
+            let means = match lane.accumulator.take() {
+                Ok(means) => means,
+                Err((name, value)) => {
+                    position.broke_down = Some(broke_down(name, value, step));
+                    lane.active = false;
+                    continue;
+                }
+            };
+            check_bound(&means.measured(), watch.value_bound, step, &mut position.diverged);
+            let (header, row) = means.csv("step", step);
+            append(&lane.dir.join("metrics.csv"), &header, &row)?;
+        }
     }
     if step % settings.eval_every == 0 || step == settings.steps {
-        let learner = pack.member(k)?;
-        // A policy of non-finite weights acts on nothing: it is never evaluated.
-        if let Some(breakdown) = state_breakdown(&learner.state(), step)? {
-            position.broke_down = Some(breakdown);
-            return Ok(false);
+        evaluate_lanes(pack, lanes, step, envs, plan)?;
+    }
+    let due = step % settings.checkpoint_every == 0 || step == settings.steps;
+    for (k, lane) in lanes.iter_mut().enumerate().filter(|(_, lane)| lane.active) {
+        if (due || stop) && checkpoint(lane.dir, pack.member(k)?, &lane.cursor.sampler, &mut lane.cursor.position, step)? {
+            lane.active = false;
         }
-        let report = evaluate(env, &mut Greedy { learner: &*learner }, eval)?;
-        append(&dir.join("evaluations.csv"), "step,mean_return,std_return,returns", &format!("{step},{},{},{}", report.mean_return, report.std_return, episode_returns(&report)))?;
+    }
+    Ok(())
+}
+
+/// The frozen-policy evaluation of every active run at `step` (and of its "+DK" ensemble), the
+/// seeds side by side (`eval::evaluate_side_by_side`): each run's figures are those it gets alone.
+fn evaluate_lanes(pack: &mut dyn Pack, lanes: &mut [Lane], step: u64, envs: &mut [&mut Env], plan: &Plan) -> Result<()> {
+    // A policy of non-finite weights acts on nothing: it is never evaluated.
+    for (k, lane) in lanes.iter_mut().enumerate().filter(|(_, lane)| lane.active) {
+        if let Some(breakdown) = state_breakdown(&pack.member(k)?.state(), step)? {
+            lane.cursor.position.broke_down = Some(breakdown);
+            lane.active = false;
+        }
+    }
+    let wanted: Vec<bool> = lanes.iter().map(|lane| lane.active).collect();
+    if !wanted.contains(&true) {
+        return Ok(());
+    }
+    let discrete = matches!(envs[0].action_space(), crate::envs::Space::Discrete { .. });
+    let reports = evaluate_side_by_side(envs, &wanted, &mut PackPolicy::new(pack, discrete, None), &plan.eval)?;
+    for (lane, report) in lanes.iter_mut().zip(&reports) {
+        let Some(report) = report else { continue };
+        let (dir, position) = (lane.dir, &mut lane.cursor.position);
+        append(&dir.join("evaluations.csv"), "step,mean_return,std_return,returns", &format!("{step},{},{},{}", report.mean_return, report.std_return, episode_returns(report)))?;
         if let Some(share) = report.mean_in_range {
             let episodes = report.episodes.iter().filter_map(|e| e.in_range).map(|v| v.to_string()).collect::<Vec<_>>().join(";");
             append(&dir.join("in-range.csv"), "step,mean_in_range,episodes", &format!("{step},{share},{episodes}"))?;
         }
-        keep_best_and_last(&mut position.best, &mut position.last, step, &report);
-        if let Some(rules) = watch.rules {
-            let mut ensemble = WithKnowledge { rules, agent: Greedy { learner: &*learner }, seen: 0, ruled: 0 };
-            let report = evaluate(env, &mut ensemble, eval)?;
-            let fired = ensemble.ruled as f64 / ensemble.seen.max(1) as f64;
+        keep_best_and_last(&mut position.best, &mut position.last, step, report);
+    }
+    if let Some(rules) = plan.watch.rules {
+        let mut ensemble = PackPolicy::new(pack, discrete, Some(rules));
+        let reports = evaluate_side_by_side(envs, &wanted, &mut ensemble, &plan.eval)?;
+        for (k, (lane, report)) in lanes.iter_mut().zip(&reports).enumerate() {
+            let Some(report) = report else { continue };
+            let fired = ensemble.ruled[k] as f64 / ensemble.seen[k].max(1) as f64;
             append(
-                &dir.join("evaluations-with-rules.csv"),
+                &lane.dir.join("evaluations-with-rules.csv"),
                 "step,mean_return,std_return,rule_share,returns",
-                &format!("{step},{},{},{fired},{}", report.mean_return, report.std_return, episode_returns(&report)),
+                &format!("{step},{},{},{fired},{}", report.mean_return, report.std_return, episode_returns(report)),
             )?;
-            keep_best_and_last(&mut position.rules_best, &mut position.rules_last, step, &report);
+            let position = &mut lane.cursor.position;
+            keep_best_and_last(&mut position.rules_best, &mut position.rules_last, step, report);
         }
     }
-    let due = step % settings.checkpoint_every == 0 || step == settings.steps;
-    if (due || stop) && checkpoint(dir, pack.member(k)?, &lane.cursor.sampler, &mut lane.cursor.position, step)? {
-        return Ok(false);
-    }
-    Ok(true)
+    Ok(())
 }
 
 /// The authors' protocol: before every environment step of a greedy evaluation episode, one

@@ -1,8 +1,13 @@
 //! Acting with a trained learner: its greedy action, and the "+DK" ensemble of the ExID paper's
-//! baselines (the rule's action wherever the rules fire, the agent's own greedy action elsewhere).
+//! baselines (the rule's action wherever the rules fire, the agent's own greedy action elsewhere);
+//! both for a pack's seeds side by side.
+
+use tch::Tensor;
 
 use crate::algos::Learner;
+use crate::algos::pack::Pack;
 use crate::envs::{Action, Policy};
+use crate::eval::SideBySide;
 use crate::knowledge::{Prescribed, Program};
 
 pub struct Greedy<'a> {
@@ -40,5 +45,62 @@ impl Policy for WithKnowledge<'_> {
             }
             None => self.agent.act(observation),
         }
+    }
+}
+
+/// The greedy policies of a pack's seeds, one environment per seed, side by side; with `rules`,
+/// each seed's "+DK" ensemble. Discrete actions come from one batched forward of the pack
+/// (`Pack::greedy_actions`) while more than half of the seeds act, else (and for continuous
+/// actions, see there why) from each acting seed's member learner.
+/// Where the rules fire the agent's action is not used, so computing it changes nothing: acting
+/// is a pure function of the weights.
+pub struct PackPolicy<'a> {
+    pub pack: &'a mut dyn Pack,
+    pub discrete: bool,
+    pub rules: Option<&'a Program>,
+    /// Per seed: the states acted on, and those where the rules chose the action.
+    pub seen: Vec<u64>,
+    pub ruled: Vec<u64>,
+}
+
+impl<'a> PackPolicy<'a> {
+    pub fn new(pack: &'a mut dyn Pack, discrete: bool, rules: Option<&'a Program>) -> PackPolicy<'a> {
+        let seeds = pack.len();
+        PackPolicy { pack, discrete, rules, seen: vec![0; seeds], ruled: vec![0; seeds] }
+    }
+}
+
+impl SideBySide for PackPolicy<'_> {
+    fn act(&mut self, observations: &[Vec<f32>], live: &[bool]) -> anyhow::Result<Vec<Option<Action>>> {
+        let mut actions: Vec<Option<Action>> = vec![None; observations.len()];
+        let mut agent = vec![false; observations.len()];
+        for k in (0..observations.len()).filter(|&k| live[k]) {
+            self.seen[k] += 1;
+            match self.rules.and_then(|rules| rules.interpret(&observations[k])) {
+                Some(Prescribed::Discrete(action)) => actions[k] = Some(Action::Discrete(action)),
+                Some(Prescribed::Continuous(values)) => actions[k] = Some(Action::Continuous(values)),
+                None => agent[k] = true,
+            }
+            self.ruled[k] += u64::from(actions[k].is_some());
+        }
+        if !agent.contains(&true) {
+            return Ok(actions);
+        }
+        // A stack's forward reads every seed's weights: worth it while most seeds act, not for the
+        // last seeds still running their episodes (measured in `exid bench pack`).
+        if self.discrete && 2 * agent.iter().filter(|&&a| a).count() > observations.len() {
+            let dims = observations[0].len() as i64;
+            let rows: Vec<f32> = observations.concat();
+            let states = Tensor::from_slice(&rows).view([observations.len() as i64, 1, dims]);
+            let chosen = Vec::<i64>::try_from(tch::no_grad(|| self.pack.greedy_actions(&states))?.view([-1]))?;
+            for k in (0..observations.len()).filter(|&k| agent[k]) {
+                actions[k] = Some(Action::Discrete(chosen[k]));
+            }
+        } else {
+            for k in (0..observations.len()).filter(|&k| agent[k]) {
+                actions[k] = Some(Greedy { learner: &*self.pack.member(k)? }.act(&observations[k]));
+            }
+        }
+        Ok(actions)
     }
 }
