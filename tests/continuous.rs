@@ -143,6 +143,13 @@ fn continuous_exid_with_lambda_zero_is_cql_sac_bit_for_bit() {
     }
     let updates = exid.state().into_iter().find(|(n, _)| n == "exid.teacher_updates").unwrap().1.int64_value(&[]);
     assert_eq!(exid.take_events().len() as i64, updates, "every teacher update is an event");
+    // With a check due at every step after the warm start, every step either applies L_r or
+    // refines the teacher instead, and every refinement follows a check.
+    let counters: BTreeMap<&str, u64> = exid.counters().into_iter().collect();
+    assert_eq!(counters["teacher_updates"], updates as u64);
+    assert_eq!(counters["regularized_steps"] + counters["teacher_updates"], 200, "{counters:?}");
+    assert!(counters["regularized_steps"] >= 20, "the warm start's 20 steps apply L_r: {counters:?}");
+    assert!(counters["mc_checks"] >= counters["teacher_updates"], "{counters:?}");
 }
 
 /// Every continuous learner through the shared tester (`tests/common/tester.rs`), on the chained

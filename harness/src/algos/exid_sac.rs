@@ -16,6 +16,11 @@
 //!    `regularize_when_critic_prefers_own`, as in the discrete ExID: the decision is `gate.rs`'s.
 //! With λ = 0 the critic and actor updates are CQL-SAC's bit for bit (the regulariser draws no
 //! random numbers from CQL-SAC's streams).
+//!
+//! Unlike the discrete gate's, the mean-Q test can pass here (a_π is the actor's action, not an
+//! argmax of Q). Every run counts, as the discrete ExID does, the steps that applied L_r
+//! (`regularized_steps`, final.json's counters; `regularizer_applied` per log interval) and the
+//! MC-dropout checks (`mc_checks`).
 
 use std::collections::BTreeMap;
 
@@ -75,6 +80,9 @@ pub struct ExidSac {
     dropout_masks: rand_pcg::Pcg64,
     config: ExidSacConfig,
     teacher_updates: u64,
+    /// Steps that applied L_r, and MC-dropout checks run (as the discrete ExID's, see `exid`).
+    regularized_steps: u64,
+    mc_checks: u64,
     events: Vec<serde_json::Value>,
 }
 
@@ -91,6 +99,8 @@ impl ExidSac {
             dropout_masks: crate::seed::rng(spec.seed, "exid-mc-dropout"),
             config: config.clone(),
             teacher_updates: 0,
+            regularized_steps: 0,
+            mc_checks: 0,
             events: Vec::new(),
         })
     }
@@ -111,6 +121,7 @@ impl ExidSac {
             gate::Before::Decided(apply) => return apply,
             gate::Before::Check { mu_critic, mu_teacher } => (mu_critic, mu_teacher),
         };
+        self.mc_checks += 1;
         let variance = |actions: &Tensor, rng: &mut rand_pcg::Pcg64, critic: &super::sac::TwinCritic| {
             let input = Tensor::cat(&[states, actions], 1);
             let passes = tch::no_grad(|| critic.q1.mc_dropout(&input, c.gate.dropout, c.gate.mc_passes, rng)).squeeze_dim(2);
@@ -162,6 +173,7 @@ impl Learner for ExidSac {
         let regularizer = regularizer((&p1, &p2), (&t1, &t2), &mismatch, self.config.regularizer_factor);
         let states = terms.states.shallow_clone();
         let apply = self.gate(batch, &states, (&policy, &q_policy), (&taught, &q_teacher), &mismatch, progress);
+        self.regularized_steps += apply as u64;
         let mut loss = self.cql.critic_loss(&terms, &penalty);
         if apply {
             loss = loss + &regularizer * self.config.lambda;
@@ -176,7 +188,12 @@ impl Learner for ExidSac {
         stats.push(("covered_share", covered.mean(Kind::Float)));
         stats.push(("mismatch_share", mismatch.mean(Kind::Float)));
         stats.push(("teacher_updates", Tensor::from(self.teacher_updates as f32)));
+        stats.push(("mc_checks", Tensor::from(self.mc_checks as f32)));
         stats
+    }
+
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        vec![("teacher_updates", self.teacher_updates), ("regularized_steps", self.regularized_steps), ("mc_checks", self.mc_checks)]
     }
 
     super::acts_through!(cql.sac);
@@ -184,7 +201,9 @@ impl Learner for ExidSac {
     fn state(&self) -> Vec<(String, Tensor)> {
         let mut state = self.cql.sac.state();
         state.extend(super::trained_state("teacher", &self.teacher.store, &self.teacher_optimizer));
-        state.push(super::count_state("exid.teacher_updates", self.teacher_updates));
+        for (name, count) in self.counters() {
+            state.push(super::count_state(&format!("exid.{name}"), count));
+        }
         state
     }
 
@@ -192,6 +211,8 @@ impl Learner for ExidSac {
         self.cql.sac.load_state(state)?;
         super::load_trained("teacher", &mut self.teacher.store, &mut self.teacher_optimizer, state)?;
         self.teacher_updates = super::load_count("exid.teacher_updates", state)?;
+        self.regularized_steps = super::load_count("exid.regularized_steps", state)?;
+        self.mc_checks = super::load_count("exid.mc_checks", state)?;
         Ok(())
     }
 
