@@ -122,7 +122,7 @@ fn exids_seeds_pack_each_with_its_own_teacher_and_gate_and_end_as_alone() {
     }
 }
 
-/// The continuous learners: those that stack (SAC, CQL-SAC, TD3+BC, A2PR, SCQ, CPED) train `--seeds` as
+/// The continuous learners: those that stack (SAC, CQL-SAC, TD3+BC, A2PR, SCQ, CPED, ExID-SAC) train `--seeds` as
 /// one stacked learner (their one-output heads, which MKL computes otherwise when batched, per
 /// seed), the others one after another in one process; each seed's folder is what `--seed S`
 /// alone writes (no state leaks from one seed to the next), also after a kill.
@@ -138,7 +138,11 @@ fn the_continuous_learners_seeds_stacked_or_in_turn_end_as_alone() {
     exid(&["-q", "dynamics", "--dataset", "promotion/expert", "--out", "promotion-dynamics", "--config", "dynamics.toml"], base);
     // Few steps, but past a checkpoint and an evaluation (CQL-SAC's and ExID-SAC's steps cost
     // about 0.1 s each here).
-    std::fs::write(base.join("settings.toml"), "[train]\nsteps = 60\nlog_every = 30\neval_every = 30\neval_episodes = 1\ncheckpoint_every = 30\n").unwrap();
+    // ExID-SAC's gate is past its warm start within the run and checks at every step, its actor
+    // quick enough that the critic comes to prefer its actions: MC-dropout checks and teacher
+    // updates happen in the pack (asserted below).
+    let exid_sac = "[algo.exid-sac]\nwarm_start = 2\nupdate_every = 1\nchecks_per_unit = 10\nteacher_lr = 1e-3\ntolerance = 0.01\n[algo.exid-sac.base]\nactor_lr = 3e-3\ncritic_lr = 1e-3\n";
+    std::fs::write(base.join("settings.toml"), format!("[train]\nsteps = 60\nlog_every = 30\neval_every = 30\neval_episodes = 1\ncheckpoint_every = 30\nunit_steps = 10\n{exid_sac}")).unwrap();
     let continuous = ["sac", "cql-sac", "td3-bc", "a2pr", "scq", "cped", "exid-sac", "mopo"].map(|algo| {
         let extra = match algo {
             "exid-sac" => vec!["--teacher", "promotion-teacher"],
@@ -160,6 +164,11 @@ fn the_continuous_learners_seeds_stacked_or_in_turn_end_as_alone() {
         }
         assert!(read(&base.join(format!("{algo}/seeds/seed-1/metrics.csv"))) != read(&base.join(format!("{algo}/seeds/seed-2/metrics.csv"))), "{algo}: the seeds differ");
     }
+    let teacher_updates = |seed: &str| {
+        let summary: serde_json::Value = serde_json::from_str(&read(&base.join(format!("exid-sac/seeds/seed-{seed}/final.json")))).unwrap();
+        summary["counters"]["teacher_updates"].as_u64().unwrap()
+    };
+    assert!(teacher_updates("1") + teacher_updates("2") > 0, "the ExID-SAC pack's gates never refined a teacher: the test does not reach them");
 
     // A stacked pack killed at its first checkpoint resumes each seed's state and both of its
     // streams (CQL-SAC's policy noise and uniform proposals), and ends as each seed alone.

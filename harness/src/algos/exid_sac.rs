@@ -21,21 +21,28 @@
 //! argmax of Q). Every run counts, as the discrete ExID does, the steps that applied L_r
 //! (`regularized_steps`, final.json's counters; `regularizer_applied` per log interval) and the
 //! MC-dropout checks (`mc_checks`).
+//!
+//! Seeds pack (`ExidSacPack`, the fair protocol's `--seeds` and sweeps): one stacked CQL-SAC, and
+//! per seed a `Guide` (rules, teacher, gate, MC-dropout stream, counters) deciding on its slices.
 
 use std::collections::BTreeMap;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-use super::gate::{self, GateConfig};
 use super::cql_sac::{CqlSac, CqlSacConfig};
 use super::exid::masked_mean;
+use super::gate::{self, GateConfig};
+use super::pack::{self, Pack, Stack};
+use super::sac::Space;
 use super::teacher::Teacher;
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
 use crate::knowledge::Program;
+use crate::nets::Mlp;
 use crate::nets::adam::Adam;
+use crate::nets::stack::StackedMlp;
 
 /// Unknown fields are refused by `algos::parse_config` (serde cannot deny them past `flatten`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -72,8 +79,9 @@ impl Default for ExidSacConfig {
     }
 }
 
-pub struct ExidSac {
-    cql: CqlSac,
+/// ExID's side of one seed beside its CQL-SAC: the rules, the teacher and its refinements, the
+/// gate's MC-dropout stream and counters. A pack of seeds (`ExidSacPack`) keeps one per seed.
+struct Guide {
     rules: Program,
     teacher: Teacher,
     teacher_optimizer: Adam,
@@ -86,34 +94,49 @@ pub struct ExidSac {
     events: Vec<serde_json::Value>,
 }
 
-impl ExidSac {
-    pub fn new(mut spec: Spec, config: &ExidSacConfig) -> Result<ExidSac> {
-        let knowledge = spec.knowledge.take().ok_or_else(|| crate::input_error!("exid-sac needs domain knowledge: a teacher (--teacher DIR, made by `exid teacher` from continuous rules)"))?;
-        let cql = CqlSac::new(&spec, &config.base)?;
-        let teacher_optimizer = Adam::new(&knowledge.teacher.store, config.gate.teacher_lr);
-        Ok(ExidSac {
-            cql,
-            rules: knowledge.rules,
-            teacher: knowledge.teacher,
-            teacher_optimizer,
-            dropout_masks: crate::seed::rng(spec.seed, "exid-mc-dropout"),
-            config: config.clone(),
-            teacher_updates: 0,
-            regularized_steps: 0,
-            mc_checks: 0,
-            events: Vec::new(),
-        })
+/// One seed's step beside the critic's: M's indicator and share of covered states, L_r, and
+/// whether the gate applies it.
+struct Regularized {
+    covered: Tensor,
+    mismatch: Tensor,
+    value: Tensor,
+    apply: bool,
+}
+
+/// The forwards of one seed's update that the regulariser and the gate read: standardised states,
+/// a_π and a_t in [−1, 1], and the twin critics' values at both (with gradient where L_r needs it).
+struct Forwards<'a> {
+    states: &'a Tensor,
+    policy: &'a Tensor,
+    taught: &'a Tensor,
+    q_policy: (&'a Tensor, &'a Tensor),
+    q_teacher: (&'a Tensor, &'a Tensor),
+}
+
+impl Guide {
+    fn teacher_unit(&self, space: &Space, observations: &Tensor) -> Tensor {
+        space.to_unit(&self.teacher.forward(observations))
     }
 
-    fn teacher_unit(&self, observations: &Tensor) -> Tensor {
-        self.cql.sac.space.to_unit(&self.teacher.forward(observations))
+    /// L_r on the seed's batch and the gate's decision (`q1`: the seed's first critic, for the
+    /// MC-dropout check; `space`: the action box).
+    fn regularize(&mut self, batch: &Batch, covered: Tensor, f: Forwards, q1: &Mlp, space: &Space, progress: Progress) -> Regularized {
+        let disagree = (f.policy - f.taught).abs().amax([1], false).gt(self.config.tolerance).to_kind(Kind::Float);
+        let mismatch = &covered * disagree;
+        let (t1, t2) = if self.config.detach_teacher_q { (f.q_teacher.0.detach(), f.q_teacher.1.detach()) } else { (f.q_teacher.0.shallow_clone(), f.q_teacher.1.shallow_clone()) };
+        let q_policy = f.q_policy.0.minimum(f.q_policy.1).detach();
+        let q_teacher = t1.minimum(&t2).detach();
+        let value = regularizer(f.q_policy, (&t1, &t2), &mismatch, self.config.regularizer_factor);
+        let apply = self.gate(batch, f.states, (f.policy, &q_policy), (f.taught, &q_teacher), &mismatch, q1, space, progress);
+        self.regularized_steps += apply as u64;
+        Regularized { covered, mismatch, value, apply }
     }
 
     /// Whether to apply L_r this step (false when the teacher was updated instead, or skipped).
-    #[allow(clippy::too_many_arguments)]
     /// `q_policy` and `q_teacher`: min_k Q_k(s, a_π) and min_k Q_k(s, a_t) of the update's own
     /// forwards, detached.
-    fn gate(&mut self, batch: &Batch, states: &Tensor, (policy, q_policy): (&Tensor, &Tensor), (taught, q_teacher): (&Tensor, &Tensor), mismatch: &Tensor, progress: Progress) -> bool {
+    #[allow(clippy::too_many_arguments)]
+    fn gate(&mut self, batch: &Batch, states: &Tensor, (policy, q_policy): (&Tensor, &Tensor), (taught, q_teacher): (&Tensor, &Tensor), mismatch: &Tensor, q1: &Mlp, space: &Space, progress: Progress) -> bool {
         let c = &self.config;
         let count = f64::try_from(mismatch.sum(Kind::Float)).unwrap_or(0.0);
         let means = || (masked_mean(q_policy, mismatch), masked_mean(q_teacher, mismatch));
@@ -122,18 +145,18 @@ impl ExidSac {
             gate::Before::Check { mu_critic, mu_teacher } => (mu_critic, mu_teacher),
         };
         self.mc_checks += 1;
-        let variance = |actions: &Tensor, rng: &mut rand_pcg::Pcg64, critic: &super::sac::TwinCritic| {
+        let variance = |actions: &Tensor, rng: &mut rand_pcg::Pcg64| {
             let input = Tensor::cat(&[states, actions], 1);
-            let passes = tch::no_grad(|| critic.q1.mc_dropout(&input, c.gate.dropout, c.gate.mc_passes, rng)).squeeze_dim(2);
+            let passes = tch::no_grad(|| q1.mc_dropout(&input, c.gate.dropout, c.gate.mc_passes, rng)).squeeze_dim(2);
             masked_mean(&passes.var_dim([0].as_slice(), true, false), mismatch)
         };
-        let var_critic = variance(policy, &mut self.dropout_masks, &self.cql.sac.critic);
-        let var_teacher = variance(taught, &mut self.dropout_masks, &self.cql.sac.critic);
+        let var_critic = variance(policy, &mut self.dropout_masks);
+        let var_teacher = variance(taught, &mut self.dropout_masks);
         if gate::after_check(var_critic, var_teacher) {
             return true;
         }
         // The critic is better and confident: move the teacher toward the actor on M.
-        let target = self.cql.sac.space.from_unit(policy).detach();
+        let target = space.from_unit(policy).detach();
         let per_state = (self.teacher.forward(&batch.observations) - target).square().sum_dim_intlist([1].as_slice(), false, Kind::Float);
         let loss = (per_state * mismatch).sum(Kind::Float) / count.max(1.0);
         self.teacher_optimizer.zero_grad();
@@ -148,6 +171,47 @@ impl ExidSac {
         }));
         false
     }
+
+    /// ExID's statistics of a step, after CQL-SAC's.
+    fn stats(&self, step: &Regularized) -> Stats {
+        vec![
+            ("regularizer", step.value.detach()),
+            ("regularizer_applied", Tensor::from(if step.apply { 1.0f32 } else { 0.0 })),
+            ("covered_share", step.covered.mean(Kind::Float)),
+            ("mismatch_share", step.mismatch.mean(Kind::Float)),
+            ("teacher_updates", Tensor::from(self.teacher_updates as f32)),
+            ("mc_checks", Tensor::from(self.mc_checks as f32)),
+        ]
+    }
+
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        vec![("teacher_updates", self.teacher_updates), ("regularized_steps", self.regularized_steps), ("mc_checks", self.mc_checks)]
+    }
+}
+
+pub struct ExidSac {
+    cql: CqlSac,
+    guide: Guide,
+}
+
+impl ExidSac {
+    pub fn new(mut spec: Spec, config: &ExidSacConfig) -> Result<ExidSac> {
+        let knowledge = spec.knowledge.take().ok_or_else(|| crate::input_error!("exid-sac needs domain knowledge: a teacher (--teacher DIR, made by `exid teacher` from continuous rules)"))?;
+        let cql = CqlSac::new(&spec, &config.base)?;
+        let teacher_optimizer = Adam::new(&knowledge.teacher.store, config.gate.teacher_lr);
+        let guide = Guide {
+            rules: knowledge.rules,
+            teacher: knowledge.teacher,
+            teacher_optimizer,
+            dropout_masks: crate::seed::rng(spec.seed, "exid-mc-dropout"),
+            config: config.clone(),
+            teacher_updates: 0,
+            regularized_steps: 0,
+            mc_checks: 0,
+            events: Vec::new(),
+        };
+        Ok(ExidSac { cql, guide })
+    }
 }
 
 /// L_r = c · mean_M Σ_k [Q_k(s, a_π) − Q_k(s, a_t)]² over the twin critics k (0 when M is
@@ -161,46 +225,36 @@ impl Learner for ExidSac {
     fn update(&mut self, batch: &Batch, progress: Progress) -> Stats {
         let terms = self.cql.sac.critic_terms(batch);
         let penalty = self.cql.penalty(&terms, batch);
-        let covered = self.rules.evaluate(&batch.observations).covered.to_kind(Kind::Float);
-        let (policy, taught) = tch::no_grad(|| (self.cql.sac.actor.deterministic(&terms.states), self.teacher_unit(&batch.observations)));
-        let disagree = (&policy - &taught).abs().amax([1], false).gt(self.config.tolerance).to_kind(Kind::Float);
-        let mismatch = &covered * disagree;
-        let (p1, p2) = self.cql.sac.critic.q(&terms.states, &policy);
-        let (t1, t2) = self.cql.sac.critic.q(&terms.states, &taught);
-        let (t1, t2) = if self.config.detach_teacher_q { (t1.detach(), t2.detach()) } else { (t1, t2) };
-        let q_policy = p1.minimum(&p2).detach();
-        let q_teacher = t1.minimum(&t2).detach();
-        let regularizer = regularizer((&p1, &p2), (&t1, &t2), &mismatch, self.config.regularizer_factor);
-        let states = terms.states.shallow_clone();
-        let apply = self.gate(batch, &states, (&policy, &q_policy), (&taught, &q_teacher), &mismatch, progress);
-        self.regularized_steps += apply as u64;
+        let sac = &self.cql.sac;
+        let covered = self.guide.rules.evaluate(&batch.observations).covered.to_kind(Kind::Float);
+        let (policy, taught) = tch::no_grad(|| (sac.actor.deterministic(&terms.states), self.guide.teacher_unit(&sac.space, &batch.observations)));
+        let (p1, p2) = sac.critic.q(&terms.states, &policy);
+        let (t1, t2) = sac.critic.q(&terms.states, &taught);
+        let forwards = Forwards { states: &terms.states, policy: &policy, taught: &taught, q_policy: (&p1, &p2), q_teacher: (&t1, &t2) };
+        let step = self.guide.regularize(batch, covered, forwards, &sac.critic.q1, &sac.space, progress);
         let mut loss = self.cql.critic_loss(&terms, &penalty);
-        if apply {
-            loss = loss + &regularizer * self.config.lambda;
+        if step.apply {
+            loss = loss + &step.value * self.guide.config.lambda;
         }
-        self.cql.sac.critic.step(&loss);
-        self.cql.sac.critic.update_targets();
-        let (actor_loss, log_prob) = self.cql.sac.actor_step(&states);
-        let mut stats = self.cql.sac.stats(&terms, actor_loss, log_prob);
+        let sac = &mut self.cql.sac;
+        sac.critic.step(&loss);
+        sac.critic.update_targets();
+        let (actor_loss, log_prob) = sac.actor_step(&terms.states);
+        let mut stats = sac.stats(&terms, actor_loss, log_prob);
         stats.push(("cql_penalty", penalty.detach()));
-        stats.push(("regularizer", regularizer.detach()));
-        stats.push(("regularizer_applied", Tensor::from(if apply { 1.0f32 } else { 0.0 })));
-        stats.push(("covered_share", covered.mean(Kind::Float)));
-        stats.push(("mismatch_share", mismatch.mean(Kind::Float)));
-        stats.push(("teacher_updates", Tensor::from(self.teacher_updates as f32)));
-        stats.push(("mc_checks", Tensor::from(self.mc_checks as f32)));
+        stats.extend(self.guide.stats(&step));
         stats
     }
 
     fn counters(&self) -> Vec<(&'static str, u64)> {
-        vec![("teacher_updates", self.teacher_updates), ("regularized_steps", self.regularized_steps), ("mc_checks", self.mc_checks)]
+        self.guide.counters()
     }
 
     super::acts_through!(cql.sac);
 
     fn state(&self) -> Vec<(String, Tensor)> {
         let mut state = self.cql.sac.state();
-        state.extend(super::trained_state("teacher", &self.teacher.store, &self.teacher_optimizer));
+        state.extend(super::trained_state("teacher", &self.guide.teacher.store, &self.guide.teacher_optimizer));
         for (name, count) in self.counters() {
             state.push(super::count_state(&format!("exid.{name}"), count));
         }
@@ -208,28 +262,130 @@ impl Learner for ExidSac {
     }
 
     fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        let guide = &mut self.guide;
         self.cql.sac.load_state(state)?;
-        super::load_trained("teacher", &mut self.teacher.store, &mut self.teacher_optimizer, state)?;
-        self.teacher_updates = super::load_count("exid.teacher_updates", state)?;
-        self.regularized_steps = super::load_count("exid.regularized_steps", state)?;
-        self.mc_checks = super::load_count("exid.mc_checks", state)?;
+        super::load_trained("teacher", &mut guide.teacher.store, &mut guide.teacher_optimizer, state)?;
+        guide.teacher_updates = super::load_count("exid.teacher_updates", state)?;
+        guide.regularized_steps = super::load_count("exid.regularized_steps", state)?;
+        guide.mc_checks = super::load_count("exid.mc_checks", state)?;
         Ok(())
     }
 
     fn streams(&self) -> serde_json::Value {
         let mut streams = self.cql.streams();
-        streams["dropout_masks"] = super::stream_json(&self.dropout_masks);
+        streams["dropout_masks"] = super::stream_json(&self.guide.dropout_masks);
         streams
     }
 
     fn load_streams(&mut self, streams: &serde_json::Value) -> Result<()> {
         self.cql.load_streams(streams)?;
-        self.dropout_masks = super::stream_from(streams, "dropout_masks")?;
+        self.guide.dropout_masks = super::stream_from(streams, "dropout_masks")?;
         Ok(())
     }
 
     fn take_events(&mut self) -> Vec<serde_json::Value> {
-        std::mem::take(&mut self.events)
+        std::mem::take(&mut self.guide.events)
+    }
+}
+
+/// K seeds of continuous ExID as one pack: their CQL-SACs stacked (critics, actors, temperatures,
+/// noise and proposal streams: `cql_sac`'s stack), their guides (rules, teachers and refinements,
+/// gates, MC-dropout streams, counters, events) each its own, in the member learner of its seed.
+/// Seed k's regulariser is computed on its slices of the stack's forwards and enters the summed
+/// critic loss only where its own gate applies it, in the order a single run adds it, so every
+/// seed computes the bits it computes alone (`tests/pack.rs`); its MC-dropout checks run on a
+/// view of its slice of the stacked first critic.
+pub struct ExidSacPack {
+    members: Vec<ExidSac>,
+    stack: CqlSac<StackedMlp>,
+    /// Whether member k's CQL-SAC holds the stack's current state of seed k (its guide always does).
+    synced: Vec<bool>,
+}
+
+impl ExidSacPack {
+    /// The pack of `members` (each built as its seed's single run builds it).
+    pub fn new(members: Vec<ExidSac>) -> Result<ExidSacPack> {
+        let first = members.first().context("a pack needs at least one seed")?;
+        let stack = first.cql.stacked(members.len() as i64);
+        let synced = vec![true; members.len()];
+        let mut pack = ExidSacPack { members, stack, synced };
+        pack.restack()?;
+        Ok(pack)
+    }
+}
+
+impl Pack for ExidSacPack {
+    fn len(&self) -> usize {
+        self.members.len()
+    }
+
+    fn update(&mut self, batches: &[Batch], progress: Progress) -> Vec<Stats> {
+        let batch = pack::stack_batches(batches);
+        let terms = self.stack.sac.critic_terms(&batch);
+        let penalty = self.stack.penalty(&terms, &batch);
+        let sac = &self.stack.sac;
+        let covered: Vec<Tensor> = (self.members.iter().zip(batches)).map(|(member, batch)| member.guide.rules.evaluate(&batch.observations).covered.to_kind(Kind::Float)).collect();
+        let (policy, taught) = tch::no_grad(|| {
+            let taught: Vec<Tensor> = (self.members.iter().zip(batches)).map(|(member, batch)| member.guide.teacher_unit(&sac.space, &batch.observations)).collect();
+            (sac.actor.deterministic(&terms.states), Tensor::stack(&taught, 0))
+        });
+        let (p1, p2) = sac.critic.q(&terms.states, &policy);
+        let (t1, t2) = sac.critic.q(&terms.states, &taught);
+        let steps: Vec<Regularized> = (self.members.iter_mut().zip(batches).zip(covered).enumerate())
+            .map(|(k, ((member, batch), covered))| {
+                let k = k as i64;
+                let (states, policy, taught) = (terms.states.get(k), policy.get(k), taught.get(k));
+                let (p1, p2, t1, t2) = (p1.get(k), p2.get(k), t1.get(k), t2.get(k));
+                let forwards = Forwards { states: &states, policy: &policy, taught: &taught, q_policy: (&p1, &p2), q_teacher: (&t1, &t2) };
+                member.guide.regularize(batch, covered, forwards, &sac.critic.q1.member(k), &sac.space, progress)
+            })
+            .collect();
+        // The seeds' losses summed (each seed's slice of the gradient is its own loss's), with
+        // L_r only for the seeds whose gate applies it, in the order a single run adds it.
+        let lambda = self.members[0].guide.config.lambda;
+        let mut loss = self.stack.critic_loss(&terms, &penalty).sum(Kind::Float);
+        for step in steps.iter().filter(|step| step.apply) {
+            loss = loss + &step.value * lambda;
+        }
+        let sac = &mut self.stack.sac;
+        sac.critic.step(&loss);
+        sac.critic.update_targets();
+        let (actor_loss, log_prob) = sac.actor_step(&terms.states);
+        let mut stacked_stats = sac.stats(&terms, actor_loss, log_prob);
+        stacked_stats.push(("cql_penalty", penalty.detach()));
+        self.synced.fill(false);
+        (steps.iter().zip(&self.members).enumerate())
+            .map(|(k, (step, member))| {
+                let mut stats: Stats = stacked_stats.iter().map(|(name, value)| (*name, pack::seed_value(value, k))).collect();
+                stats.extend(member.guide.stats(step));
+                stats
+            })
+            .collect()
+    }
+
+    fn member(&mut self, k: usize) -> Result<&mut dyn Learner> {
+        if !self.synced[k] {
+            let cql = &mut self.members[k].cql;
+            cql.sac.load_state(&pack::seed_state(self.stack.sac.state(), k)).context("copying a seed's CQL-SAC out of its pack")?;
+            let streams = self.stack.streams();
+            let seed_streams = streams.as_array().and_then(|seeds| seeds.get(k)).context("a stack's random streams are one per seed")?;
+            cql.load_streams(seed_streams).context("copying a seed's random streams out of its pack")?;
+            self.synced[k] = true;
+        }
+        Ok(&mut self.members[k])
+    }
+
+    fn restack(&mut self) -> Result<()> {
+        let stacked = pack::stack_states(self.members.iter().map(|member| member.cql.sac.state()).collect())?;
+        self.stack.sac.load_state(&stacked).context("stacking the seeds' CQL-SACs")?;
+        let streams = self.members.iter().map(|member| member.cql.streams()).collect();
+        self.stack.load_streams(&streams).context("stacking the seeds' random streams")?;
+        self.synced.fill(true);
+        Ok(())
+    }
+
+    fn take_events(&mut self, k: usize) -> Vec<serde_json::Value> {
+        std::mem::take(&mut self.members[k].guide.events)
     }
 }
 

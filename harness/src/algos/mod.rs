@@ -239,7 +239,7 @@ impl Algo {
     /// Whether the seeds of a cell can train as one stacked learner ([`build_pack`]); the others
     /// train their seeds one after another.
     pub fn stacks(self) -> bool {
-        matches!(self, Algo::Dqn | Algo::Bc | Algo::Cql | Algo::Bcq | Algo::QrDqn | Algo::Rem | Algo::Crr | Algo::Bve | Algo::Mce | Algo::Exid | Algo::Sac | Algo::CqlSac | Algo::Td3Bc | Algo::A2pr | Algo::Scq | Algo::Cped)
+        matches!(self, Algo::Dqn | Algo::Bc | Algo::Cql | Algo::Bcq | Algo::QrDqn | Algo::Rem | Algo::Crr | Algo::Bve | Algo::Mce | Algo::Exid | Algo::Sac | Algo::CqlSac | Algo::Td3Bc | Algo::A2pr | Algo::Scq | Algo::Cped | Algo::ExidSac)
     }
 
     /// Whether the algorithm learns with a teacher distilled from rules (ExID and ExID-SAC).
@@ -566,6 +566,11 @@ pub fn build_pack(algo: Algo, specs: Vec<Spec>) -> Result<Option<Box<dyn pack::P
         let config: exid::ExidConfig = parse_config(algo, &specs.first().context("a pack needs at least one seed")?.config)?;
         let members = specs.into_iter().map(|spec| exid::Exid::new(spec, &config)).collect::<Result<Vec<_>>>()?;
         return Ok(Some(Box::new(exid::ExidPack::new(members)?)));
+    }
+    if algo == Algo::ExidSac {
+        let config: exid_sac::ExidSacConfig = parse_config(algo, &specs.first().context("a pack needs at least one seed")?.config)?;
+        let members = specs.into_iter().map(|spec| exid_sac::ExidSac::new(spec, &config)).collect::<Result<Vec<_>>>()?;
+        return Ok(Some(Box::new(exid_sac::ExidSacPack::new(members)?)));
     }
     let specs = specs.as_slice();
     match algo {
