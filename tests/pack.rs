@@ -122,7 +122,7 @@ fn exids_seeds_pack_each_with_its_own_teacher_and_gate_and_end_as_alone() {
     }
 }
 
-/// The continuous learners: those that stack (SAC, CQL-SAC, TD3+BC, A2PR, SCQ, CPED, ExID-SAC) train `--seeds` as
+/// The continuous learners: those that stack (SAC, CQL-SAC, TD3+BC, A2PR, SCQ, CPED, ExID-SAC, MOPO) train `--seeds` as
 /// one stacked learner (their one-output heads, which MKL computes otherwise when batched, per
 /// seed), the others one after another in one process; each seed's folder is what `--seed S`
 /// alone writes (no state leaks from one seed to the next), also after a kill.
@@ -142,7 +142,9 @@ fn the_continuous_learners_seeds_stacked_or_in_turn_end_as_alone() {
     // quick enough that the critic comes to prefer its actions: MC-dropout checks and teacher
     // updates happen in the pack (asserted below).
     let exid_sac = "[algo.exid-sac]\nwarm_start = 2\nupdate_every = 1\nchecks_per_unit = 10\nteacher_lr = 1e-3\ntolerance = 0.01\n[algo.exid-sac.base]\nactor_lr = 3e-3\ncritic_lr = 1e-3\n";
-    std::fs::write(base.join("settings.toml"), format!("[train]\nsteps = 60\nlog_every = 30\neval_every = 30\neval_episodes = 1\ncheckpoint_every = 30\nunit_steps = 10\n{exid_sac}")).unwrap();
+    // MOPO rolls out twice before the first checkpoint and twice after it, into a buffer of two phases.
+    let mopo = "[algo.mopo]\nhorizon = 2\nrollout_every = 15\nrollout_starts = 100\nbuffer_rollouts = 2\n";
+    std::fs::write(base.join("settings.toml"), format!("[train]\nsteps = 60\nlog_every = 30\neval_every = 30\neval_episodes = 1\ncheckpoint_every = 30\nunit_steps = 10\n{exid_sac}{mopo}")).unwrap();
     let continuous = ["sac", "cql-sac", "td3-bc", "a2pr", "scq", "cped", "exid-sac", "mopo"].map(|algo| {
         let extra = match algo {
             "exid-sac" => vec!["--teacher", "promotion-teacher"],
@@ -170,16 +172,40 @@ fn the_continuous_learners_seeds_stacked_or_in_turn_end_as_alone() {
     };
     assert!(teacher_updates("1") + teacher_updates("2") > 0, "the ExID-SAC pack's gates never refined a teacher: the test does not reach them");
 
-    // A stacked pack killed at its first checkpoint resumes each seed's state and both of its
-    // streams (CQL-SAC's policy noise and uniform proposals), and ends as each seed alone.
-    let killed = ["-q", "train", "--algo", "cql-sac", "--dataset", "promotion/expert", "--config", "settings.toml", "--seeds", "1,2", "--out", "cql-sac/killed"];
-    let child = common::command().args(killed).current_dir(base).spawn().unwrap();
-    assert!(common::kill_once_written(child, &base.join("cql-sac/killed/seed-2/checkpoint/position.json")), "no checkpoint appeared");
-    assert!(!base.join("cql-sac/killed/seed-2/final.json").exists(), "the pack finished before it could be killed");
-    exid(&killed, base);
-    for seed in ["1", "2"] {
-        assert_same_run(&base.join(format!("cql-sac/alone-{seed}")), &base.join(format!("cql-sac/killed/seed-{seed}")));
+    // A stacked pack killed at its first checkpoint resumes each seed's state and its streams
+    // (CQL-SAC's policy noise and uniform proposals; MOPO's rollouts, its model buffer), and ends
+    // as each seed alone.
+    for (algo, extra) in [("cql-sac", vec![]), ("mopo", vec!["--dynamics", "promotion-dynamics"])] {
+        let out = format!("{algo}/killed");
+        let mut killed = vec!["-q", "train", "--algo", algo, "--dataset", "promotion/expert", "--config", "settings.toml", "--seeds", "1,2", "--out", &out];
+        killed.extend(extra);
+        let child = common::command().args(&killed).current_dir(base).spawn().unwrap();
+        assert!(common::kill_once_written(child, &base.join(format!("{out}/seed-2/checkpoint/position.json"))), "{algo}: no checkpoint appeared");
+        assert!(!base.join(format!("{out}/seed-2/final.json")).exists(), "{algo}: the pack finished before it could be killed");
+        exid(&killed, base);
+        for seed in ["1", "2"] {
+            assert_same_run(&base.join(format!("{algo}/alone-{seed}")), &base.join(format!("{out}/seed-{seed}")));
+        }
     }
+}
+
+/// Discrete MOPO (Double DQN inside the model) packs its seeds too: each seed's rollouts under its
+/// own policy, its own buffer and minibatch mix, the stacked critics; each ends as alone.
+#[test]
+fn discrete_mopo_packs_its_seeds_and_each_ends_as_alone() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = tmp.path();
+    exid(&["-q", "collect", "--env", "CartPole-v1", "--steps", "1500", "--kinds", "replay", "--seed", "3", "--out", "data"], base);
+    std::fs::write(base.join("dynamics.toml"), "members = 3\nelites = 2\nhidden = [32, 32]\nmax_epochs = 3\n").unwrap();
+    exid(&["-q", "dynamics", "--dataset", "data/replay", "--out", "dynamics", "--config", "dynamics.toml"], base);
+    std::fs::write(base.join("settings.toml"), "[train]\nsteps = 100\nlog_every = 25\neval_every = 50\neval_episodes = 2\ncheckpoint_every = 50\n[algo.mopo]\nhorizon = 2\nrollout_every = 20\nrollout_starts = 100\nbuffer_rollouts = 2\n").unwrap();
+    let train = |seeds: (&str, &str), out: &str| exid(&["-q", "train", "--algo", "mopo", "--dataset", "data/replay", "--config", "settings.toml", "--dynamics", "dynamics", seeds.0, seeds.1, "--out", out], base);
+    train(("--seeds", "1,2"), "pack");
+    for seed in ["1", "2"] {
+        train(("--seed", seed), &format!("alone-{seed}"));
+        assert_same_run(&base.join(format!("alone-{seed}")), &base.join(format!("pack/seed-{seed}")));
+    }
+    assert!(read(&base.join("pack/seed-1/metrics.csv")) != read(&base.join("pack/seed-2/metrics.csv")), "the seeds differ");
 }
 
 /// On the native numerical path MKL sums some batched products otherwise than one seed's (a first

@@ -239,7 +239,7 @@ impl Algo {
     /// Whether the seeds of a cell can train as one stacked learner ([`build_pack`]); the others
     /// train their seeds one after another.
     pub fn stacks(self) -> bool {
-        matches!(self, Algo::Dqn | Algo::Bc | Algo::Cql | Algo::Bcq | Algo::QrDqn | Algo::Rem | Algo::Crr | Algo::Bve | Algo::Mce | Algo::Exid | Algo::Sac | Algo::CqlSac | Algo::Td3Bc | Algo::A2pr | Algo::Scq | Algo::Cped | Algo::ExidSac)
+        matches!(self, Algo::Dqn | Algo::Bc | Algo::Cql | Algo::Bcq | Algo::QrDqn | Algo::Rem | Algo::Crr | Algo::Bve | Algo::Mce | Algo::Exid | Algo::Sac | Algo::CqlSac | Algo::Td3Bc | Algo::A2pr | Algo::Scq | Algo::Cped | Algo::ExidSac | Algo::Mopo)
     }
 
     /// Whether the algorithm learns with a teacher distilled from rules (ExID and ExID-SAC).
@@ -571,6 +571,12 @@ pub fn build_pack(algo: Algo, specs: Vec<Spec>) -> Result<Option<Box<dyn pack::P
         let config: exid_sac::ExidSacConfig = parse_config(algo, &specs.first().context("a pack needs at least one seed")?.config)?;
         let members = specs.into_iter().map(|spec| exid_sac::ExidSac::new(spec, &config)).collect::<Result<Vec<_>>>()?;
         return Ok(Some(Box::new(exid_sac::ExidSacPack::new(members)?)));
+    }
+    if algo == Algo::Mopo {
+        // Each seed's learner takes the dynamics model out of its spec.
+        let config: mopo::MopoConfig = parse_config(algo, &specs.first().context("a pack needs at least one seed")?.config)?;
+        let members = specs.into_iter().map(|spec| mopo::Mopo::new(spec, &config)).collect::<Result<Vec<_>>>()?;
+        return Ok(Some(Box::new(mopo::MopoPack::new(members)?)));
     }
     let specs = specs.as_slice();
     match algo {

@@ -18,13 +18,14 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
 use super::dqn::{Dqn, DqnConfig};
 use super::dynamics::Ensemble;
+use super::pack::{self, Pack, Stack};
 use super::sac::{Sac, SacConfig};
 use super::{Learner, Progress, Spec, Stats};
 use crate::data::batch::Batch;
@@ -226,18 +227,41 @@ impl Mopo {
     }
 }
 
-impl Learner for Mopo {
-    fn update(&mut self, batch: &Batch, progress: Progress) -> Stats {
+impl Mopo {
+    /// The rollout phase, when one is due at this step, and the minibatch the base learns from.
+    fn prepare(&mut self, batch: &Batch, progress: Progress) -> Option<Batch> {
         if self.config.horizon > 0 && progress.step % self.config.rollout_every.max(1) == 0 {
             self.roll_out(&batch.source);
         }
-        let mixed = if self.config.horizon > 0 { self.mixed(batch) } else { None };
-        let mut stats = self.base_mut().update(mixed.as_ref().unwrap_or(batch), progress);
-        if self.config.horizon > 0 {
-            stats.push(("model_uncertainty", Tensor::from(self.last_penalty as f32)));
-            stats.push(("model_penalised_reward", Tensor::from(self.last_model_reward as f32)));
-            stats.push(("model_buffer", Tensor::from(self.buffer.as_ref().map_or(0, |b| b.len()) as f32)));
+        if self.config.horizon > 0 { self.mixed(batch) } else { None }
+    }
+
+    /// MOPO's statistics of a step, after the base's.
+    fn model_stats(&self) -> Stats {
+        if self.config.horizon == 0 {
+            return Vec::new();
         }
+        vec![
+            ("model_uncertainty", Tensor::from(self.last_penalty as f32)),
+            ("model_penalised_reward", Tensor::from(self.last_model_reward as f32)),
+            ("model_buffer", Tensor::from(self.buffer.as_ref().map_or(0, |b| b.len()) as f32)),
+        ]
+    }
+
+    /// The base learner stacked for `seeds` seeds.
+    fn stacked_base(&self, seeds: i64) -> Box<dyn Learner> {
+        match &self.base {
+            Base::Discrete { learner, .. } => Box::new(learner.stacked(seeds)),
+            Base::Continuous(sac) => Box::new(sac.stacked(seeds)),
+        }
+    }
+}
+
+impl Learner for Mopo {
+    fn update(&mut self, batch: &Batch, progress: Progress) -> Stats {
+        let mixed = self.prepare(batch, progress);
+        let mut stats = self.base_mut().update(mixed.as_ref().unwrap_or(batch), progress);
+        stats.extend(self.model_stats());
         stats
     }
 
@@ -284,5 +308,88 @@ impl Learner for Mopo {
         self.base_mut().load_streams(streams)?;
         self.rollouts = super::stream_from(streams, "mopo_rollouts")?;
         Ok(())
+    }
+}
+
+/// K seeds of MOPO as one pack: their base learners (Double DQN or SAC) stacked, and per seed its
+/// own rollouts (under its policy, copied out of the stack when a phase is due), model buffer,
+/// stream and minibatch mix, in the member learner of its seed; the dynamics model is the same
+/// frozen one for every seed. Each seed's stacked base then learns from the minibatch it would
+/// learn from alone, so every seed computes the bits it computes alone (`tests/pack.rs`).
+pub struct MopoPack {
+    members: Vec<Mopo>,
+    stack: Box<dyn Learner>,
+    /// Whether member k's base holds the stack's current state of seed k (the rest it always does).
+    synced: Vec<bool>,
+}
+
+impl MopoPack {
+    /// The pack of `members` (each built as its seed's single run builds it).
+    pub fn new(members: Vec<Mopo>) -> Result<MopoPack> {
+        let first = members.first().context("a pack needs at least one seed")?;
+        let stack = first.stacked_base(members.len() as i64);
+        let synced = vec![true; members.len()];
+        let mut pack = MopoPack { members, stack, synced };
+        pack.restack()?;
+        Ok(pack)
+    }
+
+    /// Copy seed k's base out of the stack, if it is not current.
+    fn sync(&mut self, k: usize) -> Result<()> {
+        if !self.synced[k] {
+            let base = self.members[k].base_mut();
+            base.load_state(&pack::seed_state(self.stack.state(), k)).context("copying a seed's base learner out of its pack")?;
+            if let Some(streams) = self.stack.streams().as_array() {
+                base.load_streams(&streams[k]).context("copying a seed's random streams out of its pack")?;
+            }
+            self.synced[k] = true;
+        }
+        Ok(())
+    }
+}
+
+impl Pack for MopoPack {
+    fn len(&self) -> usize {
+        self.members.len()
+    }
+
+    fn update(&mut self, batches: &[Batch], progress: Progress) -> Vec<Stats> {
+        let rolls = self.members[0].config.horizon > 0 && progress.step % self.members[0].config.rollout_every.max(1) == 0;
+        let mut mixed = Vec::with_capacity(batches.len());
+        for (k, batch) in batches.iter().enumerate() {
+            if rolls {
+                // The rollouts act with the seed's current policy. A failed copy is a broken
+                // invariant of the pack (the same names and shapes it stacked).
+                self.sync(k).expect("a seed's base learner copies out of its pack");
+            }
+            mixed.push(self.members[k].prepare(batch, progress).unwrap_or_else(|| batch.shallow_clone()));
+        }
+        let stats = self.stack.update(&pack::stack_batches(&mixed), progress);
+        self.synced.fill(false);
+        (self.members.iter().enumerate())
+            .map(|(k, member)| {
+                let mut seed: Stats = stats.iter().map(|(name, value)| (*name, pack::seed_value(value, k))).collect();
+                seed.extend(member.model_stats());
+                seed
+            })
+            .collect()
+    }
+
+    fn member(&mut self, k: usize) -> Result<&mut dyn Learner> {
+        self.sync(k)?;
+        Ok(&mut self.members[k])
+    }
+
+    fn restack(&mut self) -> Result<()> {
+        let stacked = pack::stack_states(self.members.iter().map(|member| member.base().state()).collect())?;
+        self.stack.load_state(&stacked).context("stacking the seeds' base learners")?;
+        let streams = self.members.iter().map(|member| member.base().streams()).collect();
+        self.stack.load_streams(&streams).context("stacking the seeds' random streams")?;
+        self.synced.fill(true);
+        Ok(())
+    }
+
+    fn take_events(&mut self, _k: usize) -> Vec<serde_json::Value> {
+        Vec::new()
     }
 }

@@ -38,7 +38,7 @@ pub struct SweepArgs {
     #[arg(long, value_name = "KEY,KEY", value_delimiter = ',', conflicts_with_all = ["list", "status"])]
     pub cells: Vec<String>,
     /// Seeds per process: cells that differ only in their seed, of a learner that stacks (every
-    /// discrete one, sac, cql-sac, td3-bc, a2pr, scq, cped, exid-sac) under the fair protocol, train as one stacked pack, each cell ending bit for bit as
+    /// discrete one, sac, cql-sac, td3-bc, a2pr, scq, cped, exid-sac, mopo) under the fair protocol, train as one stacked pack, each cell ending bit for bit as
     /// alone: `auto` (every seed of such a group at once), `off`, or at most N seeds.
     #[arg(long, default_value = "auto", value_name = "auto|off|N")]
     pub pack: sweep::PackSize,

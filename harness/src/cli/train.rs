@@ -35,7 +35,7 @@ pub struct TrainArgs {
     pub seed: u64,
     /// Several seeds at once (`--seeds 1,42,76`), one run folder each, OUT/seed-S, each what
     /// `--seed S --out OUT/seed-S` writes: the learners that stack (every discrete one, SAC,
-    /// CQL-SAC, TD3+BC, A2PR, SCQ, CPED and ExID-SAC) train them as one stacked learner (fair protocol), the others one after
+    /// CQL-SAC, TD3+BC, A2PR, SCQ, CPED, ExID-SAC and MOPO) train them as one stacked learner (fair protocol), the others one after
     /// another.
     #[arg(long, value_delimiter = ',', conflicts_with = "seed")]
     pub seeds: Vec<u64>,

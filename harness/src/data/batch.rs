@@ -30,6 +30,21 @@ pub struct Batch {
     pub source: Tensor,
 }
 
+impl Batch {
+    /// The same minibatch (handles to the same tensors, no copy).
+    pub fn shallow_clone(&self) -> Batch {
+        Batch {
+            observations: self.observations.shallow_clone(),
+            actions: self.actions.shallow_clone(),
+            rewards: self.rewards.shallow_clone(),
+            next_observations: self.next_observations.shallow_clone(),
+            terminated: self.terminated.shallow_clone(),
+            index: self.index.shallow_clone(),
+            source: self.source.shallow_clone(),
+        }
+    }
+}
+
 impl TensorDataset {
     pub fn new(t: &Transitions) -> TensorDataset {
         let rows = t.len() as i64;

@@ -149,6 +149,12 @@ impl Prepared {
         {
             self.knowledge = Some(load_knowledge(teacher, job.rules.as_deref(), &self.spec)?.0);
         }
+        // The seeds of a pack each take a model of their own (the same frozen one, loaded again).
+        if self.dynamics.is_none()
+            && let Some(dir) = job.dynamics.as_deref().filter(|_| job.algo == Algo::Mopo)
+        {
+            self.dynamics = Some(load_dynamics(dir, &self.data.manifest.key, &self.spec)?.0);
+        }
         Ok(Spec {
             observation_dim: self.spec.features.len() as i64,
             actions: self.spec.actions.len() as i64,
