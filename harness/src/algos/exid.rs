@@ -371,16 +371,14 @@ impl Pack for ExidPack {
 
     fn member(&mut self, k: usize) -> Result<&mut dyn Learner> {
         if !self.synced[k] {
-            let state = pack::seed_state(self.critic.critic.state("critic"), k);
-            self.members[k].cql.critic.load_state("critic", &state).context("copying a seed's critic out of its pack")?;
+            pack::copy_out(&self.critic, k, &mut self.members[k].cql)?;
             self.synced[k] = true;
         }
         Ok(&mut self.members[k])
     }
 
     fn restack(&mut self) -> Result<()> {
-        let stacked = pack::stack_states(self.members.iter().map(|member| member.cql.critic.state("critic")).collect())?;
-        self.critic.critic.load_state("critic", &stacked).context("stacking the seeds' critics")?;
+        pack::stack_into(&mut self.critic, &self.members.iter().map(|member| &member.cql as &dyn Learner).collect::<Vec<_>>())?;
         self.synced.fill(true);
         Ok(())
     }

@@ -365,21 +365,14 @@ impl Pack for ExidSacPack {
 
     fn member(&mut self, k: usize) -> Result<&mut dyn Learner> {
         if !self.synced[k] {
-            let cql = &mut self.members[k].cql;
-            cql.sac.load_state(&pack::seed_state(self.stack.sac.state(), k)).context("copying a seed's CQL-SAC out of its pack")?;
-            let streams = self.stack.streams();
-            let seed_streams = streams.as_array().and_then(|seeds| seeds.get(k)).context("a stack's random streams are one per seed")?;
-            cql.load_streams(seed_streams).context("copying a seed's random streams out of its pack")?;
+            pack::copy_out(&self.stack, k, &mut self.members[k].cql)?;
             self.synced[k] = true;
         }
         Ok(&mut self.members[k])
     }
 
     fn restack(&mut self) -> Result<()> {
-        let stacked = pack::stack_states(self.members.iter().map(|member| member.cql.sac.state()).collect())?;
-        self.stack.sac.load_state(&stacked).context("stacking the seeds' CQL-SACs")?;
-        let streams = self.members.iter().map(|member| member.cql.streams()).collect();
-        self.stack.load_streams(&streams).context("stacking the seeds' random streams")?;
+        pack::stack_into(&mut self.stack, &self.members.iter().map(|member| &member.cql as &dyn Learner).collect::<Vec<_>>())?;
         self.synced.fill(true);
         Ok(())
     }

@@ -230,10 +230,15 @@ impl Mopo {
 impl Mopo {
     /// The rollout phase, when one is due at this step, and the minibatch the base learns from.
     fn prepare(&mut self, batch: &Batch, progress: Progress) -> Option<Batch> {
-        if self.config.horizon > 0 && progress.step % self.config.rollout_every.max(1) == 0 {
+        if self.rollout_due(progress) {
             self.roll_out(&batch.source);
         }
         if self.config.horizon > 0 { self.mixed(batch) } else { None }
+    }
+
+    /// Whether a rollout phase comes before this step's update.
+    fn rollout_due(&self, progress: Progress) -> bool {
+        self.config.horizon > 0 && progress.step % self.config.rollout_every.max(1) == 0
     }
 
     /// MOPO's statistics of a step, after the base's.
@@ -337,11 +342,7 @@ impl MopoPack {
     /// Copy seed k's base out of the stack, if it is not current.
     fn sync(&mut self, k: usize) -> Result<()> {
         if !self.synced[k] {
-            let base = self.members[k].base_mut();
-            base.load_state(&pack::seed_state(self.stack.state(), k)).context("copying a seed's base learner out of its pack")?;
-            if let Some(streams) = self.stack.streams().as_array() {
-                base.load_streams(&streams[k]).context("copying a seed's random streams out of its pack")?;
-            }
+            pack::copy_out(self.stack.as_ref(), k, self.members[k].base_mut())?;
             self.synced[k] = true;
         }
         Ok(())
@@ -354,7 +355,7 @@ impl Pack for MopoPack {
     }
 
     fn update(&mut self, batches: &[Batch], progress: Progress) -> Vec<Stats> {
-        let rolls = self.members[0].config.horizon > 0 && progress.step % self.members[0].config.rollout_every.max(1) == 0;
+        let rolls = self.members[0].rollout_due(progress);
         let mut mixed = Vec::with_capacity(batches.len());
         for (k, batch) in batches.iter().enumerate() {
             if rolls {
@@ -381,10 +382,7 @@ impl Pack for MopoPack {
     }
 
     fn restack(&mut self) -> Result<()> {
-        let stacked = pack::stack_states(self.members.iter().map(|member| member.base().state()).collect())?;
-        self.stack.load_state(&stacked).context("stacking the seeds' base learners")?;
-        let streams = self.members.iter().map(|member| member.base().streams()).collect();
-        self.stack.load_streams(&streams).context("stacking the seeds' random streams")?;
+        pack::stack_into(self.stack.as_mut(), &self.members.iter().map(Mopo::base).collect::<Vec<_>>())?;
         self.synced.fill(true);
         Ok(())
     }

@@ -200,20 +200,14 @@ impl<L: Stack> Pack for Stacked<L> {
 
     fn member(&mut self, k: usize) -> Result<&mut dyn Learner> {
         if !self.synced[k] {
-            self.members[k].load_state(&seed_state(self.stack.state(), k)).context("copying a seed's state out of its pack")?;
-            if let Some(streams) = self.stack.streams().as_array() {
-                self.members[k].load_streams(&streams[k]).context("copying a seed's random streams out of its pack")?;
-            }
+            copy_out(&self.stack, k, &mut self.members[k])?;
             self.synced[k] = true;
         }
         Ok(&mut self.members[k])
     }
 
     fn restack(&mut self) -> Result<()> {
-        let stacked = stack_states(self.members.iter().map(|member| member.state()).collect())?;
-        self.stack.load_state(&stacked).context("stacking the seeds' states")?;
-        let streams = self.members.iter().map(|member| member.streams()).collect();
-        self.stack.load_streams(&streams).context("stacking the seeds' random streams")?;
+        stack_into(&mut self.stack, &self.members.iter().map(|member| member as &dyn Learner).collect::<Vec<_>>())?;
         self.synced.fill(true);
         Ok(())
     }
@@ -225,6 +219,25 @@ impl<L: Stack> Pack for Stacked<L> {
     fn greedy_actions(&mut self, states: &Tensor) -> Result<Tensor> {
         Ok(self.stack.act(states))
     }
+}
+
+/// Copy seed k's state and random streams out of `stack` into `member`, a single run's learner
+/// under the same names.
+pub(super) fn copy_out(stack: &dyn Learner, k: usize, member: &mut dyn Learner) -> Result<()> {
+    member.load_state(&seed_state(stack.state(), k)).context("copying a seed's state out of its pack")?;
+    if let Some(streams) = stack.streams().as_array() {
+        member.load_streams(&streams[k]).context("copying a seed's random streams out of its pack")?;
+    }
+    Ok(())
+}
+
+/// Take the seeds' states and random streams (each a single run's learner, seed after seed) into
+/// `stack`.
+pub(super) fn stack_into(stack: &mut dyn Learner, members: &[&dyn Learner]) -> Result<()> {
+    let stacked = stack_states(members.iter().map(|member| member.state()).collect())?;
+    stack.load_state(&stacked).context("stacking the seeds' states")?;
+    let streams = members.iter().map(|member| member.streams()).collect();
+    stack.load_streams(&streams).context("stacking the seeds' random streams")
 }
 
 /// Seed k's part of a stack's per-seed value ([K, …]); an empty one (a statistic not measured at

@@ -24,6 +24,14 @@ impl Policy for Greedy<'_> {
     }
 }
 
+/// The action the rules prescribe.
+fn ruled_action(prescribed: Prescribed) -> Action {
+    match prescribed {
+        Prescribed::Discrete(action) => Action::Discrete(action),
+        Prescribed::Continuous(values) => Action::Continuous(values),
+    }
+}
+
 pub struct WithKnowledge<'a> {
     pub rules: &'a Program,
     pub agent: Greedy<'a>,
@@ -35,13 +43,9 @@ impl Policy for WithKnowledge<'_> {
     fn act(&mut self, observation: &[f32]) -> Action {
         self.seen += 1;
         match self.rules.interpret(observation) {
-            Some(Prescribed::Discrete(action)) => {
+            Some(prescribed) => {
                 self.ruled += 1;
-                Action::Discrete(action)
-            }
-            Some(Prescribed::Continuous(values)) => {
-                self.ruled += 1;
-                Action::Continuous(values)
+                ruled_action(prescribed)
             }
             None => self.agent.act(observation),
         }
@@ -76,12 +80,9 @@ impl SideBySide for PackPolicy<'_> {
         let mut agent = vec![false; observations.len()];
         for k in (0..observations.len()).filter(|&k| live[k]) {
             self.seen[k] += 1;
-            match self.rules.and_then(|rules| rules.interpret(&observations[k])) {
-                Some(Prescribed::Discrete(action)) => actions[k] = Some(Action::Discrete(action)),
-                Some(Prescribed::Continuous(values)) => actions[k] = Some(Action::Continuous(values)),
-                None => agent[k] = true,
-            }
+            actions[k] = self.rules.and_then(|rules| rules.interpret(&observations[k])).map(ruled_action);
             self.ruled[k] += u64::from(actions[k].is_some());
+            agent[k] = actions[k].is_none();
         }
         if !agent.contains(&true) {
             return Ok(actions);
