@@ -209,6 +209,38 @@ fn bench_pack_times_every_learner_that_stacks() {
     }
 }
 
+/// `exid bench pack` times the continuous learners that stack on continuous data (ExID-SAC with
+/// its teacher) and sets them apart in its table; each kind of data is refused where the other
+/// is expected.
+#[test]
+fn bench_pack_times_the_continuous_learners_on_continuous_data() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = dir.path();
+    exid_ok(&["-q", "collect", "--env", "salespromotion-v0", "--steps", "500", "--kinds", "expert", "--seed", "3", "--out", "sp"], base);
+    let rules = exid::paths::envs_dir().join("salespromotion/rules/promotion.rules");
+    exid_ok(&["-q", "teacher", "--rules", rules.to_str().unwrap(), "--dataset", "sp/expert", "--out", "teacher", "--epochs", "1", "--episodes", "0"], base);
+    let timing = ["--packs", "1,2", "--batches", "8", "--repeats", "1", "--seconds", "0.01", "--eval-episodes", "1"];
+    let refused = common::command().args(["bench", "pack", "--dataset", "sp/expert", "--algos", "cql", "--out", "none"]).args(timing).current_dir(base).output().unwrap();
+    assert_eq!(refused.status.code(), Some(2), "{}", text(&refused.stderr));
+    assert!(text(&refused.stderr).contains("--dataset sp/expert: holds continuous actions; expected discrete ones"), "{}", text(&refused.stderr));
+    let missing = common::command().args(["bench", "pack", "--algos", "sac", "--out", "none"]).args(timing).current_dir(base).output().unwrap();
+    assert_eq!(missing.status.code(), Some(2), "{}", text(&missing.stderr));
+    assert!(text(&missing.stderr).contains("--algos sac: it needs --continuous-dataset"), "{}", text(&missing.stderr));
+    assert!(!base.join("none").exists(), "nothing written");
+    let algos = "sac,cql-sac,td3-bc,a2pr,scq,cped,exid-sac";
+    let mut args = vec!["-q", "bench", "pack", "--continuous-dataset", "sp/expert", "--algos", algos, "--continuous-teacher", "teacher", "--out", "report"];
+    args.extend(timing);
+    exid_ok(&args, base);
+    let table = std::fs::read_to_string(base.join("report/pack-bench.md")).unwrap();
+    assert!(table.contains("| *continuous* |"), "{table}");
+    for algo in algos.split(',') {
+        for seeds in [1, 2] {
+            assert!(table.lines().any(|line| line.starts_with(&format!("| {algo} | 8 | {seeds} |"))), "no {algo} K {seeds} row: {table}");
+        }
+    }
+    assert!(table.contains("## Evaluations"), "{table}");
+}
+
 #[test]
 fn bench_learners_refuses_continuous_learners_without_continuous_data_and_writes_nothing() {
     let dir = tempfile::tempdir().unwrap();

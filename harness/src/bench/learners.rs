@@ -26,10 +26,10 @@ use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use tch::{Kind, Tensor};
 
-use super::Summary;
+use super::{BenchData, Summary};
 use crate::algos::{self, Algo, Learner, Progress, Spec};
-use crate::data::batch::TensorDataset;
 use crate::data::Dataset;
+use crate::data::batch::TensorDataset;
 use crate::envs::Registry;
 use crate::printer::Printer;
 
@@ -176,39 +176,7 @@ const BENCHMARKED: [Algo; 15] = [
 /// than any continuous learner takes (CQL-SAC's policy stream: 2 + 2·N with its N = 10 proposals).
 const NOISE_PER_ROW_AND_DIMENSION: usize = 32;
 
-/// One dataset the learners train on, as the benchmark reads it.
-struct BenchData {
-    path: PathBuf,
-    tensors: TensorDataset,
-    env: String,
-    observation_dim: i64,
-    /// Discrete actions, or continuous action dimensions.
-    actions: i64,
-    continuous: Option<algos::ContinuousSpace>,
-}
-
 impl BenchData {
-    /// The loaded dataset at `path`; a continuous one with its action box and state statistics
-    /// (from the environment's action space, as `exid train` computes them).
-    fn of(path: &Path, data: &Dataset, registry: &Registry) -> Result<BenchData> {
-        let spec = registry.get(&data.manifest.env.id)?;
-        let continuous = match data.transitions.actions {
-            crate::data::Actions::Continuous { .. } => {
-                let env = crate::envs::Env::make(spec)?;
-                Some(crate::jobs::train::continuous_space(&data.transitions, spec, env.action_space())?)
-            }
-            crate::data::Actions::Discrete(_) => None,
-        };
-        Ok(BenchData {
-            path: path.to_path_buf(),
-            tensors: TensorDataset::new(&data.transitions),
-            env: spec.id.clone(),
-            observation_dim: spec.features.len() as i64,
-            actions: spec.actions.len() as i64,
-            continuous,
-        })
-    }
-
     /// The transitions the reference worker loads for this data: its own for continuous data,
     /// none for the discrete data it started with.
     fn reference_transitions(&self) -> Option<PathBuf> {

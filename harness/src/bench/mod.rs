@@ -8,6 +8,15 @@ pub mod reduce;
 pub mod rules;
 pub mod suite;
 
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+
+use crate::algos;
+use crate::data::Dataset;
+use crate::data::batch::TensorDataset;
+use crate::envs::Registry;
+
 /// Median, minimum and maximum of a sample.
 #[derive(Debug, Clone, Copy, serde::Serialize)]
 pub struct Summary {
@@ -29,6 +38,45 @@ impl Summary {
     /// "1.23 [1.10, 1.40]": the median, then the range.
     pub fn show(&self, decimals: usize) -> String {
         format!("{:.*} [{:.*}, {:.*}]", decimals, self.median, decimals, self.min, decimals, self.max)
+    }
+}
+
+/// One dataset a benchmark's learners train on, as the benchmarks read it.
+pub(crate) struct BenchData {
+    pub path: PathBuf,
+    pub tensors: TensorDataset,
+    pub env: String,
+    pub observation_dim: i64,
+    /// Discrete actions, or continuous action dimensions.
+    pub actions: i64,
+    pub continuous: Option<algos::ContinuousSpace>,
+}
+
+impl BenchData {
+    /// The loaded dataset at `path`; a continuous one with its action box and state statistics
+    /// (from the environment's action space, as `exid train` computes them).
+    pub fn of(path: &Path, data: &Dataset, registry: &Registry) -> Result<BenchData> {
+        let spec = registry.get(&data.manifest.env.id)?;
+        let continuous = match data.transitions.actions {
+            crate::data::Actions::Continuous { .. } => {
+                let env = crate::envs::Env::make(spec)?;
+                Some(crate::jobs::train::continuous_space(&data.transitions, spec, env.action_space())?)
+            }
+            crate::data::Actions::Discrete(_) => None,
+        };
+        Ok(BenchData {
+            path: path.to_path_buf(),
+            tensors: TensorDataset::new(&data.transitions),
+            env: spec.id.clone(),
+            observation_dim: spec.features.len() as i64,
+            actions: spec.actions.len() as i64,
+            continuous,
+        })
+    }
+
+    /// "folder (N transitions of env)", for a report.
+    pub fn shown(&self) -> String {
+        format!("{} ({} transitions of {})", crate::paths::shown(&self.path), self.tensors.len, self.env)
     }
 }
 

@@ -1,6 +1,7 @@
 //! `exid bench pack`: gradient updates per second and per seed of K seeds trained as one stacked
 //! pack (`algos::pack`), side by side with the same K seeds as K single learners updated in turn
-//! (what a sweep without packing does, one process after another), in one run, as ratios.
+//! (what a sweep without packing does, one process after another), in one run, as ratios: the
+//! discrete learners on discrete data, the continuous ones on continuous data.
 //!
 //! Both sides do the same work per round: every seed samples its own minibatch (from its own
 //! stream, as in a run) and takes one gradient step; measurements alternate side by side, so
@@ -18,10 +19,9 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use serde::Serialize;
 
-use super::Summary;
+use super::{BenchData, Summary};
 use crate::algos::{self, Algo, Learner, Progress, Spec};
 use crate::data::Dataset;
-use crate::data::batch::TensorDataset;
 use crate::envs::Registry;
 use crate::printer::Printer;
 
@@ -62,10 +62,16 @@ pub struct Row {
     pub speedup: Summary,
 }
 
-/// Rounds per second of `round` (each round one update of every seed), run until `min_seconds`.
+/// Rounds per second of `round` (each round one update of every seed), run until `min_seconds`,
+/// after a warm-up of `warmup` rounds or a fifth of `min_seconds`, whichever ends first (at least
+/// one round: the slow continuous learners at K = 10 take seconds per round).
 fn rounds_per_second(min_seconds: f64, warmup: usize, mut round: impl FnMut()) -> f64 {
-    for _ in 0..warmup {
+    let warming = Instant::now();
+    for _ in 0..warmup.max(1) {
         round();
+        if warming.elapsed().as_secs_f64() >= min_seconds / 5.0 {
+            break;
+        }
     }
     let started = Instant::now();
     let mut rounds = 0u64;
@@ -76,33 +82,90 @@ fn rounds_per_second(min_seconds: f64, warmup: usize, mut round: impl FnMut()) -
     rounds as f64 / started.elapsed().as_secs_f64()
 }
 
-/// `teacher`: ExID's teacher folder (made by `exid teacher`), for `exid` among the algorithms.
-pub fn run(dataset: &Path, teacher: Option<&Path>, settings: &Settings, printer: &Printer) -> Result<(Vec<Row>, Vec<EvalRow>)> {
-    let data = Dataset::load(dataset)?;
-    let registry = Registry::load_default()?;
-    let env = registry.get(&data.manifest.env.id)?;
-    if env.action_type != crate::envs::ActionType::Discrete {
-        return Err(crate::input_error!("{}: the pack benchmark times the discrete learners that stack; it needs discrete-action data", dataset.display()));
-    }
-    let tensors = TensorDataset::new(&data.transitions);
-    // BVE's next actions and MCE's returns-to-go, from the behaviour's episodes (a reduced
-    // dataset's parents).
-    let behaviour = settings.algos.iter().any(|a| a.needs_behaviour()).then(|| crate::data::behaviour::BehaviourEpisodes::of(&data)).transpose()?;
-    // Each ExID seed refines a teacher of its own: loaded anew for every learner.
-    let spec = |algo: Algo, seed: u64| -> Result<Spec> {
-        let knowledge = match (algo.needs_teacher(), teacher) {
-            (true, Some(teacher)) => Some(crate::jobs::train::load_knowledge(teacher, None, env)?.0),
-            (true, None) => return Err(crate::input_error!("--algos {}: it needs --teacher DIR (made by `exid teacher` from this dataset's environment)", algo.name())),
+/// The data the learners of one action kind train on, with what their specs need besides it.
+struct Input<'a> {
+    data: BenchData,
+    env: &'a crate::envs::EnvSpec,
+    /// BVE's next actions and MCE's returns-to-go, from the behaviour's episodes (a reduced
+    /// dataset's parents), when a learner needs them.
+    behaviour: Option<crate::data::behaviour::BehaviourEpisodes>,
+    /// ExID's (or ExID-SAC's) teacher folder, and its coverage rules if not the teacher's own.
+    teacher: Option<&'a Path>,
+    rules: Option<&'a Path>,
+}
+
+impl Input<'_> {
+    /// A fresh learner's spec; each ExID seed refines a teacher of its own, loaded anew.
+    fn spec(&self, algo: Algo, seed: u64) -> Result<Spec> {
+        let knowledge = match (algo.needs_teacher(), self.teacher) {
+            (true, Some(teacher)) => Some(crate::jobs::train::load_knowledge(teacher, self.rules, self.env)?.0),
+            (true, None) => {
+                let flag = if algo.is_continuous() { "--continuous-teacher" } else { "--teacher" };
+                return Err(crate::input_error!("--algos {}: it needs {flag} DIR (made by `exid teacher` from {}'s data)", algo.name(), self.env.id));
+            }
             (false, _) => None,
         };
-        let behaviour = behaviour.clone().filter(|_| algo.needs_behaviour());
-        Ok(Spec { observation_dim: env.features.len() as i64, actions: env.actions.len() as i64, seed, config: toml::Table::new(), knowledge, continuous: None, dynamics: None, behaviour })
+        let behaviour = self.behaviour.clone().filter(|_| algo.needs_behaviour());
+        Ok(Spec { observation_dim: self.data.observation_dim, actions: self.data.actions, seed, config: toml::Table::new(), knowledge, continuous: self.data.continuous.clone(), dynamics: None, behaviour })
+    }
+}
+
+/// The data the benchmark's learners train on: `dataset` (discrete actions) for the discrete
+/// learners, `continuous_dataset` for the continuous ones; `teacher` and `continuous_teacher`:
+/// the teacher folders (made by `exid teacher`) for `exid` and `exid-sac` among the algorithms.
+pub struct Data<'a> {
+    pub dataset: Option<&'a Path>,
+    /// Discrete ExID's coverage rules (default: its teacher's own).
+    pub rules: Option<&'a Path>,
+    pub continuous_dataset: Option<&'a Path>,
+    pub teacher: Option<&'a Path>,
+    pub continuous_teacher: Option<&'a Path>,
+}
+
+/// The data of `algos` (all of one action kind, `continuous` or not) from `path`; None when there
+/// are no such algorithms.
+fn load<'a>(path: Option<&'a Path>, continuous: bool, (teacher, rules): (Option<&'a Path>, Option<&'a Path>), algos: &[Algo], registry: &'a Registry) -> Result<Option<Input<'a>>> {
+    let (flag, kind) = if continuous { ("--continuous-dataset", "continuous") } else { ("--dataset", "discrete") };
+    let path = match (path, algos.first()) {
+        (_, None) => return Ok(None),
+        (Some(path), Some(_)) => path,
+        (None, Some(algo)) => return Err(crate::input_error!("--algos {}: it needs {flag} (data with {kind} actions)", algo.name())),
     };
+    let dataset = Dataset::load(path)?;
+    let data = BenchData::of(path, &dataset, registry)?;
+    match (data.continuous.is_some(), continuous) {
+        (false, true) => return Err(crate::input_error!("{flag} {}: holds discrete actions; expected continuous ones", path.display())),
+        (true, false) => return Err(crate::input_error!("{flag} {}: holds continuous actions; expected discrete ones (continuous data goes to --continuous-dataset)", path.display())),
+        _ => {}
+    }
+    let behaviour = algos.iter().any(|a| a.needs_behaviour()).then(|| crate::data::behaviour::BehaviourEpisodes::of(&dataset)).transpose()?;
+    Ok(Some(Input { env: registry.get(&data.env)?, data, behaviour, teacher, rules }))
+}
+
+/// What one benchmark run measured, and on which data.
+#[derive(Debug, Clone, Serialize)]
+pub struct Measured {
+    pub rows: Vec<Row>,
+    pub evaluations: Vec<EvalRow>,
+    /// Each dataset trained on: "folder (N transitions of env)".
+    pub data: Vec<String>,
+}
+
+pub fn run(data: &Data, settings: &Settings, printer: &Printer) -> Result<Measured> {
+    let registry = Registry::load_default()?;
+    if let Some(algo) = settings.algos.iter().find(|a| !a.stacks() || **a == Algo::Mopo) {
+        let stacking: Vec<&str> = Algo::all().iter().filter(|a| a.stacks() && **a != Algo::Mopo).map(|a| a.name()).collect();
+        return Err(crate::input_error!("--algos {}: the pack benchmark times {} (MOPO packs too, but needs a trained dynamics model)", algo.name(), stacking.join(", ")));
+    }
+    let (continuous_algos, discrete_algos): (Vec<Algo>, Vec<Algo>) = settings.algos.iter().copied().partition(|a| a.is_continuous());
+    let discrete = load(data.dataset, false, (data.teacher, data.rules), &discrete_algos, &registry)?;
+    let continuous = load(data.continuous_dataset, true, (data.continuous_teacher, None), &continuous_algos, &registry)?;
+    let input_of = |algo: Algo| -> &Input { if algo.is_continuous() { continuous.as_ref() } else { discrete.as_ref() }.expect("loaded for every algorithm above") };
     let mut rows = Vec::new();
-    for &algo in &settings.algos {
-        if !algo.stacks() {
-            return Err(crate::input_error!("--algos {}: it does not stack yet (those that do: {})", algo.name(), Algo::all().iter().filter(|a| a.stacks()).map(|a| a.name()).collect::<Vec<_>>().join(", ")));
-        }
+    // Discrete rows first, then the continuous ones (the table sets them apart).
+    for &algo in discrete_algos.iter().chain(&continuous_algos) {
+        let input = input_of(algo);
+        let (tensors, spec) = (&input.data.tensors, |algo, seed| input.spec(algo, seed));
         for &batch in &settings.batches {
             for &seeds in &settings.packs {
                 let (mut single, mut packed, mut speedup) = (Vec::new(), Vec::new(), Vec::new());
@@ -134,6 +197,8 @@ pub fn run(dataset: &Path, teacher: Option<&Path>, settings: &Settings, printer:
     let mut evaluations = Vec::new();
     if settings.eval_episodes > 0 {
         let algo = settings.algos[0];
+        let input = input_of(algo);
+        let (env, spec) = (input.env, |algo, seed| input.spec(algo, seed));
         let eval = crate::eval::EvalSettings { episodes: settings.eval_episodes, seed: 7 };
         let mut envs: Vec<crate::envs::Env> = Vec::new();
         for (alike, &seeds) in [false, true].into_iter().flat_map(|alike| settings.packs.iter().map(move |k| (alike, k))) {
@@ -168,7 +233,7 @@ pub fn run(dataset: &Path, teacher: Option<&Path>, settings: &Settings, printer:
                 })?;
                 let (together, together_steps) = timed(&mut || {
                     let mut views: Vec<&mut crate::envs::Env> = envs.iter_mut().take(seeds).collect();
-                    let mut policy = crate::run::policy::PackPolicy::new(pack.as_mut(), true, None); // discrete: checked above
+                    let mut policy = crate::run::policy::PackPolicy::new(pack.as_mut(), !algo.is_continuous(), None);
                     let reports = crate::eval::evaluate_side_by_side(&mut views, &vec![true; seeds], &mut policy, &eval)?;
                     Ok(reports.iter().flatten().map(steps_of).sum())
                 })?;
@@ -182,25 +247,31 @@ pub fn run(dataset: &Path, teacher: Option<&Path>, settings: &Settings, printer:
             evaluations.push(row);
         }
     }
-    Ok((rows, evaluations))
+    Ok(Measured { rows, evaluations, data: discrete.iter().chain(&continuous).map(|input| input.data.shown()).collect() })
 }
 
 /// The explanation and the table, without heading or provenance.
-pub fn table(rows: &[Row], settings: &Settings, threads: i32) -> String {
+pub fn table(measured: &Measured, settings: &Settings, threads: i32) -> String {
     let mut text = format!(
         "Gradient updates per second and per seed of K seeds trained as one stacked pack, beside \
          the same K seeds as K single learners updated in turn (one round: every seed one update, \
-         each on its own minibatch, sampling included). {} measurements per side and setting, at \
-         least {} s each, alternating; medians with [min, max]; speed-up paired by repeat; \
-         libtorch threads: {threads}. The goals: at K = 5, packed at least 2.5× single at batch 32 \
-         and 1.2× at batch 256.\n\n",
-        settings.repeats, settings.min_seconds
+         each on its own minibatch, sampling included), on {}. {} measurements per side and \
+         setting, at least {} s each, alternating; medians with [min, max]; speed-up paired by \
+         repeat; libtorch threads: {threads}. The goals (discrete learners): at K = 5, packed at \
+         least 2.5× single at batch 32 and 1.2× at batch 256.\n\n",
+        measured.data.join(" and "),
+        settings.repeats,
+        settings.min_seconds
     );
     text.push_str("| algorithm | batch | K | single: updates/s per seed | packed: updates/s per seed | packed / single | goal |\n|---|---|---|---|---|---|---|\n");
-    for row in rows {
-        let goal = match (row.seeds, row.batch) {
-            (5, 32) => Some(2.5),
-            (5, 256) => Some(1.2),
+    let mut continuous_begun = false;
+    for row in &measured.rows {
+        if row.algo.is_continuous() && !std::mem::replace(&mut continuous_begun, true) {
+            text.push_str("| *continuous* | | | | | | |\n");
+        }
+        let goal = match (row.seeds, row.batch, row.algo.is_continuous()) {
+            (5, 32, false) => Some(2.5),
+            (5, 256, false) => Some(1.2),
             _ => None,
         };
         let verdict = goal.map_or("–".to_string(), |goal| format!("≥ {goal}: {}", if row.speedup.median >= goal { "met" } else { "missed" }));

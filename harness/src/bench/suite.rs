@@ -89,7 +89,7 @@ pub fn markdown(comparison: &SuiteComparison) -> String {
         "`exid reproduce --suite {}` from an empty folder (collection, reduction, teachers, every cell and \
          the report), {} cells or packs at a time, first with one cell per process, then packed, in \
          the same run:\n\n| packing | minutes | largest process, MiB resident |\n|---|---|---|\n{}{}\n\
-         Packed ÷ off in wall time: **{:.2}×** faster (goal ≥ 2: {}). The two reports' tables \
+         Speed-up packed, the wall time with `--pack off` ÷ packed: **{:.2}×** (goal ≥ 2: {}). The two reports' tables \
          (report.csv) are {}.\n",
         off.suite,
         off.jobs,

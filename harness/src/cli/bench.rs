@@ -81,6 +81,10 @@ pub enum BenchCommand {
         /// Steps per bridge run (0 leaves the bridge out).
         #[arg(long, default_value_t = 50_000)]
         bridge_steps: usize,
+        /// Also time packs of these sizes (`exid bench pack`'s tables: K seeds of each algorithm
+        /// timed here as one stacked learner beside K single learners, and their evaluations).
+        #[arg(long, value_delimiter = ',')]
+        packs: Vec<usize>,
         /// Also time this reproduction suite from an empty folder (`quick`), with `--pack off`
         /// and packed, one after the other.
         #[arg(long)]
@@ -96,15 +100,24 @@ pub enum BenchCommand {
     /// as single learners, alternated, and their evaluations side by side beside in turn; writes
     /// pack-bench.md and pack-bench.json.
     Pack {
-        /// Discrete-action data (CartPole-v1's reduced replay data for the published figures).
+        /// Discrete-action data for the discrete learners (CartPole-v1's reduced replay data for
+        /// the published figures).
         #[arg(long)]
-        dataset: PathBuf,
-        /// Algorithms that stack (by default every discrete one but ExID, which needs --teacher).
+        dataset: Option<PathBuf>,
+        /// Continuous-action data for the continuous learners (Sales Promotion's expert data in
+        /// `scripts/bench`).
+        #[arg(long)]
+        continuous_dataset: Option<PathBuf>,
+        /// Algorithms that stack (by default every discrete one but ExID, which needs --teacher;
+        /// sac, cql-sac, td3-bc, a2pr, scq, cped and exid-sac need --continuous-dataset).
         #[arg(long, value_enum, value_delimiter = ',', default_value = "dqn,bc,cql,bcq,qr-dqn,rem,crr,bve,mce")]
         algos: Vec<Algo>,
-        /// ExID's teacher folder (made by `exid teacher`), to bench `exid`.
+        /// ExID's teacher folder (made by `exid teacher` from --dataset's environment), to bench `exid`.
         #[arg(long)]
         teacher: Option<PathBuf>,
+        /// ExID-SAC's teacher folder (from --continuous-dataset's environment), to bench `exid-sac`.
+        #[arg(long)]
+        continuous_teacher: Option<PathBuf>,
         /// Seeds per pack (K).
         #[arg(long, value_delimiter = ',', default_value = "1,2,5,10")]
         packs: Vec<usize>,
@@ -214,8 +227,14 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
             printer.result(report.trim_end());
             Ok(())
         }
-        BenchCommand::Learners { dataset, teacher, rules, continuous_dataset, algos, timing, seed, python, bridge_steps, suite, jobs, out } => {
+        BenchCommand::Learners { dataset, teacher, rules, continuous_dataset, algos, timing, seed, python, bridge_steps, packs, suite, jobs, out } => {
             let Timing { batches, repeats, seconds } = timing.checked()?;
+            if packs.iter().any(|&k| k < 1) {
+                return Err(crate::input_error!("every --packs size must be at least 1"));
+            }
+            // The packs' data, before the learners' inputs take it.
+            let pack_data = (dataset.clone(), continuous_dataset.clone(), teacher.clone(), rules.clone());
+            let pack_settings = crate::bench::pack::Settings { algos: algos.clone(), packs, batches: batches.clone(), repeats, min_seconds: seconds, warmup: 20, eval_episodes: 20 };
             let inputs = learners::Inputs {
                 dataset,
                 teacher,
@@ -236,6 +255,20 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
             } else {
                 None
             };
+            let packed = if pack_settings.packs.is_empty() {
+                None
+            } else {
+                let (dataset, continuous_dataset, teacher, rules) = &pack_data;
+                let data = crate::bench::pack::Data { dataset: Some(dataset), rules: rules.as_deref(), continuous_dataset: continuous_dataset.as_deref(), teacher: Some(teacher), continuous_teacher: None };
+                let measured = crate::bench::pack::run(&data, &pack_settings, printer)?;
+                report.push_str("\n## Packs\n\n");
+                report.push_str(&crate::bench::pack::table(&measured, &pack_settings, threads));
+                if !measured.evaluations.is_empty() {
+                    report.push_str("\n### Evaluations of packs\n\n");
+                    report.push_str(&crate::bench::pack::eval_table(&measured.evaluations, &pack_settings));
+                }
+                Some(measured)
+            };
             let suite_timing = match suite {
                 Some(name) => {
                     let scratch = tempfile::tempdir()?;
@@ -251,30 +284,32 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
             let provenance = Provenance::collect();
             report.push_str("\n## Made by\n\n");
             report.push_str(&provenance.markdown());
-            let json = serde_json::json!({ "learners": bench, "settings": settings, "bridge": bridge, "suite": suite_timing, "provenance": provenance });
+            let json = serde_json::json!({ "learners": bench, "settings": settings, "bridge": bridge, "packs": packed, "pack_settings": pack_settings, "suite": suite_timing, "provenance": provenance });
             write_atomic(&out.join("bench.md"), report.as_bytes())?;
             write_atomic(&out.join("bench.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
             printer.result(report.trim_end());
             printer.note(format!("wrote {} and {}", out.join("bench.md").display(), out.join("bench.json").display()));
             Ok(())
         }
-        BenchCommand::Pack { dataset, algos, teacher, packs, eval_episodes, timing, out } => {
+        BenchCommand::Pack { dataset, continuous_dataset, algos, teacher, continuous_teacher, packs, eval_episodes, timing, out } => {
             let Timing { batches, repeats, seconds } = timing.checked()?;
             if packs.iter().any(|&k| k < 1) {
                 return Err(crate::input_error!("every --packs size must be at least 1"));
             }
             let settings = crate::bench::pack::Settings { algos, packs, batches, repeats, min_seconds: seconds, warmup: 20, eval_episodes };
-            let (rows, evaluations) = crate::bench::pack::run(&dataset, teacher.as_deref(), &settings, printer)?;
+            let data = crate::bench::pack::Data { dataset: dataset.as_deref(), rules: None, continuous_dataset: continuous_dataset.as_deref(), teacher: teacher.as_deref(), continuous_teacher: continuous_teacher.as_deref() };
+            let measured = crate::bench::pack::run(&data, &settings, printer)?;
             let provenance = Provenance::collect();
             let mut report = String::from("# Packs: K seeds as one stacked learner beside K single learners\n\n");
-            report.push_str(&crate::bench::pack::table(&rows, &settings, threads));
+            report.push_str(&crate::bench::pack::table(&measured, &settings, threads));
+            let crate::bench::pack::Measured { rows, evaluations, data } = measured;
             if !evaluations.is_empty() {
                 report.push_str("\n## Evaluations\n\n");
                 report.push_str(&crate::bench::pack::eval_table(&evaluations, &settings));
             }
             report.push_str("\n## Made by\n\n");
             report.push_str(&provenance.markdown());
-            let json = serde_json::json!({ "rows": rows, "evaluations": evaluations, "settings": settings, "threads": threads, "provenance": provenance });
+            let json = serde_json::json!({ "rows": rows, "evaluations": evaluations, "data": data, "settings": settings, "threads": threads, "provenance": provenance });
             write_atomic(&out.join("pack-bench.md"), report.as_bytes())?;
             write_atomic(&out.join("pack-bench.json"), serde_json::to_string_pretty(&json)?.as_bytes())?;
             printer.result(report.trim_end());

@@ -15,6 +15,17 @@ use crate::run::settings::Protocol;
 /// One series per algorithm, one point per dataset: `value_of(algo, dataset)` gives the point and
 /// the per-seed values whose bootstrap 95% CI of the mean is its interval (seeded by
 /// `seed_label/dataset/algo`).
+/// A group's legend entry: the algorithm, what it counts (seeds, tasks), and, where any of its
+/// runs diverged, the tables' mark † with their number, so no figure shows a diverged run unmarked.
+fn legend(algo: &str, counted: Option<&str>, diverged: usize) -> String {
+    match (counted, diverged) {
+        (Some(counted), 0) => format!("{algo} ({counted})"),
+        (None, 0) => algo.to_string(),
+        (Some(counted), d) => format!("{algo} † ({counted}, {d} diverged)"),
+        (None, d) => format!("{algo} † ({d} diverged)"),
+    }
+}
+
 fn interval_bars(algos: &[String], datasets: &[String], color_of: &dyn Fn(&str) -> plotters::style::RGBColor, seed_label: &str, value_of: impl Fn(&str, &str) -> Option<(f64, Vec<f64>)>) -> Vec<Bars> {
     algos
         .iter()
@@ -34,7 +45,9 @@ fn interval_bars(algos: &[String], datasets: &[String], color_of: &dyn Fn(&str) 
         .collect()
 }
 
-pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, out: &Path) -> Result<Vec<String>> {
+/// `diverged`: per protocol and algorithm, the diverged runs among the normalised ones (the
+/// profiles mark them as the tables do).
+pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, diverged: &BTreeMap<(String, String), usize>, out: &Path) -> Result<Vec<String>> {
     let dir = out.join("figures");
     let mut made = Vec::new();
     let color_of = {
@@ -64,11 +77,10 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, o
                     (x as f64, mean(ys), lo, hi)
                 })
                 .collect();
-            let diverged = runs.iter().filter(|r| r.diverged).count();
-            let label = match (algo == BEHAVIOUR, diverged) {
-                (true, _) => format!("{algo} (the same episodes)"),
-                (false, 0) => format!("{algo} ({} seeds)", runs.len()),
-                (false, d) => format!("{algo} † ({} seeds, {d} diverged)", runs.len()),
+            let label = if algo == BEHAVIOUR {
+                format!("{algo} (the same episodes)")
+            } else {
+                legend(algo, Some(&format!("{} seeds", runs.len())), runs.iter().filter(|r| r.diverged).count())
             };
             curves.push(Curve { label, color: color_of(algo), points });
         }
@@ -97,9 +109,7 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, o
         });
         for bar in &mut bars {
             let diverged: usize = groups_here.iter().filter(|g| g.algo == bar.label).map(|g| g.diverged).sum();
-            if diverged > 0 {
-                bar.label = format!("{} † ({diverged} diverged)", bar.label);
-            }
+            bar.label = legend(&bar.label, None, diverged);
         }
         let stem = dir.join(slug(&["final", env, protocol]));
         let mode = groups_here[0].mode;
@@ -136,7 +146,7 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, o
         let curves: Vec<Curve> = of_protocol
             .iter()
             .map(|(algo, t)| Curve {
-                label: format!("{algo} ({} tasks)", t.len()),
+                label: legend(algo, Some(&format!("{} tasks", t.len())), diverged.get(&(protocol.clone(), algo.to_string())).copied().unwrap_or(0)),
                 color: color_of(algo),
                 points: thresholds.iter().zip(stats::profile(t, &thresholds)).map(|(&x, y)| (x, y, y, y)).collect(),
             })
@@ -171,4 +181,18 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, o
         made.push(format!("figures/{name}"));
     }
     Ok(made)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::legend;
+
+    #[test]
+    fn legends_mark_diverged_runs() {
+        assert_eq!(legend("cql", Some("5 seeds"), 0), "cql (5 seeds)");
+        assert_eq!(legend("exid-paper", Some("5 seeds"), 5), "exid-paper † (5 seeds, 5 diverged)");
+        assert_eq!(legend("exid-paper", Some("7 tasks"), 2), "exid-paper † (7 tasks, 2 diverged)");
+        assert_eq!(legend("bc", None, 0), "bc");
+        assert_eq!(legend("exid", None, 1), "exid † (1 diverged)");
+    }
 }

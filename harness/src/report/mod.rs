@@ -241,10 +241,11 @@ pub fn write(sources: &[PathBuf], out: &Path, keys: Option<&std::collections::BT
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let tasks = normalised_tasks(&runs);
-    let figures = figures(&runs, &groups, &tasks, out)?;
+    let diverged = diverged_normalised(&runs);
+    let figures = figures(&runs, &groups, &tasks, &diverged, out)?;
     let contrasts = contrast::contrasts(&grouped);
     let contrast_section = contrast::markdown(&contrasts, &grouped);
-    let report = Report { cells_found: found, cells_finished: finished, made_by, broke_down, aggregate: aggregate(&tasks, &diverged_normalised(&runs)), improvement: improvements(&groups), contrasts, unnormalised: unnormalised_tasks(&runs), groups, figures };
+    let report = Report { cells_found: found, cells_finished: finished, made_by, broke_down, aggregate: aggregate(&tasks, &diverged), improvement: improvements(&groups), contrasts, unnormalised: unnormalised_tasks(&runs), groups, figures };
     let provenance = crate::provenance::Provenance::collect();
     let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, &shown_sources(sources), scope, &parts, &contrast_section, &scores), provenance.markdown());
     crate::fsio::write_atomic(&out.join("report.md"), md.as_bytes())?;
