@@ -646,7 +646,7 @@ pub fn markdown(bench: &LearnersBench, settings: &Settings) -> String {
             }
             // The goals are the discrete learners' (the throughput issue's); none is set for the continuous ones.
             let goal_met = if algo.is_continuous() { "–" } else { verdict(paired.summary.median, goal) };
-            text.push_str(&format!("| {name} | {} | {} | {} | {goal_met} | {limit} | {share} |\n", own.summary.show(0), reference.summary.show(0), paired.summary.show(2)));
+            text.push_str(&format!("| {name} | {} | {} | {} | {goal_met} | {limit} | {share} |\n", own.summary.show_rate(), reference.summary.show_rate(), paired.summary.show(2)));
         }
         text.push('\n');
         let mut others = String::new();
@@ -660,7 +660,7 @@ pub fn markdown(bench: &LearnersBench, settings: &Settings) -> String {
             };
             let goal_text = if goal.is_nan() { "–".to_string() } else { format!("≥ {goal}: {}", verdict(paired.summary.median, goal)) };
             let ours = if algo == "exid" { "ExID".to_string() } else { algo.to_uppercase() };
-            others.push_str(&format!("| exid's {ours} vs {label} | {} | {} | {} | {goal_text} |\n", own.summary.show(0), reference.summary.show(0), paired.summary.show(2)));
+            others.push_str(&format!("| exid's {ours} vs {label} | {} | {} | {} | {goal_text} |\n", own.summary.show_rate(), reference.summary.show_rate(), paired.summary.show(2)));
         }
         if !others.is_empty() {
             text.push_str("| comparison | exid | reference | exid ÷ reference | goal |\n|---|---|---|---|---|\n");

@@ -39,6 +39,13 @@ impl Summary {
     pub fn show(&self, decimals: usize) -> String {
         format!("{:.*} [{:.*}, {:.*}]", decimals, self.median, decimals, self.min, decimals, self.max)
     }
+
+    /// A rate to about three significant digits of its median: "341 [215, 347]", "13.4 [12.1,
+    /// 13.9]", "1.62 [1.55, 1.70]" (a slow learner's updates per second are not "2 [1, 2]").
+    pub fn show_rate(&self) -> String {
+        let median = self.median.abs();
+        self.show(if median >= 100.0 { 0 } else if median >= 10.0 { 1 } else { 2 })
+    }
 }
 
 /// One dataset a benchmark's learners train on, as the benchmarks read it.
@@ -87,5 +94,12 @@ mod tests {
         let s = super::Summary::of(&[3.0, 1.0, 2.0]);
         assert_eq!((s.median, s.min, s.max), (2.0, 1.0, 3.0));
         assert_eq!(super::Summary::of(&[4.0, 1.0, 2.0, 3.0]).median, 2.5);
+    }
+
+    #[test]
+    fn rates_keep_about_three_significant_digits() {
+        assert_eq!(super::Summary::of(&[341.2, 215.0, 347.9]).show_rate(), "341 [215, 348]");
+        assert_eq!(super::Summary::of(&[13.44, 12.1, 13.9]).show_rate(), "13.4 [12.1, 13.9]");
+        assert_eq!(super::Summary::of(&[1.623, 1.55, 1.7]).show_rate(), "1.62 [1.55, 1.70]");
     }
 }

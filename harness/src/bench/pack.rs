@@ -275,7 +275,7 @@ pub fn table(measured: &Measured, settings: &Settings, threads: i32) -> String {
             _ => None,
         };
         let verdict = goal.map_or("–".to_string(), |goal| format!("≥ {goal}: {}", if row.speedup.median >= goal { "met" } else { "missed" }));
-        text.push_str(&format!("| {} | {} | {} | {} | {} | {} | {verdict} |\n", row.algo.name(), row.batch, row.seeds, row.single.show(0), row.packed.show(0), row.speedup.show(2)));
+        text.push_str(&format!("| {} | {} | {} | {} | {} | {} | {verdict} |\n", row.algo.name(), row.batch, row.seeds, row.single.show_rate(), row.packed.show_rate(), row.speedup.show(2)));
     }
     text
 }
@@ -299,7 +299,7 @@ pub fn eval_table(rows: &[EvalRow], settings: &Settings) -> String {
     );
     text.push_str("| policies | K | in turn: steps/s per seed | side by side: steps/s per seed | side by side / in turn |\n|---|---|---|---|---|\n");
     for row in rows {
-        text.push_str(&format!("| {} | {} | {} | {} | {} |\n", if row.alike { "K copies" } else { "K seeds" }, row.seeds, row.in_turn.show(0), row.side_by_side.show(0), row.speedup.show(2)));
+        text.push_str(&format!("| {} | {} | {} | {} | {} |\n", if row.alike { "K copies" } else { "K seeds" }, row.seeds, row.in_turn.show_rate(), row.side_by_side.show_rate(), row.speedup.show(2)));
     }
     text
 }
