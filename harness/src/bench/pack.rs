@@ -282,16 +282,23 @@ pub fn table(measured: &Measured, settings: &Settings, threads: i32) -> String {
 
 /// The evaluation table, without heading.
 pub fn eval_table(rows: &[EvalRow], settings: &Settings) -> String {
+    let continuous = rows.first().is_some_and(|row| row.algo.is_continuous());
+    // How the side-by-side policy acts: continuous seeds always one by one (a stack's final tanh
+    // over more values takes ATen's vectorised path, which differs from one seed's in the last bit).
+    let acting = if continuous {
+        "each seed acting through its own learner at every tick (continuous actions: a stacked forward would change the last bit of the tanh)"
+    } else {
+        "one batched forward per tick while more than half of the seeds still run, seed by seed after that (a stack's forward at batch 1 reads every seed's weights)"
+    };
     let mut text = format!(
         "Frozen-policy evaluations of K freshly built seeds ({}): {} episodes per seed, greedy, \
          in turn in one environment (a single run's evaluation, seed after seed) beside side by \
-         side in one environment per seed with one batched forward per tick (a packed run's); \
-         environment steps per second and per seed, each measurement at least {} s (the \
-         evaluations repeated), {} repeats alternating; medians with [min, max]; ratios paired by repeat. Both sides step the same \
-         episodes (checked). *K seeds*: distinct seeds, whose episodes differ in length, as \
-         in a sweep; *K copies*: one seed's weights K times, every episode as long, the most side \
-         by side can gain. While fewer than half of the seeds still run, the side-by-side policy \
-         acts seed by seed (a stack's forward at batch 1 reads every seed's weights).\n\n",
+         side in one environment per seed (a packed run's), {acting}; environment steps per \
+         second and per seed, each measurement at least {} s (the evaluations repeated), {} \
+         repeats alternating; medians with [min, max]; ratios paired by repeat. Both sides step \
+         the same episodes (checked). *K seeds*: distinct seeds, whose episodes differ in length, \
+         as in a sweep; *K copies*: one seed's weights K times, every episode as long, the most \
+         side by side can gain.\n\n",
         rows.first().map_or("–", |row| row.algo.name()),
         settings.eval_episodes,
         settings.min_seconds,
