@@ -26,6 +26,11 @@ fn legend(algo: &str, counted: Option<&str>, diverged: usize) -> String {
     }
 }
 
+/// "1 task", "7 tasks".
+fn counted(n: usize, what: &str) -> String {
+    format!("{n} {what}{}", if n == 1 { "" } else { "s" })
+}
+
 fn interval_bars(algos: &[String], datasets: &[String], color_of: &dyn Fn(&str) -> plotters::style::RGBColor, seed_label: &str, value_of: impl Fn(&str, &str) -> Option<(f64, Vec<f64>)>) -> Vec<Bars> {
     algos
         .iter()
@@ -80,7 +85,7 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, d
             let label = if algo == BEHAVIOUR {
                 format!("{algo} (the same episodes)")
             } else {
-                legend(algo, Some(&format!("{} seeds", runs.len())), runs.iter().filter(|r| r.diverged).count())
+                legend(algo, Some(&counted(runs.len(), "seed")), runs.iter().filter(|r| r.diverged).count())
             };
             curves.push(Curve { label, color: color_of(algo), points });
         }
@@ -146,7 +151,7 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, d
         let curves: Vec<Curve> = of_protocol
             .iter()
             .map(|(algo, t)| Curve {
-                label: legend(algo, Some(&format!("{} tasks", t.len())), diverged.get(&(protocol.clone(), algo.to_string())).copied().unwrap_or(0)),
+                label: legend(algo, Some(&counted(t.len(), "task")), diverged.get(&(protocol.clone(), algo.to_string())).copied().unwrap_or(0)),
                 color: color_of(algo),
                 points: thresholds.iter().zip(stats::profile(t, &thresholds)).map(|(&x, y)| (x, y, y, y)).collect(),
             })
@@ -185,7 +190,7 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, d
 
 #[cfg(test)]
 mod tests {
-    use super::legend;
+    use super::{counted, legend};
 
     #[test]
     fn legends_mark_diverged_runs() {
@@ -194,5 +199,6 @@ mod tests {
         assert_eq!(legend("exid-paper", Some("7 tasks"), 2), "exid-paper † (7 tasks, 2 diverged)");
         assert_eq!(legend("bc", None, 0), "bc");
         assert_eq!(legend("exid", None, 1), "exid † (1 diverged)");
+        assert_eq!(legend("cql", Some(&counted(1, "task")), 0), "cql (1 task)");
     }
 }
