@@ -218,13 +218,7 @@ pub fn run(inputs: &Inputs, settings: &Settings, printer: &Printer) -> Result<Le
             let names: Vec<&str> = continuous_algos.iter().map(|a| a.name()).collect();
             bail!(crate::error::InputError(format!("--algos {}: continuous learners need --continuous-dataset (continuous-action data)", names.join(","))));
         }
-        (Some(path), false) => {
-            let loaded = BenchData::of(path, &Dataset::load(path)?, &registry)?;
-            if loaded.continuous.is_none() {
-                bail!(crate::error::InputError(format!("--continuous-dataset {}: holds discrete actions; expected continuous ones", path.display())));
-            }
-            Some(loaded)
-        }
+        (Some(path), false) => Some(BenchData::of(path, &Dataset::load(path)?, &registry)?.expecting("--continuous-dataset", true)?),
     };
     if spec.id != "CartPole-v1" {
         bail!(crate::error::InputError(format!(

@@ -81,6 +81,16 @@ impl BenchData {
         })
     }
 
+    /// This data, if its actions are of the kind `continuous` says (`flag` names its option in
+    /// the error).
+    pub fn expecting(self, flag: &str, continuous: bool) -> Result<BenchData> {
+        match (self.continuous.is_some(), continuous) {
+            (false, true) => Err(crate::input_error!("{flag} {}: holds discrete actions; expected continuous ones", self.path.display())),
+            (true, false) => Err(crate::input_error!("{flag} {}: holds continuous actions; expected discrete ones (continuous data goes to --continuous-dataset)", self.path.display())),
+            _ => Ok(self),
+        }
+    }
+
     /// "folder (N transitions of env)", for a report.
     pub fn shown(&self) -> String {
         format!("{} ({} transitions of {})", crate::paths::shown(&self.path), self.tensors.len, self.env)

@@ -132,12 +132,7 @@ fn load<'a>(path: Option<&'a Path>, continuous: bool, (teacher, rules): (Option<
         (None, Some(algo)) => return Err(crate::input_error!("--algos {}: it needs {flag} (data with {kind} actions)", algo.name())),
     };
     let dataset = Dataset::load(path)?;
-    let data = BenchData::of(path, &dataset, registry)?;
-    match (data.continuous.is_some(), continuous) {
-        (false, true) => return Err(crate::input_error!("{flag} {}: holds discrete actions; expected continuous ones", path.display())),
-        (true, false) => return Err(crate::input_error!("{flag} {}: holds continuous actions; expected discrete ones (continuous data goes to --continuous-dataset)", path.display())),
-        _ => {}
-    }
+    let data = BenchData::of(path, &dataset, registry)?.expecting(flag, continuous)?;
     let behaviour = algos.iter().any(|a| a.needs_behaviour()).then(|| crate::data::behaviour::BehaviourEpisodes::of(&dataset)).transpose()?;
     Ok(Some(Input { env: registry.get(&data.env)?, data, behaviour, teacher, rules }))
 }

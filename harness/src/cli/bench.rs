@@ -192,6 +192,14 @@ impl Timing {
     }
 }
 
+/// `--packs`: every pack size at least 1, checked before anything is timed.
+fn packs_checked(packs: &[usize]) -> Result<()> {
+    if packs.iter().any(|&k| k < 1) {
+        return Err(crate::input_error!("every --packs size must be at least 1"));
+    }
+    Ok(())
+}
+
 pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()> {
     match command {
         BenchCommand::Reduce { dataset, spec, repeats, out } => {
@@ -229,9 +237,7 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
         }
         BenchCommand::Learners { dataset, teacher, rules, continuous_dataset, algos, timing, seed, python, bridge_steps, packs, suite, jobs, out } => {
             let Timing { batches, repeats, seconds } = timing.checked()?;
-            if packs.iter().any(|&k| k < 1) {
-                return Err(crate::input_error!("every --packs size must be at least 1"));
-            }
+            packs_checked(&packs)?;
             // The packs' data, before the learners' inputs take it.
             let pack_data = (dataset.clone(), continuous_dataset.clone(), teacher.clone(), rules.clone());
             let pack_settings = crate::bench::pack::Settings { algos: algos.clone(), packs, batches: batches.clone(), repeats, min_seconds: seconds, warmup: 20, eval_episodes: 20 };
@@ -293,9 +299,7 @@ pub fn run(command: BenchCommand, threads: i32, printer: &Printer) -> Result<()>
         }
         BenchCommand::Pack { dataset, continuous_dataset, algos, teacher, continuous_teacher, packs, eval_episodes, timing, out } => {
             let Timing { batches, repeats, seconds } = timing.checked()?;
-            if packs.iter().any(|&k| k < 1) {
-                return Err(crate::input_error!("every --packs size must be at least 1"));
-            }
+            packs_checked(&packs)?;
             let settings = crate::bench::pack::Settings { algos, packs, batches, repeats, min_seconds: seconds, warmup: 20, eval_episodes };
             let data = crate::bench::pack::Data { dataset: dataset.as_deref(), rules: None, continuous_dataset: continuous_dataset.as_deref(), teacher: teacher.as_deref(), continuous_teacher: continuous_teacher.as_deref() };
             let measured = crate::bench::pack::run(&data, &settings, printer)?;

@@ -12,9 +12,6 @@ use super::{BEHAVIOUR, Group, Run, protocol_short, seed_of, slug, stats};
 use crate::plot::{self, Bars, Curve, PALETTE};
 use crate::run::settings::Protocol;
 
-/// One series per algorithm, one point per dataset: `value_of(algo, dataset)` gives the point and
-/// the per-seed values whose bootstrap 95% CI of the mean is its interval (seeded by
-/// `seed_label/dataset/algo`).
 /// A group's legend entry: the algorithm, what it counts (seeds, tasks), and, where any of its
 /// runs diverged, the tables' mark † with their number, so no figure shows a diverged run unmarked.
 fn legend(algo: &str, counted: Option<&str>, diverged: usize) -> String {
@@ -31,6 +28,9 @@ fn counted(n: usize, what: &str) -> String {
     format!("{n} {what}{}", if n == 1 { "" } else { "s" })
 }
 
+/// One series per algorithm, one point per dataset: `value_of(algo, dataset)` gives the point and
+/// the per-seed values whose bootstrap 95% CI of the mean is its interval (seeded by
+/// `seed_label/dataset/algo`).
 fn interval_bars(algos: &[String], datasets: &[String], color_of: &dyn Fn(&str) -> plotters::style::RGBColor, seed_label: &str, value_of: impl Fn(&str, &str) -> Option<(f64, Vec<f64>)>) -> Vec<Bars> {
     algos
         .iter()
