@@ -181,6 +181,36 @@ fn the_teacher_learns_the_rules_and_saves_and_loads() {
 }
 
 #[test]
+fn a_continuous_teacher_learns_its_rule_on_states_of_large_scale() {
+    use exid::algos::teacher::{Teacher, TeacherConfig};
+    let registry = registry();
+    let spec = registry.get("salespromotion-v0").unwrap();
+    let rules = RuleSet::load(&spec.family_dir.join("rules/promotion.rules"), spec).unwrap();
+    // States at Sales Promotion's scales (order counts in the tens to hundreds), |N(0, 1)| times
+    // a feature's spread plus its level: the rule (total_orders > 60, orders_per_day > 0.8)
+    // covers a part of them and prescribes one constant action, [1, 2/3].
+    let mut rng = exid::seed::rng(4, "teacher-test-states");
+    let level = Tensor::from_slice(&[20.0f32, 0.3, 4.0, 0.0, 0.0, 0.0, 2.0, 0.0]);
+    let spread = Tensor::from_slice(&[60.0f32, 0.8, 12.0, 3.0, 40.0, 60.0, 8.0, 1.0]);
+    let states = exid::nets::normal(&mut rng, &[4000, 8], 1.0).abs() * spread + level;
+    let config = TeacherConfig { epochs: 30, lr: 1e-3, ..TeacherConfig::default() };
+    let bounds = Some((vec![-1.0f32; 2], vec![1.0f32; 2]));
+    let mut teacher = Teacher::new(8, &rules.program.action, bounds.clone(), &config, &mut exid::seed::rng(1, "init"));
+    teacher.train(&rules.program, &states, &config, 1).unwrap();
+    let agreement = teacher.agreement(&rules.program, &states).unwrap();
+    // Read raw (no standardisation), the same teacher agreed on 18% of the covered states.
+    assert!(agreement.covered_states > 400 && agreement.on_covered > 0.9, "{agreement:?}");
+
+    // The standardisation is saved with the weights: a loaded teacher answers the same.
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("teacher.safetensors");
+    teacher.save(&path).unwrap();
+    let mut loaded = Teacher::new(8, &rules.program.action, bounds, &config, &mut exid::seed::rng(99, "other"));
+    loaded.load(&path).unwrap();
+    assert!(loaded.forward(&states).equal(&teacher.forward(&states)), "load restores weights and standardisation exactly");
+}
+
+#[test]
 fn rules_coverage_and_plot_from_the_cli() {
     let tmp = tempfile::tempdir().unwrap();
     let exid = |args: &[&str]| common::command().args(args).output().unwrap();

@@ -11,6 +11,11 @@
 //!    random labels for uncovered states (`Labels::RandomWhereUncovered`, faithful mode) were
 //!    criticised in review for teaching noise.
 //! 2. Each epoch visits the training states in a fresh seeded order drawn by exid's RNG.
+//! 3. A teacher of continuous actions standardises its inputs with its training states' mean and
+//!    standard deviation (saved with its weights), as exid's continuous learners standardise
+//!    theirs: on raw Sales Promotion states (order counts in the hundreds) a teacher trained as
+//!    the authors' agreed with its one-leaf rule within 5% of the action range on 3.7% of the
+//!    covered states. A teacher of discrete actions reads raw states, as the discrete learners do.
 
 use std::path::Path;
 
@@ -72,7 +77,14 @@ pub struct Teacher {
     pub action: ActionSpec,
     /// Continuous: the action bounds the teacher's output is clamped to.
     pub bounds: Option<(Vec<f32>, Vec<f32>)>,
+    /// Continuous: the mean and standard deviation its inputs are standardised with (deviation
+    /// 3), untrained variables of `store`, so that they are saved and loaded with the weights.
+    standardisation: Option<(Tensor, Tensor)>,
 }
+
+/// The version of how a teacher reads its inputs, part of a sweep's identity of a continuous
+/// teacher: 2 standardises them (deviation 3), so older continuous teachers are made again.
+pub const CONTINUOUS_INPUTS_VERSION: u32 = 2;
 
 impl Teacher {
     pub fn new(inputs: usize, action: &ActionSpec, bounds: Option<(Vec<f32>, Vec<f32>)>, config: &TeacherConfig, rng: &mut impl rand::Rng) -> Teacher {
@@ -81,7 +93,11 @@ impl Teacher {
         };
         let store = nn::VarStore::new(Device::Cpu);
         let net = Mlp::new(&(store.root() / "teacher"), inputs as i64, &config.hidden, outputs, rng);
-        Teacher { store, net, action: action.clone(), bounds }
+        let standardisation = matches!(action, ActionSpec::Continuous(_)).then(|| {
+            let path = store.root() / "teacher_inputs";
+            (path.zeros_no_train("mean", &[inputs as i64]), path.ones_no_train("std", &[inputs as i64]))
+        });
+        Teacher { store, net, action: action.clone(), bounds, standardisation }
     }
 
     /// Behaviour cloning of `rules` on `states` (f32 [N, d]).
@@ -123,13 +139,23 @@ impl Teacher {
             }
         };
         anyhow::ensure!(!rows.is_empty(), "the rules cover none of the {n} training states: nothing to learn");
+        if let Some((mean, std)) = &mut self.standardisation {
+            // Over every training state, covered or not: the teacher is asked about all of them.
+            let (state_mean, state_std) = crate::data::feature_statistics(&Vec::<f32>::try_from(states.flatten(0, -1))?, states.size()[1] as usize);
+            // A constant feature keeps scale 1, as in the continuous learners' `Space`.
+            let state_std: Vec<f32> = state_std.iter().map(|&s| if s > 1e-6 { s } else { 1.0 }).collect();
+            tch::no_grad(|| {
+                mean.copy_(&Tensor::from_slice(&state_mean));
+                std.copy_(&Tensor::from_slice(&state_std));
+            });
+        }
         let mut optimizer = nn::Adam::default().build(&self.store, config.lr)?;
         for _ in 0..config.epochs {
             let mut order = rows.clone();
             rand::seq::SliceRandom::shuffle(order.as_mut_slice(), &mut rng);
             for chunk in order.chunks(config.batch as usize) {
                 let index = Tensor::from_slice(chunk);
-                let output = self.net.forward(&states.index_select(0, &index));
+                let output = self.forward(&states.index_select(0, &index));
                 let target = targets.index_select(0, &index);
                 let loss = match self.action {
                     ActionSpec::Discrete(_) => output.cross_entropy_for_logits(&target),
@@ -143,7 +169,10 @@ impl Teacher {
 
     /// Teacher outputs: logits (discrete) or actions (continuous), [B, |A|].
     pub fn forward(&self, states: &Tensor) -> Tensor {
-        self.net.forward(states)
+        match &self.standardisation {
+            Some((mean, std)) => self.net.forward(&((states - mean) / std)),
+            None => self.net.forward(states),
+        }
     }
 
     pub fn agreement(&self, rules: &Program, states: &Tensor) -> Result<Agreement> {
@@ -180,7 +209,14 @@ impl Teacher {
     }
 
     pub fn load(&mut self, path: &Path) -> Result<()> {
-        self.store.load(path).with_context(|| format!("loading the teacher from {}", path.display()))
+        let loaded = self.store.load(path).with_context(|| format!("loading the teacher from {}", path.display()));
+        if loaded.is_err() && self.standardisation.is_some() {
+            let names = Tensor::read_safetensors(path).map(|tensors| tensors.into_iter().map(|(name, _)| name).collect::<Vec<_>>());
+            if names.is_ok_and(|names| names.iter().any(|n| n.starts_with("teacher.")) && !names.iter().any(|n| n.starts_with("teacher_inputs."))) {
+                anyhow::bail!("{}: a teacher of continuous actions made before exid's standardised their inputs (it lacks teacher_inputs.mean and .std); make it again with `exid teacher`", path.display());
+            }
+        }
+        loaded
     }
 }
 

@@ -58,6 +58,23 @@ impl Actions {
     }
 }
 
+/// The per-feature mean and (population) standard deviation of `rows`, row-major with `features`
+/// columns, summed in f64 in row order (the same bits on every CPU).
+pub fn feature_statistics(rows: &[f32], features: usize) -> (Vec<f32>, Vec<f32>) {
+    let count = (rows.len() / features.max(1)).max(1) as f64;
+    let mut sum = vec![0f64; features];
+    let mut square = vec![0f64; features];
+    for row in rows.chunks(features.max(1)) {
+        for (i, &v) in row.iter().enumerate() {
+            sum[i] += v as f64;
+            square[i] += (v as f64) * (v as f64);
+        }
+    }
+    let mean: Vec<f32> = sum.iter().map(|m| (m / count) as f32).collect();
+    let std: Vec<f32> = sum.iter().zip(&square).map(|(m, s)| ((s / count - (m / count).powi(2)).max(0.0).sqrt()) as f32).collect();
+    (mean, std)
+}
+
 /// The columns of a dataset, row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Transitions {
@@ -97,6 +114,11 @@ impl Transitions {
 
     pub fn is_empty(&self) -> bool {
         self.rewards.is_empty()
+    }
+
+    /// The per-feature mean and (population) standard deviation of the observations.
+    pub fn observation_statistics(&self) -> (Vec<f32>, Vec<f32>) {
+        feature_statistics(&self.observations, self.observation_dim)
     }
 
     pub fn observation(&self, row: usize) -> &[f32] {

@@ -333,18 +333,7 @@ pub fn continuous_space(data: &crate::data::Transitions, spec: &EnvSpec, action_
         low.push((min - margin).max(low_env[d]));
         high.push((max + margin).min(high_env[d]));
     }
-    let features = data.observation_dim;
-    let rows = data.len().max(1) as f64;
-    let mut mean = vec![0f64; features];
-    let mut square = vec![0f64; features];
-    for row in data.observations.chunks(features) {
-        for (i, &v) in row.iter().enumerate() {
-            mean[i] += v as f64;
-            square[i] += (v as f64) * (v as f64);
-        }
-    }
-    let observation_mean: Vec<f32> = mean.iter().map(|m| (m / rows) as f32).collect();
-    let observation_std: Vec<f32> = mean.iter().zip(&square).map(|(m, s)| ((s / rows - (m / rows).powi(2)).max(0.0).sqrt()) as f32).collect();
+    let (observation_mean, observation_std) = data.observation_statistics();
     Ok(algos::ContinuousSpace { low, high, observation_mean, observation_std })
 }
 

@@ -448,9 +448,13 @@ impl<'a> Resolver<'a> {
                 let Some(rules) = env.teacher_rules.clone().or_else(|| env.coverage.clone()) else {
                     return Err(input_error!("{}: {} needs `teacher` (or `coverage`) rules for algorithm '{name}' (ExID)", at(env.raw.id.span().start), spec.id));
                 };
-                let identity = serde_json::json!({
+                let mut identity = serde_json::json!({
                     "behaviour": env.behaviour, "rules_sha256": sha256_file(&rules)?, "labels": protocol.labels, "config": raw.teacher,
                 });
+                // Only continuous teachers changed how they read states; discrete keys stay as they were.
+                if spec.action_type == crate::envs::ActionType::Continuous {
+                    identity["inputs"] = crate::algos::teacher::CONTINUOUS_INPUTS_VERSION.into();
+                }
                 Some(TeacherPlan { env: spec.id.clone(), rules, labels: protocol.labels, config: raw.teacher.clone(), behaviour_seed: raw.data.seed, behaviour_steps: env.behaviour_steps, identity })
             }
             false => None,
