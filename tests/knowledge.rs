@@ -158,7 +158,7 @@ fn the_teacher_learns_the_rules_and_saves_and_loads() {
     let config = TeacherConfig { epochs: 15, lr: 1e-3, ..TeacherConfig::default() };
     let mut teacher = Teacher::new(4, &rules.program.action, None, &config, &mut exid::seed::rng(1, "init"));
     teacher.train(&rules.program, &states, &config, 1).unwrap();
-    let agreement = teacher.agreement(&rules.program, &states).unwrap();
+    let agreement = teacher.agreement(&rules.program, &states, None).unwrap();
     assert!(agreement.on_covered > 0.95, "{agreement:?}");
     assert!(agreement.covered_states > 3000 && agreement.covered_states < 4000);
 
@@ -197,9 +197,16 @@ fn a_continuous_teacher_learns_its_rule_on_states_of_large_scale() {
     let bounds = Some((vec![-1.0f32; 2], vec![1.0f32; 2]));
     let mut teacher = Teacher::new(8, &rules.program.action, bounds.clone(), &config, &mut exid::seed::rng(1, "init"));
     teacher.train(&rules.program, &states, &config, 1).unwrap();
-    let agreement = teacher.agreement(&rules.program, &states).unwrap();
+    // Within 0.1 in each dimension (5% of Sales Promotion's box [-1, 1]).
+    let agreement = teacher.agreement(&rules.program, &states, Some(&[0.1, 0.1])).unwrap();
     // Read raw (no standardisation), the same teacher agreed on 18% of the covered states.
     assert!(agreement.covered_states > 400 && agreement.on_covered > 0.9, "{agreement:?}");
+
+    // The tolerance `exid teacher` states: 5% of the data's range per dimension, or of the box
+    // where the data's action is constant (the reactivation heuristic's discount).
+    let data_actions = [0.0f32, 0.95, 0.4, 0.95, 0.2, 0.95];
+    let tolerance = exid::algos::teacher::agreement_tolerance(&data_actions, 2, (&[-1.0, -1.0], &[1.0, 1.0]));
+    assert!((tolerance[0] - 0.02).abs() < 1e-7 && (tolerance[1] - 0.1).abs() < 1e-7, "{tolerance:?}");
 
     // The standardisation is saved with the weights: a loaded teacher answers the same.
     let tmp = tempfile::tempdir().unwrap();

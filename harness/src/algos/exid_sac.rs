@@ -58,7 +58,8 @@ pub struct ExidSacConfig {
     /// c in L_r. Default 1.
     pub regularizer_factor: f64,
     /// Disagreement (in [−1, 1] units, per dimension) that puts a covered state in M. Default 0.1
-    /// (5% of the action range, the teacher-agreement tolerance of `exid teacher`).
+    /// (5% of the learner's action box; `exid teacher` states its agreement within 5% of the range
+    /// its data's actions span, the box less its margins).
     pub tolerance: f64,
     /// The gate's schedule, MC-dropout check and teacher refinement (`gate.rs`), written flat;
     /// defaults the authors' discrete ones but the teacher's learning rate, 1e-4.

@@ -65,10 +65,31 @@ pub struct Agreement {
     pub states: usize,
     pub covered_states: usize,
     /// Discrete: share of covered states where argmax π_t = the rule's action.
-    /// Continuous: share of covered states within 5% of the action range of the rule's value.
+    /// Continuous: share of covered states within `tolerance` of the rule's value in every
+    /// dimension.
     pub on_covered: f64,
     /// Continuous only: mean absolute difference to the rule's values on covered states.
     pub mean_abs_error: Option<f64>,
+    /// Continuous only: the tolerance per action dimension, 5% of the range the training data's
+    /// actions span (as `exid rules coverage` measures the data's own agreement), or of the
+    /// environment's box in a dimension where the data's actions are constant. Absent in records
+    /// made before it was stated, whose tolerance was 5% of the environment's box.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tolerance: Option<Vec<f32>>,
+}
+
+/// The tolerance of a continuous teacher's agreement with its rules, per action dimension: 5%
+/// of the range the dimension's values span in `values` (row-major, `dims` columns), or of
+/// `low..high` (the environment's box) where the values are constant. Why not the box alone: an
+/// insulin pump's box (simglucose) runs far beyond any dose given, so 5% of it passed every
+/// state of a teacher whose doses were off by 0.059 U/min on average, 93% of the data's range.
+pub fn agreement_tolerance(values: &[f32], dims: usize, (low, high): (&[f32], &[f32])) -> Vec<f32> {
+    (0..dims)
+        .map(|d| {
+            let (min, max) = values.iter().skip(d).step_by(dims).fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), v| (l.min(*v), h.max(*v)));
+            0.05 * if max > min { max - min } else { high[d] - low[d] }
+        })
+        .collect()
 }
 
 pub struct Teacher {
@@ -175,7 +196,9 @@ impl Teacher {
         }
     }
 
-    pub fn agreement(&self, rules: &Program, states: &Tensor) -> Result<Agreement> {
+    /// How well the teacher follows `rules` on `states`; `tolerance` (continuous actions only,
+    /// per dimension) as [`agreement_tolerance`] makes it.
+    pub fn agreement(&self, rules: &Program, states: &Tensor, tolerance: Option<&[f32]>) -> Result<Agreement> {
         let prescription = rules.evaluate(states);
         let covered_count = i64::try_from(prescription.covered.sum(Kind::Int64))? as usize;
         let output = tch::no_grad(|| self.forward(states));
@@ -184,17 +207,18 @@ impl Teacher {
                 let same = nets::greedy(&output).eq_tensor(&prescription.actions).logical_and(&prescription.covered);
                 (i64::try_from(same.sum(Kind::Int64))? as f64 / covered_count.max(1) as f64, None)
             }
-            ActionSpec::Continuous(_) => {
-                let (low, high) = self.bounds.clone().context("continuous agreement needs the action bounds")?;
-                let range: Vec<f32> = low.iter().zip(&high).map(|(l, h)| h - l).collect();
+            ActionSpec::Continuous(names) => {
+                let tolerance = tolerance.context("a continuous teacher's agreement needs its tolerance per action dimension")?;
+                anyhow::ensure!(tolerance.len() == names.len(), "{} tolerances for {} action dimensions", tolerance.len(), names.len());
                 let error = (output - &prescription.actions).abs();
-                let close = error.le_tensor(&(Tensor::from_slice(&range) * 0.05)).all_dim(1, false).logical_and(&prescription.covered);
+                let close = error.le_tensor(&Tensor::from_slice(tolerance)).all_dim(1, false).logical_and(&prescription.covered);
                 let mask = prescription.covered.unsqueeze(1).to_kind(Kind::Float);
-                let mae = f64::try_from((error * &mask).sum(Kind::Double))? / (covered_count.max(1) * range.len()) as f64;
+                let mae = f64::try_from((error * &mask).sum(Kind::Double))? / (covered_count.max(1) * names.len()) as f64;
                 (i64::try_from(close.sum(Kind::Int64))? as f64 / covered_count.max(1) as f64, Some(mae))
             }
         };
-        Ok(Agreement { states: states.size()[0] as usize, covered_states: covered_count, on_covered, mean_abs_error })
+        let tolerance = matches!(self.action, ActionSpec::Continuous(_)).then(|| tolerance.map(<[f32]>::to_vec)).flatten();
+        Ok(Agreement { states: states.size()[0] as usize, covered_states: covered_count, on_covered, mean_abs_error, tolerance })
     }
 
     /// The first parameter holding a NaN or an infinity, if any.

@@ -43,7 +43,11 @@ pub fn train(rules: &Path, dataset: &Path, config: &TeacherConfig, seed: u64, ep
     if let Some(name) = teacher.non_finite_parameter() {
         anyhow::bail!("the teacher's training diverged: {name} holds non-finite values after {} epochs (lower --lr?); nothing was written", config.epochs);
     }
-    let agreement = teacher.agreement(&rules.program, &states)?;
+    let tolerance = match (&data.transitions.actions, &teacher.bounds) {
+        (crate::data::Actions::Continuous { values, dims }, Some((low, high))) => Some(crate::algos::teacher::agreement_tolerance(values, *dims, (low, high))),
+        _ => None,
+    };
+    let agreement = teacher.agreement(&rules.program, &states, tolerance.as_deref())?;
     let evaluation = match episodes {
         0 => None,
         episodes => Some(evaluate(&mut env, &mut teacher, &EvalSettings { episodes, seed })?),
