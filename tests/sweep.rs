@@ -357,6 +357,10 @@ fn reports_of_parts_merge_into_the_report_of_the_whole() {
     let (a_output, a) = report("part-a", &[sweep, "--spec", path, "--only", "algo=exid"]);
     let (b_output, b) = report("part-b", &[sweep, "--spec", path, "--only", "algo=cql", "--only", "algo=bc"]);
     assert!(a_output.status.success() && b_output.status.success(), "{}{}", text(&a_output.stderr), text(&b_output.stderr));
+    // The teacher the ExID cell learned from, as `exid teacher` recorded it.
+    let teachers: Vec<PathBuf> = std::fs::read_dir(Path::new(sweep).join("teachers/CartPole-v1")).unwrap().map(|e| e.unwrap().path().join("teacher.json")).collect();
+    assert_eq!(teachers.len(), 1, "{teachers:?}");
+    let teacher: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&teachers[0]).unwrap()).unwrap();
     // The sweep folder may be gone by the time the parts are merged.
     std::fs::rename(sweep, scratch.dir.path().join("gone")).unwrap();
     let (merged_output, merged) = report("merged", &[b.to_str().unwrap(), a.to_str().unwrap()]);
@@ -376,6 +380,13 @@ fn reports_of_parts_merge_into_the_report_of_the_whole() {
     }
     let markdown = std::fs::read_to_string(merged.join("report.md")).unwrap();
     assert!(markdown.starts_with(&format!("# Sweep report: `{}`, `{}`", b.display(), a.display())), "{markdown}");
+    // Its teacher's agreement with the rules travels with the runs into the merged report.
+    let listed = &merged_tables["teachers"];
+    assert_eq!(listed.as_array().map(Vec::len), Some(1), "{listed}");
+    assert_eq!(listed[0]["agreement"], teacher["agreement"]);
+    assert_eq!((listed[0]["env"].as_str(), listed[0]["runs"].as_u64()), (Some("CartPole-v1"), Some(1)));
+    let on_covered = format!("{:.1}%", 100.0 * teacher["agreement"]["on_covered"].as_f64().unwrap());
+    assert!(markdown.contains("## ExID's teachers") && markdown.contains(&on_covered), "{markdown}");
     // It lists its parts: each report folder, the sweep folder it read and which of its cells.
     let part = |report: &Path, algos: &str, cells: usize| format!("- `{}`, reporting the cells of `{sweep}`: The cells of `{path}` with algo = {algos}. {cells} of {cells} cells finished.", report.display());
     assert!(markdown.contains(&part(&b, "cql or bc", 2)) && markdown.contains(&part(&a, "exid", 1)), "{markdown}");

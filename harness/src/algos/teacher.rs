@@ -78,6 +78,14 @@ pub struct Agreement {
     pub tolerance: Option<Vec<f32>>,
 }
 
+impl Agreement {
+    /// The tolerance as a reader wants it, `[0.02, 0.1]`: four significant digits, no float noise.
+    pub fn shown_tolerance(&self) -> Option<String> {
+        let shown: Vec<String> = self.tolerance.as_ref()?.iter().map(|v| format!("{}", format!("{v:.3e}").parse::<f32>().unwrap_or(*v))).collect();
+        Some(format!("[{}]", shown.join(", ")))
+    }
+}
+
 /// The tolerance of a continuous teacher's agreement with its rules, per action dimension: 5%
 /// of the range the dimension's values span in `values` (row-major, `dims` columns), or of
 /// `low..high` (the environment's box) where the values are constant. Why not the box alone: an

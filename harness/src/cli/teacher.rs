@@ -51,19 +51,12 @@ pub fn run(args: TeacherArgs, printer: &Printer) -> Result<()> {
         args.rules.display(),
         100.0 * made.agreement.on_covered,
         made.agreement.covered_states,
-        match (&made.agreement.tolerance, made.agreement.mean_abs_error) {
-            (Some(tolerance), Some(error)) => format!(" (tolerance {}; mean absolute error {error:.4})", show_values(tolerance)),
+        match (made.agreement.shown_tolerance(), made.agreement.mean_abs_error) {
+            (Some(tolerance), Some(error)) => format!(" (tolerance {tolerance}; mean absolute error {error:.4})"),
             _ => String::new(),
         },
         made.evaluation.map(|e| format!("; return {:.2} ± {:.2} over {} episodes", e.mean_return, e.std_return, e.episodes.len())).unwrap_or_default(),
         args.out.display()
     ));
     Ok(())
-}
-
-
-/// `[0.02, 0.1]` as the reader wants it: four significant digits, no float noise.
-fn show_values(values: &[f32]) -> String {
-    let shown: Vec<String> = values.iter().map(|v| format!("{}", format!("{v:.3e}").parse::<f32>().unwrap_or(*v))).collect();
-    format!("[{}]", shown.join(", "))
 }

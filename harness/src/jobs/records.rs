@@ -135,6 +135,10 @@ pub struct CellRecord<C> {
     pub dataset_transitions: usize,
     /// The collection's random and expert returns, where it had both.
     pub reference: Option<crate::data::metrics::TqReference>,
+    /// How well the cell's teacher learned its rules (`exid teacher`'s agreement); absent in
+    /// cell records older than it.
+    #[serde(default)]
+    pub teacher_agreement: Option<crate::algos::teacher::Agreement>,
     pub teacher_dir: Option<PathBuf>,
     /// The teacher's own return on evaluation episodes, where it was evaluated.
     pub teacher_return: Option<f64>,

@@ -175,6 +175,7 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>, scop
             regularized_share: exid.then(|| counter("regularized_steps").map(|n| n as f64 / (summary.steps as f64).max(1.0))).flatten(),
             mc_checks: exid.then(|| counter("mc_checks")).flatten(),
             frozen_final: summary.frozen_final.map(|(mean, _)| mean),
+            teacher: exid.then(|| record.teacher_agreement.clone()).flatten(),
         };
         if let Some(with_rules) = &summary.with_rules {
             runs.push(Run {
@@ -187,6 +188,7 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>, scop
                 curve: csv_column(&run.join("evaluations-with-rules.csv"), "mean_return")?,
                 regularized_share: None,
                 mc_checks: None,
+                teacher: None,
                 ..base.clone()
             });
         }
@@ -208,6 +210,7 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>, scop
                 regularized_share: None,
                 mc_checks: None,
                 frozen_final: None,
+                teacher: None,
                 ..base.clone()
             });
         }

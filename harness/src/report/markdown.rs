@@ -46,6 +46,45 @@ fn made_by(made_by: &[super::MadeBy]) -> String {
     }
 }
 
+/// How well ExID's teachers learned their rules, one row per teacher; empty where no ExID run
+/// names its teacher.
+fn teachers(rows: &[super::TeacherRow], unrecorded: usize) -> String {
+    if rows.is_empty() {
+        return match unrecorded {
+            0 => String::new(),
+            n => format!("## ExID's teachers\n\nThe {n} ExID runs' cells predate the record of their teacher's agreement with its rules: see each teacher's teacher.json.\n\n"),
+        };
+    }
+    let mut md = String::from(
+        "## ExID's teachers\n\nHow well each teacher learned its rules on the states it was trained on (`exid teacher`'s agreement): for discrete actions \
+         the share of covered states where its greedy action is the rule's; for continuous ones the share within the tolerance of the rule's action in \
+         every dimension (5% of the range the training data's actions span, or of the environment's box where they are constant), and the mean \
+         absolute error. A teacher that does not follow its rules \
+         cannot carry them into the critic: read ExID's rows beside these.\n\n\
+         | protocol | env | ExID runs | states | covered | agreement on covered | tolerance | mean abs. error |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for row in rows {
+        let a = &row.agreement;
+        let tolerance = a.shown_tolerance().unwrap_or_else(|| "–".to_string());
+        let error = a.mean_abs_error.map_or("–".to_string(), |e| format!("{e:.4}"));
+        md.push_str(&format!(
+            "| {} | {} | {} ({}) | {} | {} | {:.1}% | {tolerance} | {error} |\n",
+            row.protocol,
+            row.env,
+            row.runs,
+            row.algos.join(", "),
+            a.states,
+            a.covered_states,
+            100.0 * a.on_covered
+        ));
+    }
+    if unrecorded > 0 {
+        md.push_str(&format!("\n{unrecorded} more ExID runs' cells predate the record of their teacher's agreement: see each teacher's teacher.json.\n"));
+    }
+    md.push('\n');
+    md
+}
+
 fn fmt(value: f64) -> String {
     if value.is_finite() { format!("{value:.1}") } else { "–".to_string() }
 }
@@ -211,6 +250,7 @@ pub(super) fn markdown(report: &Report, sources: &str, scope: &str, parts: &[sup
         }
         md.push('\n');
     }
+    md.push_str(&teachers(&report.teachers, report.teachers_unrecorded));
     md.push_str(contrast_section);
     if !report.broke_down.is_empty() {
         md.push_str(

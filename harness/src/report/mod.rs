@@ -61,6 +61,9 @@ struct Run {
     mc_checks: Option<u64>,
     /// Interleaved protocol: the final policy's frozen evaluation on the fair protocol's episodes.
     frozen_final: Option<f64>,
+    /// ExID: how well its teacher learned the rules (absent in runs whose cell predates the record).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    teacher: Option<crate::algos::teacher::Agreement>,
 }
 
 /// Where a run was read from (not in runs.json: a merged report names its own sources).
@@ -117,6 +120,40 @@ pub struct Group {
 
 fn is_zero(count: &usize) -> bool {
     *count == 0
+}
+
+/// One teacher of the ExID runs of a protocol and environment, and how well it learned its rules.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct TeacherRow {
+    pub protocol: String,
+    pub env: String,
+    /// The ExID algorithms (labels) whose runs it taught.
+    pub algos: Vec<String>,
+    pub runs: usize,
+    pub agreement: crate::algos::teacher::Agreement,
+}
+
+/// The distinct teachers of the ExID runs, in the runs' order; and how many ExID runs name none
+/// (their cells predate the record).
+fn teachers(runs: &[Run]) -> (Vec<TeacherRow>, usize) {
+    let mut rows: Vec<TeacherRow> = Vec::new();
+    let mut unrecorded = 0;
+    for run in runs.iter().filter(|r| r.exid) {
+        let Some(agreement) = &run.teacher else {
+            unrecorded += 1;
+            continue;
+        };
+        match rows.iter_mut().find(|t| t.protocol == run.protocol && t.env == run.env && &t.agreement == agreement) {
+            Some(row) => {
+                row.runs += 1;
+                if !row.algos.contains(&run.algo) {
+                    row.algos.push(run.algo.clone());
+                }
+            }
+            None => rows.push(TeacherRow { protocol: run.protocol.clone(), env: run.env.clone(), algos: vec![run.algo.clone()], runs: 1, agreement: agreement.clone() }),
+        }
+    }
+    (rows, unrecorded)
 }
 
 /// A finished cell whose learner broke down (final.json's `broke_down`): training stopped where
@@ -189,6 +226,12 @@ pub struct Report {
     pub improvement: Vec<Improvement>,
     /// ExID's variants minus CQL, per protocol, task and measure (`contrast`).
     pub contrasts: Vec<contrast::Contrast>,
+    /// ExID's teachers and how well they learned their rules, with the count of ExID runs whose
+    /// cells predate that record.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub teachers: Vec<TeacherRow>,
+    #[serde(skip_serializing_if = "is_zero")]
+    pub teachers_unrecorded: usize,
     /// Tasks (protocol, env, dataset, R_random, R_expert) whose expert return is not above the
     /// random one: left out of the normalised aggregates and profiles.
     pub unnormalised: Vec<(String, String, String, f64, f64)>,
@@ -245,7 +288,21 @@ pub fn write(sources: &[PathBuf], out: &Path, keys: Option<&std::collections::BT
     let figures = figures(&runs, &groups, &tasks, &diverged, out)?;
     let contrasts = contrast::contrasts(&grouped);
     let contrast_section = contrast::markdown(&contrasts, &grouped);
-    let report = Report { cells_found: found, cells_finished: finished, made_by, broke_down, aggregate: aggregate(&tasks, &diverged), improvement: improvements(&groups), contrasts, unnormalised: unnormalised_tasks(&runs), groups, figures };
+    let (teachers, teachers_unrecorded) = teachers(&runs);
+    let report = Report {
+        cells_found: found,
+        cells_finished: finished,
+        made_by,
+        broke_down,
+        aggregate: aggregate(&tasks, &diverged),
+        improvement: improvements(&groups),
+        contrasts,
+        teachers,
+        teachers_unrecorded,
+        unnormalised: unnormalised_tasks(&runs),
+        groups,
+        figures,
+    };
     let provenance = crate::provenance::Provenance::collect();
     let md = format!("{}{extra_markdown}## Made by\n\n{}", markdown(&report, &shown_sources(sources), scope, &parts, &contrast_section, &scores), provenance.markdown());
     crate::fsio::write_atomic(&out.join("report.md"), md.as_bytes())?;

@@ -442,10 +442,8 @@ fn cell_record<'a>(layout: &Layout, cell: &'a Cell, registry: &Registry) -> Resu
     let reference = data::read_manifest(&layout.collected_dir(&cell.dataset))?.metrics.tq_reference;
     let dataset = data::read_manifest(&layout.dataset_dir(&cell.dataset))?;
     let teacher_dir = cell.teacher.as_ref().map(|t| layout.teacher_dir(t));
-    let teacher_return = match &teacher_dir {
-        Some(dir) => records::read::<TeacherRecord>(&dir.join("teacher.json"), "teacher record")?.evaluation.map(|e| e.mean_return),
-        None => None,
-    };
+    let teacher = teacher_dir.as_ref().map(|dir| records::read::<TeacherRecord>(&dir.join("teacher.json"), "teacher record")).transpose()?;
+    let teacher_return = teacher.as_ref().and_then(|t| t.evaluation.as_ref()).map(|e| e.mean_return);
     let behaviour_evaluation = match layout.behaviour_evaluation(cell, registry)? {
         Some(file) => {
             let report = records::read::<BehaviourEvaluationRecord>(&file, "behaviour evaluation")?.report;
@@ -460,6 +458,7 @@ fn cell_record<'a>(layout: &Layout, cell: &'a Cell, registry: &Registry) -> Resu
         dataset_transitions: dataset.counts.transitions,
         dataset_return: dataset.metrics.returns.mean,
         reference,
+        teacher_agreement: teacher.map(|t| t.agreement),
         teacher_dir,
         teacher_return,
     })
