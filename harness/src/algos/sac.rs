@@ -75,7 +75,7 @@ impl Space {
         if low.len() as i64 != dims || high.len() != low.len() || low.iter().zip(high).any(|(l, h)| !(h > l)) {
             return Err(input_error!("the action bounds {low:?}..{high:?} do not describe {dims} action dimension(s) with low < high"));
         }
-        let std: Vec<f32> = observation_std.iter().map(|s| if *s > 1e-6 { *s } else { 1.0 }).collect();
+        let std = crate::data::usable_scale(observation_std);
         Ok(Space {
             low: Tensor::from_slice(low),
             high: Tensor::from_slice(high),

@@ -92,12 +92,7 @@ impl Agreement {
 /// insulin pump's box (simglucose) runs far beyond any dose given, so 5% of it passed every
 /// state of a teacher whose doses were off by 0.059 U/min on average, 93% of the data's range.
 pub fn agreement_tolerance(values: &[f32], dims: usize, (low, high): (&[f32], &[f32])) -> Vec<f32> {
-    (0..dims)
-        .map(|d| {
-            let (min, max) = values.iter().skip(d).step_by(dims).fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), v| (l.min(*v), h.max(*v)));
-            0.05 * if max > min { max - min } else { high[d] - low[d] }
-        })
-        .collect()
+    crate::data::column_ranges(values, dims).into_iter().enumerate().map(|(d, (min, max))| 0.05 * if max > min { max - min } else { high[d] - low[d] }).collect()
 }
 
 pub struct Teacher {
@@ -171,11 +166,9 @@ impl Teacher {
         if let Some((mean, std)) = &mut self.standardisation {
             // Over every training state, covered or not: the teacher is asked about all of them.
             let (state_mean, state_std) = crate::data::feature_statistics(&Vec::<f32>::try_from(states.flatten(0, -1))?, states.size()[1] as usize);
-            // A constant feature keeps scale 1, as in the continuous learners' `Space`.
-            let state_std: Vec<f32> = state_std.iter().map(|&s| if s > 1e-6 { s } else { 1.0 }).collect();
             tch::no_grad(|| {
                 mean.copy_(&Tensor::from_slice(&state_mean));
-                std.copy_(&Tensor::from_slice(&state_std));
+                std.copy_(&Tensor::from_slice(&crate::data::usable_scale(&state_std)));
             });
         }
         let mut optimizer = nn::Adam::default().build(&self.store, config.lr)?;

@@ -75,6 +75,16 @@ pub fn feature_statistics(rows: &[f32], features: usize) -> (Vec<f32>, Vec<f32>)
     (mean, std)
 }
 
+/// `std` as a divisor: a feature (nearly) constant in the data, std ≤ 1e-6, keeps scale 1.
+pub fn usable_scale(std: &[f32]) -> Vec<f32> {
+    std.iter().map(|&s| if s > 1e-6 { s } else { 1.0 }).collect()
+}
+
+/// The (min, max) of each column of `values`, row-major with `columns` columns.
+pub fn column_ranges(values: &[f32], columns: usize) -> Vec<(f32, f32)> {
+    (0..columns).map(|c| values.iter().skip(c).step_by(columns).fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)))).collect()
+}
+
 /// The columns of a dataset, row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Transitions {

@@ -12,6 +12,6 @@ pub mod reduce;
 
 pub use format::{
     ARRAYS_FILE, Actions, BehaviourRecord, Collection, Counts, Dataset, EnvRecord, FORMAT, Import, ImportRecord, MANIFEST_FILE, Manifest, Origin,
-    ParentRecord, Reduction, Transitions, feature_statistics, read_manifest,
-    sha256_file, verify_files, write,
+    ParentRecord, Reduction, Transitions, column_ranges, feature_statistics, read_manifest,
+    sha256_file, usable_scale, verify_files, write,
 };

@@ -326,9 +326,7 @@ pub fn continuous_space(data: &crate::data::Transitions, spec: &EnvSpec, action_
         crate::envs::Space::Discrete { .. } => return Err(input_error!("{} has a discrete action space", spec.id)),
     };
     let (mut low, mut high) = (Vec::new(), Vec::new());
-    for d in 0..*dims {
-        let column = values.iter().skip(d).step_by(*dims);
-        let (min, max) = column.fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    for (d, (min, max)) in crate::data::column_ranges(values, *dims).into_iter().enumerate() {
         let margin = ((max - min) * 0.1).max(1e-6);
         low.push((min - margin).max(low_env[d]));
         high.push((max + margin).min(high_env[d]));
