@@ -218,6 +218,39 @@ fn a_continuous_teacher_learns_its_rule_on_states_of_large_scale() {
 }
 
 #[test]
+fn the_datas_agreement_with_continuous_rules_is_judged_per_action_dimension() {
+    let registry = registry();
+    let spec = registry.get("salespromotion-v0").unwrap();
+    let rules = RuleSet::load(&spec.family_dir.join("rules/promotion.rules"), spec).unwrap();
+    // Four covered states (the rule prescribes [1, 2/3]) and one it abstains on. The coupons span
+    // [0, 1] (tolerance 0.05), the discount [0.62, 2/3] (tolerance 0.0023): the second row's
+    // discount, 0.027 off, disagrees, although a tolerance pooled over both dimensions (0.05)
+    // would pass it.
+    let covered = [100.0f32, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let abstained = [10.0f32, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let rows: [(&[f32; 8], [f32; 2]); 5] =
+        [(&covered, [0.97, 2.0 / 3.0]), (&covered, [1.0, 0.64]), (&covered, [0.0, 2.0 / 3.0]), (&covered, [1.0, 0.62]), (&abstained, [1.0, 2.0 / 3.0])];
+    let mut t = exid::data::Transitions::empty(8, Some(2));
+    for (state, action) in rows {
+        t.observations.extend_from_slice(state);
+        t.next_observations.extend_from_slice(state);
+        if let exid::data::Actions::Continuous { values, .. } = &mut t.actions {
+            values.extend_from_slice(&action);
+        }
+        t.rewards.push(0.0);
+        t.terminated.push(false);
+        t.truncated.push(false);
+        t.episode_starts.push(false);
+    }
+    let boxed = ([-1.0f32; 2], [1.0f32; 2]);
+    let coverage = exid::jobs::plots::coverage(&rules, &t, Some((&boxed.0, &boxed.1))).unwrap();
+    assert_eq!((coverage.states, coverage.covered), (5, 4));
+    assert_eq!(coverage.agreement, Some(0.25), "only the first covered row is within both tolerances");
+    let tolerance = coverage.tolerance.unwrap();
+    assert!((tolerance[0] - 0.05).abs() < 1e-7 && (tolerance[1] - 0.05 * (2.0 / 3.0 - 0.62)).abs() < 1e-7, "{tolerance:?}");
+}
+
+#[test]
 fn rules_coverage_and_plot_from_the_cli() {
     let tmp = tempfile::tempdir().unwrap();
     let exid = |args: &[&str]| common::command().args(args).output().unwrap();

@@ -81,9 +81,15 @@ pub struct Agreement {
 impl Agreement {
     /// The tolerance as a reader wants it, `[0.02, 0.1]`: four significant digits, no float noise.
     pub fn shown_tolerance(&self) -> Option<String> {
-        let shown: Vec<String> = self.tolerance.as_ref()?.iter().map(|v| format!("{}", format!("{v:.3e}").parse::<f32>().unwrap_or(*v))).collect();
-        Some(format!("[{}]", shown.join(", ")))
+        self.tolerance.as_deref().map(shown_tolerance)
     }
+}
+
+/// A tolerance per action dimension as a reader wants it, `[0.02, 0.1]`: four significant digits,
+/// no float noise.
+pub fn shown_tolerance(tolerance: &[f32]) -> String {
+    let shown: Vec<String> = tolerance.iter().map(|v| format!("{}", format!("{v:.3e}").parse::<f32>().unwrap_or(*v))).collect();
+    format!("[{}]", shown.join(", "))
 }
 
 /// The tolerance of a continuous teacher's agreement with its rules, per action dimension: 5%

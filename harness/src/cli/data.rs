@@ -160,13 +160,7 @@ pub fn run(command: DataCommand, printer: &Printer) -> Result<()> {
             let name = dataset.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "data".into());
             let id = id.unwrap_or_else(|| format!("exid/{}/{}-v0", env.id.replace(|c: char| !c.is_ascii_alphanumeric(), "-"), name.replace(|c: char| !c.is_ascii_alphanumeric(), "-")));
             let bounds = match env.action_type {
-                crate::envs::ActionType::Continuous => {
-                    let registry = Registry::load_default()?;
-                    match crate::envs::Env::make(registry.get(&env.id)?)?.action_space() {
-                        crate::envs::Space::Box { low, high } => Some((low.clone(), high.clone())),
-                        crate::envs::Space::Discrete { .. } => None,
-                    }
-                }
+                crate::envs::ActionType::Continuous => crate::envs::Env::make(Registry::load_default()?.get(&env.id)?)?.action_box(),
                 crate::envs::ActionType::Discrete => None,
             };
             crate::data::minari::export(&data.transitions, env.action_type, bounds, env.actions.len(), &id, &out)?;

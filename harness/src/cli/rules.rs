@@ -60,9 +60,14 @@ pub fn run(command: RulesCommand, printer: &Printer) -> Result<()> {
             let data = crate::data::Dataset::load(&dataset)?;
             let spec = registry.get(&data.manifest.env.id)?;
             let rules = RuleSet::load(&file, spec)?;
-            let coverage = crate::jobs::plots::coverage(&rules, &data.transitions)?;
+            let bounds = match spec.action_type {
+                crate::envs::ActionType::Continuous => crate::envs::Env::make(spec)?.action_box(),
+                crate::envs::ActionType::Discrete => None,
+            };
+            let coverage = crate::jobs::plots::coverage(&rules, &data.transitions, bounds.as_ref().map(|(low, high)| (low.as_slice(), high.as_slice())))?;
+            let within = coverage.tolerance.as_deref().map_or(String::new(), |t| format!(" (within {} per action dimension)", crate::algos::teacher::shown_tolerance(t)));
             printer.result(format!(
-                "{} on {}: covers {:.1}% of {} states; agrees with the dataset's actions on {} of the covered states",
+                "{} on {}: covers {:.1}% of {} states; agrees with the dataset's actions on {} of the covered states{within}",
                 file.display(),
                 dataset.display(),
                 100.0 * coverage.covered as f64 / coverage.states.max(1) as f64,

@@ -191,6 +191,14 @@ impl Env {
         &self.action_space
     }
 
+    /// The (low, high) of a continuous action space; `None` for discrete actions.
+    pub fn action_box(&self) -> Option<(Vec<f32>, Vec<f32>)> {
+        match &self.action_space {
+            Space::Box { low, high } => Some((low.clone(), high.clone())),
+            Space::Discrete { .. } => None,
+        }
+    }
+
     /// `reset(seed=seed)`; with `None`, the environment continues its own seeded RNG stream.
     pub fn reset(&mut self, seed: Option<u64>) -> Result<Vec<f32>, EnvError> {
         Python::attach(|py| {

@@ -1,7 +1,7 @@
 //! Figures and measures of datasets and rule files: a dataset's states (beside its parent's
 //! omitted ones), and what a rule set covers.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 
 use crate::data::Dataset;
 use crate::envs::EnvSpec;
@@ -66,30 +66,36 @@ pub struct Coverage {
     pub states: usize,
     pub covered: usize,
     /// Discrete: share of covered states where the dataset's action is the rule's.
-    /// Continuous: share within 5% of the observed action range.
+    /// Continuous: share where every dimension is within `tolerance` of the rule's.
     pub agreement: Option<f64>,
+    /// Continuous: per action dimension, the tolerance a teacher's agreement is measured with
+    /// ([`agreement_tolerance`](crate::algos::teacher::agreement_tolerance)), so that the data's
+    /// agreement with its rules and a teacher's read on one scale.
+    pub tolerance: Option<Vec<f32>>,
 }
 
-/// The covered share and the data's agreement with the rules.
-pub fn coverage(rules: &RuleSet, t: &crate::data::Transitions) -> Result<Coverage> {
+/// The covered share and the data's agreement with the rules; `bounds` is the environment's
+/// action box (continuous actions), the scale of a dimension whose data never varies.
+pub fn coverage(rules: &RuleSet, t: &crate::data::Transitions, bounds: Option<(&[f32], &[f32])>) -> Result<Coverage> {
     use crate::data::Actions;
     let states = crate::nets::states_tensor(&t.observations, t.observation_dim);
     let prescription = rules.program.evaluate(&states);
     let covered = Vec::<bool>::try_from(&prescription.covered)?;
     let count = covered.iter().filter(|c| **c).count();
-    let agreeing = match &t.actions {
+    let (agreeing, tolerance) = match &t.actions {
         Actions::Discrete(actions) => {
             let prescribed = Vec::<i64>::try_from(&prescription.actions)?;
-            (0..t.len()).filter(|&i| covered[i] && prescribed[i] == actions[i]).count()
+            ((0..t.len()).filter(|&i| covered[i] && prescribed[i] == actions[i]).count(), None)
         }
         Actions::Continuous { values, dims } => {
+            let bounds = bounds.context("continuous actions need the environment's action box for their agreement's tolerance")?;
+            let tolerance = crate::algos::teacher::agreement_tolerance(values, *dims, bounds);
             let prescribed = Vec::<f32>::try_from(prescription.actions.view([-1]))?;
-            let (low, high) = values.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), v| (l.min(*v), h.max(*v)));
-            let tolerance = 0.05 * (high - low).max(1e-6);
-            (0..t.len()).filter(|&i| covered[i] && (0..*dims).all(|k| (prescribed[i * dims + k] - values[i * dims + k]).abs() <= tolerance)).count()
+            let close = |i: usize| (0..*dims).all(|k| (prescribed[i * dims + k] - values[i * dims + k]).abs() <= tolerance[k]);
+            ((0..t.len()).filter(|&i| covered[i] && close(i)).count(), Some(tolerance))
         }
     };
-    Ok(Coverage { states: t.len(), covered: count, agreement: (count > 0).then(|| agreeing as f64 / count as f64) })
+    Ok(Coverage { states: t.len(), covered: count, agreement: (count > 0).then(|| agreeing as f64 / count as f64), tolerance })
 }
 
 /// A dataset's states on two features, coloured by the action the rules prescribe (grey where none fires).

@@ -7,7 +7,7 @@ use anyhow::Result;
 use super::records::{DatasetRef, FileRef, TeacherRecord};
 use crate::algos::teacher::{Teacher, TeacherConfig};
 use crate::data::Dataset;
-use crate::envs::{Env, Registry, Space};
+use crate::envs::{Env, Registry};
 use crate::eval::{EvalSettings, evaluate};
 use crate::knowledge::RuleSet;
 use crate::printer::Printer;
@@ -31,10 +31,7 @@ pub fn train(rules: &Path, dataset: &Path, config: &TeacherConfig, seed: u64, ep
         return Err(crate::input_error!("--epochs, --batch and --lr must be positive"));
     }
     let mut env = Env::make(spec)?;
-    let bounds = match env.action_space() {
-        Space::Box { low, high } => Some((low.clone(), high.clone())),
-        Space::Discrete { .. } => None,
-    };
+    let bounds = env.action_box();
     let states = crate::nets::states_tensor(&data.transitions.observations, data.transitions.observation_dim);
     let mut init = crate::seed::rng(seed, "teacher-init");
     let mut teacher = Teacher::new(spec.features.len(), &rules.program.action, bounds, config, &mut init);
