@@ -259,3 +259,56 @@ fn bench_learners_refuses_continuous_learners_without_continuous_data_and_writes
     assert!(text(&discrete.stderr).contains("--continuous-dataset cartpole/random: holds discrete actions; expected continuous ones"), "{}", text(&discrete.stderr));
     assert!(!base.join("report").exists(), "nothing written");
 }
+
+/// `exid runs actions`: what an agent does on a dataset's states beside what the data did. The
+/// data's side is checked against what made it: CartPole's action counts (read by numpy), and
+/// simglucose's basal controller, whose dose rises by basal/80 U/min per mg/dL of glucose.
+#[test]
+fn runs_actions_sets_an_agents_actions_beside_the_datas() {
+    let dir = tempfile::tempdir().unwrap();
+    let cwd = dir.path();
+    std::fs::write(cwd.join("s.toml"), "[train]\nsteps = 200\nlog_every = 100\neval_every = 200\neval_episodes = 1\ncheckpoint_every = 200\nbatch = 64\n").unwrap();
+
+    exid_ok(&["-q", "collect", "--env", "CartPole-v1", "--steps", "1000", "--kinds", "random", "--seed", "2", "--out", "cartpole"], cwd);
+    exid_ok(&["-q", "train", "--algo", "bc", "--dataset", "cartpole/random", "--config", "s.toml", "--out", "bc"], cwd);
+    let stdout = exid_ok(&["runs", "actions", "bc", "--dataset", "cartpole/random", "--out", "bc.json"], cwd);
+    assert!(stdout.contains("on the 1000 states") && stdout.contains("the agent takes the data's action on"), "{stdout}");
+    let probe = common::json(&cwd.join("bc.json"))["probe"]["actions"]["discrete"].clone();
+    let python = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().join(".venv/bin/python");
+    let counted = Command::new(python)
+        .args(["-c", "import numpy as np; a = np.load('cartpole/random/transitions.npz')['actions']; print((a == 0).mean(), (a == 1).mean())"])
+        .current_dir(cwd)
+        .output()
+        .unwrap();
+    let counted: Vec<f64> = text(&counted.stdout).split_whitespace().map(|v| v.parse().unwrap()).collect();
+    let shares = |key: &str| probe[key].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect::<Vec<f64>>();
+    assert!(shares("data_share").iter().zip(&counted).all(|(a, b)| (a - b).abs() < 1e-12), "{probe} against {counted:?}");
+    let (agent, data) = (shares("agent_share"), shares("data_share"));
+    assert!((agent.iter().sum::<f64>() - 1.0).abs() < 1e-12, "{probe}");
+    let agrees = probe["agrees_with_data"].as_f64().unwrap();
+    assert!(agrees <= agent.iter().zip(&data).map(|(a, b)| a.min(*b)).sum::<f64>() + 1e-12, "agreement beyond what the shares allow: {probe}");
+    let refused = common::command().args(["runs", "actions", "bc", "--dataset", "cartpole/random", "--feature", "theta"]).current_dir(cwd).output().unwrap();
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(text(&refused.stderr).contains("--feature regresses continuous actions"), "{}", text(&refused.stderr));
+
+    exid_ok(&["-q", "collect", "--env", "simglucose-adult001-v0", "--steps", "960", "--kinds", "expert", "--seed", "2", "--out", "sg"], cwd);
+    exid_ok(&["-q", "train", "--algo", "td3-bc", "--dataset", "sg/expert", "--config", "s.toml", "--out", "td3bc"], cwd);
+    exid_ok(&["-q", "runs", "actions", "td3bc", "--dataset", "sg/expert", "--feature", "cgm_0", "--out", "td3bc.json"], cwd);
+    let probe = common::json(&cwd.join("td3bc.json"))["probe"]["actions"]["continuous"].clone();
+    let insulin = &probe["dimensions"][0];
+    assert_eq!(insulin["name"], "insulin", "{probe}");
+    let data_fit = &insulin["data_on_feature"];
+    let basal = 0.021_122_675_f64; // adult#001's steady-state basal rate, U/min
+    let slope = data_fit["slope"].as_f64().unwrap();
+    assert!((slope - basal / 80.0).abs() < 0.25 * basal / 80.0 && data_fit["correlation"].as_f64().unwrap() > 0.8, "{probe}");
+    let quartiles = |key: &str| insulin[key].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect::<Vec<f64>>();
+    let (agent, data) = (quartiles("agent_quartiles"), quartiles("data_quartiles"));
+    assert!(agent.windows(2).all(|w| w[0] <= w[1]) && data.windows(2).all(|w| w[0] <= w[1]), "{probe}");
+    assert!(agent.iter().all(|&dose| dose >= 0.0 && dose < 0.5), "doses in the data's box, U/min: {probe}");
+    let unknown = common::command().args(["runs", "actions", "td3bc", "--dataset", "sg/expert", "--feature", "glucose"]).current_dir(cwd).output().unwrap();
+    assert_eq!(unknown.status.code(), Some(2));
+    assert!(text(&unknown.stderr).contains("unknown feature 'glucose'"), "{}", text(&unknown.stderr));
+    let elsewhere = common::command().args(["runs", "actions", "td3bc", "--dataset", "cartpole/random"]).current_dir(cwd).output().unwrap();
+    assert_eq!(elsewhere.status.code(), Some(2));
+    assert!(text(&elsewhere.stderr).contains("the dataset is of CartPole-v1"), "{}", text(&elsewhere.stderr));
+}

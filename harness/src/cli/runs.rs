@@ -23,6 +23,22 @@ pub enum RunsCommand {
         #[arg(long)]
         out: PathBuf,
     },
+    /// What a trained agent does on a dataset's states, beside what the data did there: action
+    /// shares (discrete) or quartiles per action dimension (continuous), optionally regressed on a
+    /// state feature (does the policy follow it, or has it settled on one action?).
+    Actions {
+        /// The run folder (its final checkpoint's agent, greedy and frozen).
+        run: PathBuf,
+        /// The dataset whose states the agent acts on.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Continuous: also the slope and correlation of each action dimension on this feature.
+        #[arg(long)]
+        feature: Option<String>,
+        /// Also write the numbers as JSON here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 #[derive(Default)]
@@ -56,7 +72,44 @@ fn find_runs(dir: &Path, found: &mut Vec<PathBuf>) {
 }
 
 pub fn run(command: RunsCommand, printer: &Printer) -> Result<()> {
-    let RunsCommand::Table { runs, out } = command;
+    match command {
+        RunsCommand::Table { runs, out } => table(&runs, &out, printer),
+        RunsCommand::Actions { run, dataset, feature, out } => {
+            let probe = crate::jobs::actions::actions(&run, &dataset, feature.as_deref())?;
+            printer.result(actions_text(&run, &dataset, &probe));
+            if let Some(out) = out {
+                let record = serde_json::json!({ "run": run, "dataset": dataset, "probe": probe, "provenance": crate::provenance::Provenance::collect() });
+                crate::fsio::write_atomic(&out, serde_json::to_string_pretty(&record)?.as_bytes())?;
+            }
+            Ok(())
+        }
+    }
+}
+
+fn actions_text(run: &Path, dataset: &Path, probe: &crate::jobs::actions::ActionsProbe) -> String {
+    use crate::jobs::actions::ActionsOnStates;
+    let head = format!("{} on the {} states of {}:", run.display(), probe.states, dataset.display());
+    match &probe.actions {
+        ActionsOnStates::Discrete { names, agent_share, data_share, agrees_with_data } => {
+            let shares = |s: &[f64]| names.iter().zip(s).map(|(n, v)| format!("{n} {:.1}%", 100.0 * v)).collect::<Vec<_>>().join(", ");
+            format!("{head}\n  agent: {}\n  data:  {}\n  the agent takes the data's action on {:.1}% of them", shares(agent_share), shares(data_share), 100.0 * agrees_with_data)
+        }
+        ActionsOnStates::Continuous { dimensions, feature } => {
+            let q = |q: &[f64; 3]| format!("{:.4} / {:.4} / {:.4}", q[0], q[1], q[2]);
+            let mut text = format!("{head} quartiles (25% / median / 75%) per action dimension");
+            for d in dimensions {
+                text += &format!("\n  {}: agent {}, data {}", d.name, q(&d.agent_quartiles), q(&d.data_quartiles));
+                if let (Some(feature), Some(agent), Some(data)) = (feature, d.agent_on_feature, d.data_on_feature) {
+                    text += &format!("; on {feature}: agent slope {:.3e} (correlation {:.2}), data slope {:.3e} (correlation {:.2})", agent.slope, agent.correlation, data.slope, data.correlation);
+                }
+            }
+            text
+        }
+    }
+}
+
+fn table(runs: &Path, out: &Path, printer: &Printer) -> Result<()> {
+    let runs = runs.to_path_buf();
     let mut dirs = Vec::new();
     if runs.join("run.json").is_file() {
         dirs.push(runs.clone()); // one run folder, given itself
