@@ -32,6 +32,10 @@
 //! 2. All parts learn from the first step. The authors' code trains the flow alone for 20,000
 //!    steps (actor) and 30,000 (critic) and anneals α 50 → 2 → 1 → 0.5 over a million steps;
 //!    exid's budgets are 10,000 steps, so α stays at its first value and the warm-up is dropped.
+//!    Measured consequence: where the data's actions are uniform (simglucose's random
+//!    controller) the flow's density has a flat top, so the constraint keeps the policy off the
+//!    edges of the data's range but leaves where on it to a critic still moving at step 10,000;
+//!    see `results/continuous/simglucose-adult001-v0-random-doses/`.
 //! 3. Coupling networks of [256, 256] (the authors' 750 wide) with tanh-bounded log-scales, and
 //!    Adam with the default moments (the authors' flow uses β₂ = 0.01, ε = 1e-4).
 //! 4. Three hidden layers of 256 for actor and critics (ExID's continuous extension).
