@@ -258,6 +258,28 @@ fn the_report_contrasts_exid_with_cql_on_each_protocol_and_on_the_frozen_measure
     assert!(md.contains("| exid | fair | 1 | 5 | 0 |"), "the divergence table: {md}");
 }
 
+/// A task where every seed of ExID and of CQL returns 0 (a sparse-reward task no learner solves):
+/// the paper's percentage has no value there and says so instead of printing NaN, and the
+/// contrast is an exact tie, not a difference that more seeds might resolve.
+#[test]
+fn a_zero_baseline_leaves_the_improvement_undefined_and_equal_groups_tie() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("sweep");
+    for seed in [1u64, 2, 3] {
+        fake_cell(&dir, "exid", "fair", seed, 0.0, None);
+        fake_cell(&dir, "cql", "fair", seed, 0.0, None);
+    }
+    let out = tmp.path().join("report");
+    exid(&["report", dir.to_str().unwrap(), "--out", out.to_str().unwrap()], tmp.path());
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(!md.contains("NaN"), "{md}");
+    assert!(md.contains("| exid | cql | 1 | undefined | 0, 0 | CartPole-v1 reduced-replay: undefined (baseline's mean return is 0) |"), "{md}");
+    assert!(md.contains("- `fair`: **exid** beats CQL on 0 of 1 tasks; falls below it on 0; ties it exactly on 1 (CartPole-v1: every seed of both the same return); unresolved at these seeds on 0."), "{md}");
+    let report = json(&out.join("report.json"))["report"].clone();
+    let improvement = report["improvement"].as_array().unwrap().iter().find(|i| i["baseline"] == "cql").unwrap().clone();
+    assert!(improvement["average_percent"].is_null() && improvement["per_task"][0][2].is_null(), "{improvement}");
+}
+
 /// An environment with a published scale (Sales Promotion: NeoRL-2's normalised score) gets its
 /// score beside the return, per group; others get none.
 #[test]

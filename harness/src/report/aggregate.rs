@@ -126,13 +126,16 @@ pub(super) fn improvements(groups: &[Group]) -> Vec<Improvement> {
                 let (mut exid_diverged, mut baseline_diverged) = (0, 0);
                 for group in of_protocol.iter().filter(|g| g.algo == *exid) {
                     if let Some(other) = of_protocol.iter().find(|g| g.algo == *baseline && g.env == group.env && g.dataset == group.dataset) {
-                        per_task.push((group.env.clone(), group.dataset.clone(), 100.0 * (group.final_mean - other.final_mean) / other.final_mean.abs()));
+                        // A baseline mean of exactly 0 (every seed failed, as on sparse-reward tasks) leaves the ratio without a value.
+                        let percent = (other.final_mean != 0.0).then(|| 100.0 * (group.final_mean - other.final_mean) / other.final_mean.abs());
+                        per_task.push((group.env.clone(), group.dataset.clone(), percent));
                         exid_diverged += group.diverged;
                         baseline_diverged += other.diverged;
                     }
                 }
                 if !per_task.is_empty() {
-                    let average_percent = mean(&per_task.iter().map(|t| t.2).collect::<Vec<_>>());
+                    let defined: Vec<f64> = per_task.iter().filter_map(|t| t.2).collect();
+                    let average_percent = (!defined.is_empty()).then(|| mean(&defined));
                     out.push(Improvement { protocol: protocol.clone(), exid: exid.to_string(), baseline: baseline.to_string(), per_task, average_percent, exid_diverged, baseline_diverged });
                 }
             }

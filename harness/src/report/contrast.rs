@@ -48,6 +48,10 @@ impl Contrast {
             Verdict::Above
         } else if self.ci.1 < 0.0 {
             Verdict::Below
+        } else if self.difference == 0.0 && self.ci == (0.0, 0.0) {
+            // Every resample's difference is 0: both groups' seeds all returned the same figure,
+            // so more seeds of the same kind would not resolve it either way.
+            Verdict::Tie
         } else {
             Verdict::Unresolved
         }
@@ -58,6 +62,7 @@ impl Contrast {
 enum Verdict {
     Above,
     Below,
+    Tie,
     Unresolved,
 }
 
@@ -166,7 +171,12 @@ pub(super) fn markdown(contrasts: &[Contrast], grouped: &BTreeMap<GroupKey, Vec<
             if !below.is_empty() {
                 sentence.push_str(&format!(" ({})", tasks_listed(&below)));
             }
-            sentence.push_str(&format!("; unresolved at these seeds on {}.", rows.len() - above.len() - below.len()));
+            let ties: Vec<&Contrast> = rows.iter().copied().filter(|c| c.verdict() == Verdict::Tie).collect();
+            if !ties.is_empty() {
+                let listed = ties.iter().map(|c| c.env.as_str()).collect::<Vec<_>>().join(", ");
+                sentence.push_str(&format!("; ties it exactly on {} ({listed}: every seed of both the same return)", ties.len()));
+            }
+            sentence.push_str(&format!("; unresolved at these seeds on {}.", rows.len() - above.len() - below.len() - ties.len()));
             let (_, runs, count) = diverged.get(&(variant.clone(), protocol.clone())).copied().unwrap_or_default();
             if *measure == Measure::Final && count > 0 {
                 sentence.push_str(&format!(" {count} of its {runs} runs diverged."));

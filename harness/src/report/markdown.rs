@@ -244,8 +244,21 @@ pub(super) fn markdown(report: &Report, sources: &str, scope: &str, parts: &[sup
                  (MountainCar's are negative); read it beside the tables above. *diverged*: the diverged runs it includes (ExID, baseline).\n\n| ExID | baseline | tasks | average improvement | diverged | per task |\n|---|---|---|---|---|---|\n"
             ));
             for i in improvement {
-                let tasks: Vec<String> = i.per_task.iter().map(|(env, dataset, v)| format!("{env} {dataset}: {v:+.1}%")).collect();
-                md.push_str(&format!("| {} | {} | {} | {:+.1}% | {}, {} | {} |\n", i.exid, i.baseline, i.per_task.len(), i.average_percent, i.exid_diverged, i.baseline_diverged, tasks.join("; ")));
+                let tasks: Vec<String> = i
+                    .per_task
+                    .iter()
+                    .map(|(env, dataset, v)| match v {
+                        Some(v) => format!("{env} {dataset}: {v:+.1}%"),
+                        None => format!("{env} {dataset}: undefined (baseline's mean return is 0)"),
+                    })
+                    .collect();
+                let with_value = i.per_task.iter().filter(|t| t.2.is_some()).count();
+                let average = match i.average_percent {
+                    None => "undefined".to_string(),
+                    Some(v) if with_value < i.per_task.len() => format!("{v:+.1}% (over {with_value} of {} tasks)", i.per_task.len()),
+                    Some(v) => format!("{v:+.1}%"),
+                };
+                md.push_str(&format!("| {} | {} | {} | {average} | {}, {} | {} |\n", i.exid, i.baseline, i.per_task.len(), i.exid_diverged, i.baseline_diverged, tasks.join("; ")));
             }
         }
         md.push('\n');

@@ -186,9 +186,11 @@ pub struct Improvement {
     pub protocol: String,
     pub exid: String,
     pub baseline: String,
-    /// Per task (env, dataset): 100 · (ExID − baseline) / |baseline| of the mean final returns.
-    pub per_task: Vec<(String, String, f64)>,
-    pub average_percent: f64,
+    /// Per task (env, dataset): 100 · (ExID − baseline) / |baseline| of the mean final returns;
+    /// `None` (null in JSON) where the baseline's mean is 0 and the ratio has no value.
+    pub per_task: Vec<(String, String, Option<f64>)>,
+    /// The mean over the tasks that have a value; `None` where none has.
+    pub average_percent: Option<f64>,
     /// Diverged runs among the ExID groups and the baseline groups compared.
     pub exid_diverged: usize,
     pub baseline_diverged: usize,
