@@ -131,9 +131,16 @@ pub struct Bars {
     pub values: Vec<Option<(f64, f64, f64)>>,
 }
 
+/// The axis range around [lo, hi] with a 5% margin. Where every value is the same (a task no
+/// learner solves returns 0 everywhere) a margin of the span would be invisible and every tick
+/// would read the same, so the axis gets ±1% of the value, at least ±0.5.
 fn padded(lo: f64, hi: f64) -> (f64, f64) {
-    let span = (hi - lo).abs().max(1e-6) * 0.05;
-    (lo - span, hi + span)
+    let span = (hi - lo).abs();
+    if span <= 1e-9 * lo.abs().max(1.0) {
+        let half = (lo.abs() * 0.01).max(0.5);
+        return (lo - half, hi + half);
+    }
+    (lo - span * 0.05, hi + span * 0.05)
 }
 
 type Drawn = std::result::Result<(), Box<dyn std::error::Error>>;
@@ -272,4 +279,16 @@ pub fn intervals(stem: &Path, title: &str, y_label: &str, groups: &[String], bar
     both_formats(stem, |file, svg| {
         if svg { draw_intervals(SVGBackend::new(file, SIZE).into_drawing_area(), title, y_label, groups, bars) } else { draw_intervals(BitMapBackend::new(file, SIZE).into_drawing_area(), title, y_label, groups, bars) }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::padded;
+
+    #[test]
+    fn a_constant_series_gets_an_axis_whose_ticks_differ() {
+        assert_eq!(padded(0.0, 0.0), (-0.5, 0.5));
+        assert_eq!(padded(613.7, 613.7), (613.7 - 6.137, 613.7 + 6.137));
+        assert_eq!(padded(0.0, 10.0), (-0.5, 10.5));
+    }
 }
