@@ -304,7 +304,7 @@ fn runs_actions_sets_an_agents_actions_beside_the_datas() {
     let quartiles = |key: &str| insulin[key].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect::<Vec<f64>>();
     let (agent, data) = (quartiles("agent_quartiles"), quartiles("data_quartiles"));
     assert!(agent.windows(2).all(|w| w[0] <= w[1]) && data.windows(2).all(|w| w[0] <= w[1]), "{probe}");
-    assert!(agent.iter().all(|&dose| dose >= 0.0 && dose < 0.5), "doses in the data's box, U/min: {probe}");
+    assert!(agent.iter().all(|&dose| (0.0..0.5).contains(&dose)), "doses in the data's box, U/min: {probe}");
     let unknown = common::command().args(["runs", "actions", "td3bc", "--dataset", "sg/expert", "--feature", "glucose"]).current_dir(cwd).output().unwrap();
     assert_eq!(unknown.status.code(), Some(2));
     assert!(text(&unknown.stderr).contains("unknown feature 'glucose'"), "{}", text(&unknown.stderr));

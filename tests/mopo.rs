@@ -106,7 +106,7 @@ fn build_with(algo: Algo, config: toml::Table, continuous: bool, seed: u64, data
     let dynamics = (algo == Algo::Mopo).then(|| {
         let action = if continuous { ActionInput::Continuous(1) } else { ActionInput::Discrete(2) };
         let mut model = Ensemble::new(2, action, &DynamicsConfig { max_epochs: 3, ..small_model() }, 0);
-        let actions = if continuous { data.actions.shallow_clone() } else { data.actions.shallow_clone() };
+        let actions = data.actions.shallow_clone();
         model.fit(data, &actions, 0).unwrap();
         model
     });

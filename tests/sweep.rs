@@ -123,7 +123,7 @@ fn cell_keys_change_with_every_setting_and_with_nothing_else() {
     assert!(base.values().all(|key| !listed.contains(key.as_str())), "{listed}");
     let seeds = scratch.keys(&SPEC.replace("seeds = [1, 2]", "seeds = [1, 3]"));
     assert_eq!(seeds.get("bc 1"), base.get("bc 1"));
-    assert!(seeds.get("bc 3").is_some() && !base.values().any(|k| Some(k) == seeds.get("bc 3")));
+    assert!(seeds.contains_key("bc 3") && !base.values().any(|k| Some(k) == seeds.get("bc 3")));
 
     // A dataset's own behaviour run: naming the sweep's own changes nothing, another run every cell.
     let own_run = "datasets = [{ kind = \"replay\", omission = \"omission.toml\", seed = 7 }]";

@@ -13,6 +13,11 @@
 //! 8. `sweep`, `report` and `bench`, which call jobs;
 //! 9. `cli` on top: it parses, resolves, calls and prints.
 
+// Lints kept off on purpose: tch's `+=` is an in-place `add_` on a node of the autograd graph, so
+// a loss is summed as `loss = loss + term`; `!(x > 0.0)` rejects NaN as well as the range's
+// outside; a key's range check reads best as one `if` inside its own match arm.
+#![allow(clippy::assign_op_pattern, clippy::neg_cmp_op_on_partial_ord, clippy::collapsible_match)]
+
 pub mod error;
 pub mod fsio;
 pub mod interrupt;

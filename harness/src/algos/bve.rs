@@ -7,6 +7,7 @@
 //! y = r + γ·(1 − terminated)·Q_θ'(s′, a′),  a′ the behaviour's next action (data/behaviour.rs)
 //! L = mean over rows with a known target of Huber(Q(s,a), y)
 //!   + α · mean_s Σ_{a ≠ a_data} max(Q(s,a) − Q(s,a_data) + ν, 0)²
+//!
 //! The ranking term asks the data's action to lead every other by the margin ν.
 //!
 //! a′ of a reduced dataset is read from its parent's episodes; rows whose a′ the data never

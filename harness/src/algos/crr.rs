@@ -171,7 +171,7 @@ impl<N: Module> Learner for Crr<N> {
         let td = nets::huber(&q_data, &y);
         self.critic.step(&td);
         // The critic counts the steps; both targets are copied on the same ones.
-        if self.critic.updates % self.config.critic.target_every.max(1) == 0 {
+        if self.critic.updates.is_multiple_of(self.config.critic.target_every.max(1)) {
             nets::hard_update(&mut self.target_store, &self.store);
         }
         vec![

@@ -131,7 +131,7 @@ impl<N: Module> QCritic<N> {
     pub fn step(&mut self, loss: &Tensor) {
         self.optimizer.seeds_step(loss);
         self.updates += 1;
-        if self.updates % self.target_every == 0 {
+        if self.updates.is_multiple_of(self.target_every) {
             nets::hard_update(&mut self.target_store, &self.store);
         }
     }

@@ -18,6 +18,7 @@
 //!      var_s < var_t the critic is confidently better: update the teacher on M by cross-entropy
 //!      toward softmax(Q_θ(s,·)) (detached), lr `teacher_lr`, gradient norm clipped to
 //!      `teacher_clip`, and skip L_r this step; otherwise apply L_r. At other steps skip L_r.
+//!
 //!    The decision is `gate.rs`'s, shared with the continuous ExID.
 //!
 //! The mean-Q test of step 4 cannot pass: a_s is the argmax of the very Q it averages, so on M
@@ -38,6 +39,7 @@
 //!    `"target"`;
 //! 2. `regularize_when_critic_prefers_own = false` (authors' code: true for MountainCar only);
 //! 3. network initialisation changes with the run seed (the authors reseed inside constructors).
+//!
 //! With λ = 0 the critic's updates are those of CQL bit for bit (same streams, same losses + 0).
 
 use std::borrow::Borrow;

@@ -14,6 +14,7 @@
 //!    here a squared error in action space, since both policies are deterministic at evaluation)
 //!    and skip L_r; otherwise apply it. Outside the check steps L_r is skipped, or applied with
 //!    `regularize_when_critic_prefers_own`, as in the discrete ExID: the decision is `gate.rs`'s.
+//!
 //! With λ = 0 the critic and actor updates are CQL-SAC's bit for bit (the regulariser draws no
 //! random numbers from CQL-SAC's streams).
 //!

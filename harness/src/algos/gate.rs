@@ -68,7 +68,7 @@ pub fn before_check(schedule: &GateConfig, progress: Progress, mismatch_count: f
     if mu_teacher >= mu_critic {
         return Before::Decided(true);
     }
-    let due = (progress.unit - schedule.warm_start) % schedule.update_every.max(1) == 0 && progress.step_in_unit < schedule.checks_per_unit;
+    let due = (progress.unit - schedule.warm_start).is_multiple_of(schedule.update_every.max(1)) && progress.step_in_unit < schedule.checks_per_unit;
     if due { Before::Check { mu_critic, mu_teacher } } else { Before::Decided(schedule.regularize_when_critic_prefers_own) }
 }
 

@@ -238,7 +238,7 @@ impl Mopo {
 
     /// Whether a rollout phase comes before this step's update.
     fn rollout_due(&self, progress: Progress) -> bool {
-        self.config.horizon > 0 && progress.step % self.config.rollout_every.max(1) == 0
+        self.config.horizon > 0 && progress.step.is_multiple_of(self.config.rollout_every.max(1))
     }
 
     /// MOPO's statistics of a step, after the base's.

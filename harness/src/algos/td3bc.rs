@@ -167,7 +167,7 @@ impl<N: Module> Td3<N> {
 
     /// Whether this critic step is followed by an actor step (every `policy_delay`-th).
     pub fn actor_due(&self) -> bool {
-        self.updates % self.settings.policy_delay.max(1) == 0
+        self.updates.is_multiple_of(self.settings.policy_delay.max(1))
     }
 
     /// Polyak updates of the target critics and the target actor.

@@ -96,10 +96,10 @@ fn check_all(registry: &Registry, ids: &[String], seed: u64, steps: Option<usize
 
 /// The traceback goes to the verbose log; the error itself carries the exception and message.
 fn report_env_error(error: EnvError, printer: &Printer) -> anyhow::Error {
-    if let crate::envs::Cause::Python(failure) = &error.cause {
-        if !failure.traceback.is_empty() {
-            printer.detail(format!("Python traceback ({} {}):\n{}", error.env, error.call, failure.traceback.trim_end()));
-        }
+    if let crate::envs::Cause::Python(failure) = &error.cause
+        && !failure.traceback.is_empty()
+    {
+        printer.detail(format!("Python traceback ({} {}):\n{}", error.env, error.call, failure.traceback.trim_end()));
     }
     error.into()
 }

@@ -205,7 +205,7 @@ fn table(runs: &Path, out: &Path, printer: &Printer) -> Result<()> {
     }
     text.push_str("\n## Made by\n\n");
     text.push_str(&crate::provenance::Provenance::collect().markdown());
-    crate::fsio::write_atomic(&out, text.as_bytes())?;
+    crate::fsio::write_atomic(out, text.as_bytes())?;
     printer.result(text.trim_end());
     Ok(())
 }

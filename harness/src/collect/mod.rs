@@ -6,6 +6,7 @@
 //! - `replay`: every transition the online DQN saw while training (discrete envs only);
 //! - `expert`: the final greedy policy; `noisy`: the final policy with ε = 0.2;
 //! - `random`: a uniform random policy; `mixed`: 80% of `random` followed by 20% of `expert`.
+//!
 //! For simglucose and Sales Promotion the behaviour is a fixed controller family (see `controller`):
 //! no learning agent, so no `replay` kind.
 

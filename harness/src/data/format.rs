@@ -474,10 +474,10 @@ pub fn check_content(path: &Path, manifest: &Manifest, t: &Transitions) -> Resul
     if episodes != manifest.counts.episodes {
         return Err(bad(format!("the arrays hold {episodes} episodes, but the manifest's counts.episodes says {}", manifest.counts.episodes)));
     }
-    if let Some(index) = &t.parent_index {
-        if let Some(row) = index.iter().position(|i| *i < 0) {
-            return Err(bad(format!("array 'parent_index' row {row} is {}: parent rows are not negative", index[row])));
-        }
+    if let Some(index) = &t.parent_index
+        && let Some(row) = index.iter().position(|i| *i < 0)
+    {
+        return Err(bad(format!("array 'parent_index' row {row} is {}: parent rows are not negative", index[row])));
     }
     Ok(())
 }

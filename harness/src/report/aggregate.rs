@@ -33,7 +33,7 @@ pub(super) fn summarise(key: &GroupKey, runs: &[&Run]) -> Group {
         final_mean,
         final_std,
         final_iqm: iqm(&finals),
-        final_iqm_ci: bootstrap_ci(&[finals.clone()], iqm, REPLICATES, seed_of(&label)),
+        final_iqm_ci: bootstrap_ci(std::slice::from_ref(&finals), iqm, REPLICATES, seed_of(&label)),
         final_returns: finals,
         best_mean,
         best_std,
@@ -75,7 +75,7 @@ pub(super) fn unnormalised_tasks(runs: &[Run]) -> Vec<(String, String, String, f
 pub(super) type NormalisedTasks = BTreeMap<(String, String), BTreeMap<(String, String), Vec<f64>>>;
 
 pub(super) fn normalised_tasks(runs: &[Run]) -> NormalisedTasks {
-    let mut by: BTreeMap<(String, String), BTreeMap<(String, String), Vec<f64>>> = BTreeMap::new();
+    let mut by: NormalisedTasks = BTreeMap::new();
     for run in runs {
         if let Some(score) = normalised(run) {
             by.entry((run.protocol.clone(), run.algo.clone())).or_default().entry((run.env.clone(), run.dataset.clone())).or_default().push(score);

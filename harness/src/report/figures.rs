@@ -78,7 +78,7 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, d
             let points = at
                 .iter()
                 .map(|(&x, ys)| {
-                    let (lo, hi) = bootstrap_ci(&[ys.clone()], mean, 2000, seed_of(&format!("{protocol}/{env}/{dataset}/{algo}/{x}")));
+                    let (lo, hi) = bootstrap_ci(std::slice::from_ref(ys), mean, 2000, seed_of(&format!("{protocol}/{env}/{dataset}/{algo}/{x}")));
                     (x as f64, mean(ys), lo, hi)
                 })
                 .collect();

@@ -224,7 +224,7 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>, scop
 /// Makers with their cell counts, most cells first (ties in the makers' order).
 fn most_first(made_by: BTreeMap<Option<Maker>, usize>) -> Vec<MadeBy> {
     let mut made_by: Vec<MadeBy> = made_by.into_iter().map(|(maker, cells)| MadeBy { maker, cells }).collect();
-    made_by.sort_by(|a, b| b.cells.cmp(&a.cells));
+    made_by.sort_by_key(|m| std::cmp::Reverse(m.cells));
     made_by
 }
 

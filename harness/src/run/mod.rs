@@ -610,9 +610,9 @@ fn train_fair(pack: &mut dyn Pack, lanes: &mut [Lane], data: &TensorDataset, env
         let stats = pack.update(&batches, progress);
         step += 1;
         bar.inc(1);
-        let stop = crate::interrupt::requested() && step % settings.log_every == 0 && step < settings.steps;
+        let stop = crate::interrupt::requested() && step.is_multiple_of(settings.log_every) && step < settings.steps;
         fair_step(pack, lanes, stats, step, stop, envs, plan).inspect_err(|_| bar.finish_and_clear())?;
-        if step % settings.eval_every == 0
+        if step.is_multiple_of(settings.eval_every)
             && let Some((last, _)) = lanes.iter().find_map(|lane| lane.cursor.position.last)
         {
             bar.set_message(format!("return {last:.1}"));
@@ -636,7 +636,7 @@ fn fair_step(pack: &mut dyn Pack, lanes: &mut [Lane], stats: Vec<Stats>, step: u
         log_events(lane.dir, pack.take_events(k))?;
         let position = &mut lane.cursor.position;
         position.step = step;
-        if step % settings.log_every == 0 || step == settings.steps {
+        if step.is_multiple_of(settings.log_every) || step == settings.steps {
             let means = match lane.accumulator.take() {
                 Ok(means) => means,
                 Err((name, value)) => {
@@ -650,10 +650,10 @@ fn fair_step(pack: &mut dyn Pack, lanes: &mut [Lane], stats: Vec<Stats>, step: u
             append(&lane.dir.join("metrics.csv"), &header, &row)?;
         }
     }
-    if step % settings.eval_every == 0 || step == settings.steps {
+    if step.is_multiple_of(settings.eval_every) || step == settings.steps {
         evaluate_lanes(pack, lanes, step, envs, plan)?;
     }
-    let due = step % settings.checkpoint_every == 0 || step == settings.steps;
+    let due = step.is_multiple_of(settings.checkpoint_every) || step == settings.steps;
     for (k, lane) in lanes.iter_mut().enumerate().filter(|(_, lane)| lane.active) {
         if (due || stop) && checkpoint(lane.dir, pack.member(k)?, &lane.cursor.sampler, &mut lane.cursor.position, step)? {
             lane.active = false;

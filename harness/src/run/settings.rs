@@ -104,7 +104,7 @@ impl TrainSettings {
         if let Some(pause) = self.pause_above.filter(|p| !p.is_finite()) {
             return Err(input_error!("[train] pause_above = {pause} must be a finite return"));
         }
-        if self.protocol == Protocol::Fair && self.checkpoint_every % self.log_every != 0 {
+        if self.protocol == Protocol::Fair && !self.checkpoint_every.is_multiple_of(self.log_every) {
             return Err(input_error!(
                 "[train] checkpoint_every ({}) must be a multiple of log_every ({}): checkpoints fall on logged steps",
                 self.checkpoint_every,

@@ -151,11 +151,11 @@ pub fn prepare(layout: &Layout, cells: &[&Cell], registry: &Registry, printer: &
                     done.push(dir);
                 }
             }
-            if let Some(file) = layout.behaviour_evaluation(cell, registry)? {
-                if !done.contains(&file) {
-                    ensure_behaviour_evaluation(layout, cell, &file, registry, printer)?;
-                    done.push(file);
-                }
+            if let Some(file) = layout.behaviour_evaluation(cell, registry)?
+                && !done.contains(&file)
+            {
+                ensure_behaviour_evaluation(layout, cell, &file, registry, printer)?;
+                done.push(file);
             }
         }
         drop(lock);
@@ -200,10 +200,13 @@ fn ensure_teacher(layout: &Layout, plan: &TeacherPlan, dir: &Path, printer: &Pri
 fn ensure_dynamics(layout: &Layout, plan: &spec::DynamicsPlan, dir: &Path, printer: &Printer) -> Result<()> {
     let data_dir = layout.dataset_dir(&plan.dataset);
     let data_key = data::read_manifest(&data_dir)?.key;
-    if let Ok(record) = crate::jobs::records::read::<crate::jobs::records::DynamicsRecord>(&dir.join("dynamics.json"), "dynamics record") {
-        if record.dataset_key == data_key && record.config == plan.config && record.seed == plan.seed && dir.join("dynamics.safetensors").is_file() {
-            return Ok(());
-        }
+    if let Ok(record) = crate::jobs::records::read::<crate::jobs::records::DynamicsRecord>(&dir.join("dynamics.json"), "dynamics record")
+        && record.dataset_key == data_key
+        && record.config == plan.config
+        && record.seed == plan.seed
+        && dir.join("dynamics.safetensors").is_file()
+    {
+        return Ok(());
     }
     let fit = crate::jobs::dynamics::train(&data_dir, &plan.config, plan.seed, dir, printer)?;
     printer.note(format!("dynamics for {} in {}: {} epochs, elites {:?}", plan.env, dir.display(), fit.epochs, fit.elites));

@@ -378,10 +378,10 @@ impl<'a> Resolver<'a> {
                     return Err(input_error!("{}: omission spec {} is for {}, not {}", at(env.datasets.span().start), omission.display(), loaded.env, spec.id));
                 }
             }
-            if let Some(fraction) = dataset.fraction {
-                if omission.is_none() || !(fraction > 0.0 && fraction <= 1.0) {
-                    return Err(input_error!("{}: a dataset's `fraction` ({fraction}) must be in (0, 1] and come with an `omission` spec", at(env.datasets.span().start)));
-                }
+            if let Some(fraction) = dataset.fraction
+                && (omission.is_none() || !(fraction > 0.0 && fraction <= 1.0))
+            {
+                return Err(input_error!("{}: a dataset's `fraction` ({fraction}) must be in (0, 1] and come with an `omission` spec", at(env.datasets.span().start)));
             }
             let label = dataset.label.clone().unwrap_or_else(|| match &omission {
                 Some(_) => format!("reduced-{}", dataset.kind.name()),
