@@ -145,7 +145,7 @@ fn padded(lo: f64, hi: f64) -> (f64, f64) {
 
 type Drawn = std::result::Result<(), Box<dyn std::error::Error>>;
 
-fn draw_curves<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, title: &str, x_label: &str, y_label: &str, curves: &[Curve]) -> Drawn
+fn draw_curves<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, title: &str, x_label: &str, y_label: &str, curves: &[Curve], y_spans: Option<(f64, f64)>) -> Drawn
 where
     DB::ErrorType: 'static,
 {
@@ -156,6 +156,9 @@ where
         x1 = x1.max(x);
         y0 = y0.min(y).min(lo);
         y1 = y1.max(y).max(hi);
+    }
+    if let Some((low, high)) = y_spans {
+        (y0, y1) = (y0.min(low), y1.max(high));
     }
     let ((x0, x1), (y0, y1)) = (padded(x0, x1), padded(y0, y1));
     root.fill(&WHITE)?;
@@ -263,12 +266,22 @@ const SIZE: (u32, u32) = (1000, 650);
 
 /// Line chart with bands, the legend in a column of its own (the figure widens to hold it).
 pub fn curves(stem: &Path, title: &str, x_label: &str, y_label: &str, curves: &[Curve]) -> Result<()> {
+    curves_spanning(stem, title, x_label, y_label, curves, None)
+}
+
+/// Line chart of fractions (performance profiles): the y axis always spans [0, 1], so a curve
+/// that stays at 0 or 1 reads as such, never on an axis of negative fractions.
+pub fn fractions(stem: &Path, title: &str, x_label: &str, y_label: &str, curves: &[Curve]) -> Result<()> {
+    curves_spanning(stem, title, x_label, y_label, curves, Some((0.0, 1.0)))
+}
+
+fn curves_spanning(stem: &Path, title: &str, x_label: &str, y_label: &str, curves: &[Curve], y_spans: Option<(f64, f64)>) -> Result<()> {
     if curves.iter().all(|c| c.points.is_empty()) {
         return Err(anyhow!("nothing to plot for {}", stem.display()));
     }
     let size = (SIZE.0 + legend_width(curves), SIZE.1);
     both_formats(stem, |file, svg| {
-        if svg { draw_curves(SVGBackend::new(file, size).into_drawing_area(), title, x_label, y_label, curves) } else { draw_curves(BitMapBackend::new(file, size).into_drawing_area(), title, x_label, y_label, curves) }
+        if svg { draw_curves(SVGBackend::new(file, size).into_drawing_area(), title, x_label, y_label, curves, y_spans) } else { draw_curves(BitMapBackend::new(file, size).into_drawing_area(), title, x_label, y_label, curves, y_spans) }
     })
 }
 

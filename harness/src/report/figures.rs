@@ -145,9 +145,7 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, d
     for protocol in protocols {
         let of_protocol: Vec<(&String, Vec<Vec<f64>>)> = tasks.iter().filter(|((p, _), _)| p == protocol).map(|((_, algo), t)| (algo, t.values().cloned().collect())).collect();
         let all: Vec<f64> = of_protocol.iter().flat_map(|(_, t)| t.iter().flatten().copied()).collect();
-        let (lo, hi) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
-        let (lo, hi) = (lo.min(0.0), hi.max(1.0));
-        let thresholds: Vec<f64> = (0..=100).map(|i| lo + (hi - lo) * i as f64 / 100.0).collect();
+        let thresholds = profile_thresholds(&all);
         let curves: Vec<Curve> = of_protocol
             .iter()
             .map(|(algo, t)| Curve {
@@ -158,7 +156,7 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, d
             .collect();
         let stem = dir.join(slug(&["profile", protocol]));
         let mode = runs.iter().find(|r| &r.protocol == protocol).map_or(Protocol::Fair, |r| r.mode);
-        plot::curves(&stem, &format!("Performance profile — protocol {protocol} ({})", protocol_short(mode)), "normalised final return τ (0 random, 1 behaviour's expert)", "fraction of runs above τ", &curves)?;
+        plot::fractions(&stem, &format!("Performance profile — protocol {protocol} ({})", protocol_short(mode)), "normalised final return τ (0 random, 1 behaviour's expert)", "fraction of runs above τ", &curves)?;
         made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
     }
     // Coverage maps of the datasets (kept versus omitted states): drawn from a sweep cell's
@@ -188,9 +186,31 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, d
     Ok(made)
 }
 
+/// The τ of a performance profile: from just below every score (where every run is above τ, so
+/// each curve starts at 1 and its drop shows) to the largest score, at least over [0, 1].
+fn profile_thresholds(scores: &[f64]) -> Vec<f64> {
+    let (lo, hi) = scores.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    let (lo, hi) = (lo.min(0.0), hi.max(1.0));
+    let lo = lo - 0.02 * (hi - lo);
+    (0..=100).map(|i| lo + (hi - lo) * i as f64 / 100.0).collect()
+}
+
 #[cfg(test)]
 mod tests {
-    use super::{counted, legend};
+    use super::{counted, legend, profile_thresholds};
+
+    /// LavaGap's runs all score the same below 0; a profile over τ starting at that score showed
+    /// a flat 0 ("no run above τ"), hiding that every run lies there.
+    #[test]
+    fn a_profile_starts_where_every_run_is_above_tau() {
+        let scores = [-0.036; 5];
+        let tau = profile_thresholds(&scores);
+        assert!(tau[0] < -0.036 && *tau.last().unwrap() >= 1.0, "{tau:?}");
+        let fractions = super::stats::profile(&[scores.to_vec()], &tau);
+        assert_eq!(fractions[0], 1.0);
+        assert_eq!(*fractions.last().unwrap(), 0.0);
+        assert_eq!(profile_thresholds(&[0.2, 3.5]).last(), Some(&3.5));
+    }
 
     #[test]
     fn legends_mark_diverged_runs() {
