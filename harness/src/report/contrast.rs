@@ -9,6 +9,7 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use serde::Serialize;
 
+use super::markdown::signed_figure;
 use super::stats::{REPLICATES, difference_ci, mean};
 use super::{GroupKey, Run, seed_of};
 use crate::run::settings::Protocol;
@@ -115,7 +116,7 @@ fn divergence(grouped: &BTreeMap<GroupKey, Vec<&Run>>) -> BTreeMap<(String, Stri
 }
 
 fn tasks_listed(contrasts: &[&Contrast]) -> String {
-    contrasts.iter().map(|c| format!("{} ({:+.1})", c.env, c.difference)).collect::<Vec<_>>().join(", ")
+    contrasts.iter().map(|c| format!("{} ({})", c.env, signed_figure(c.difference))).collect::<Vec<_>>().join(", ")
 }
 
 /// The section's Markdown: one table per protocol and measure, the divergence table, and the
@@ -144,8 +145,17 @@ pub(super) fn markdown(contrasts: &[Contrast], grouped: &BTreeMap<GroupKey, Vec<
         for c in rows {
             let mark = if c.exid_diverged + c.baseline_diverged > 0 { " †" } else { "" };
             md.push_str(&format!(
-                "| {} | {} | {}{mark} | {}, {} | {}, {} | {:+.1} [{:+.1}, {:+.1}] |\n",
-                c.env, c.dataset, c.exid, c.exid_seeds, c.baseline_seeds, c.exid_diverged, c.baseline_diverged, c.difference, c.ci.0, c.ci.1
+                "| {} | {} | {}{mark} | {}, {} | {}, {} | {} [{}, {}] |\n",
+                c.env,
+                c.dataset,
+                c.exid,
+                c.exid_seeds,
+                c.baseline_seeds,
+                c.exid_diverged,
+                c.baseline_diverged,
+                signed_figure(c.difference),
+                signed_figure(c.ci.0),
+                signed_figure(c.ci.1)
             ));
         }
         md.push('\n');
