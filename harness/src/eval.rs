@@ -169,6 +169,24 @@ fn report(episodes: Vec<Episode>, scoring: &Scoring) -> EvalReport {
     EvalReport { episodes, mean_return, std_return, mean_in_range }
 }
 
+/// The decimals a return needs: one from 1 up (CartPole's 236.2), two significant digits below
+/// (MiniGrid's returns lie in [0, 1]: 0.18, 0.031), so a small-scale task does not read
+/// "0.1 ± 0.1" and an interval "[-0.0, +0.3]".
+fn decimals(value: f64) -> usize {
+    let size = value.abs();
+    if size >= 1.0 || size == 0.0 || !size.is_finite() { 1 } else { (1 - size.log10().floor() as i64).clamp(1, 6) as usize }
+}
+
+/// A return (or a difference of returns) to [`decimals`]'s digits.
+pub fn figure(value: f64) -> String {
+    format!("{value:.*}", decimals(value))
+}
+
+/// As [`figure`], with its sign.
+pub fn signed_figure(value: f64) -> String {
+    format!("{value:+.*}", decimals(value))
+}
+
 pub fn mean_std(values: &[f64]) -> (f64, f64) {
     let n = values.len() as f64;
     if values.is_empty() {
@@ -181,10 +199,25 @@ pub fn mean_std(values: &[f64]) -> (f64, f64) {
 
 #[cfg(test)]
 mod tests {
+    use super::{figure, signed_figure};
+
     #[test]
     fn sample_standard_deviation() {
         let (mean, std) = super::mean_std(&[1.0, 2.0, 3.0, 4.0]);
         assert_eq!(mean, 2.5);
         assert!((std - 1.2909944487358056).abs() < 1e-12);
+    }
+
+    #[test]
+    fn returns_keep_the_digits_their_size_needs() {
+        assert_eq!(figure(236.17), "236.2");
+        assert_eq!(figure(1.0), "1.0");
+        assert_eq!(figure(0.0), "0.0");
+        assert_eq!(figure(0.1834), "0.18");
+        assert_eq!(figure(0.0312), "0.031");
+        assert_eq!(figure(-0.036), "-0.036");
+        assert_eq!(signed_figure(-0.0049), "-0.0049");
+        assert_eq!(signed_figure(0.134), "+0.13");
+        assert_eq!(signed_figure(155.04), "+155.0");
     }
 }

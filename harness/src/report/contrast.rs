@@ -9,9 +9,9 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use serde::Serialize;
 
-use super::markdown::signed_figure;
 use super::stats::{REPLICATES, difference_ci, mean};
 use super::{GroupKey, Run, seed_of};
+use crate::eval::signed_figure;
 use crate::run::settings::Protocol;
 
 /// The baseline ExID adds its regulariser to.

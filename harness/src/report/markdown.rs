@@ -3,6 +3,7 @@
 use std::collections::BTreeMap;
 
 use super::{Aggregate, BEHAVIOUR, Group, Improvement, Report, protocol_caption};
+use crate::eval::figure;
 use crate::run::settings::Protocol;
 
 /// The environments whose registry entry defines a published score, by id (none if the registry
@@ -87,24 +88,6 @@ fn teachers(rows: &[super::TeacherRow], unrecorded: usize) -> String {
 
 fn fmt(value: f64) -> String {
     if value.is_finite() { figure(value) } else { "–".to_string() }
-}
-
-/// The decimals a return needs: one from 1 up (CartPole's 236.2), two significant digits below
-/// (MiniGrid's returns lie in [0, 1]: 0.18, 0.031), so a small-scale task does not read
-/// "0.1 ± 0.1" and an interval "[-0.0, +0.3]".
-fn decimals(value: f64) -> usize {
-    let size = value.abs();
-    if size >= 1.0 || size == 0.0 || !size.is_finite() { 1 } else { (1 - size.log10().floor() as i64).clamp(1, 6) as usize }
-}
-
-/// A return (or a difference of returns) to [`decimals`]'s digits.
-pub(super) fn figure(value: f64) -> String {
-    format!("{value:.*}", decimals(value))
-}
-
-/// As [`figure`], with its sign.
-pub(super) fn signed_figure(value: f64) -> String {
-    format!("{value:+.*}", decimals(value))
 }
 
 pub(super) fn markdown(report: &Report, sources: &str, scope: &str, parts: &[super::load::Part], contrast_section: &str, scores: &BTreeMap<String, crate::envs::Score>) -> String {
@@ -335,22 +318,4 @@ pub(super) fn csv(report: &Report) -> String {
         ));
     }
     out
-}
-
-#[cfg(test)]
-mod tests {
-    use super::{figure, signed_figure};
-
-    #[test]
-    fn returns_keep_the_digits_their_size_needs() {
-        assert_eq!(figure(236.17), "236.2");
-        assert_eq!(figure(1.0), "1.0");
-        assert_eq!(figure(0.0), "0.0");
-        assert_eq!(figure(0.1834), "0.18");
-        assert_eq!(figure(0.0312), "0.031");
-        assert_eq!(figure(-0.036), "-0.036");
-        assert_eq!(signed_figure(-0.0049), "-0.0049");
-        assert_eq!(signed_figure(0.134), "+0.13");
-        assert_eq!(signed_figure(155.04), "+155.0");
-    }
 }
