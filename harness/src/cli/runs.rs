@@ -165,7 +165,12 @@ fn table(runs: &Path, out: &Path, printer: &Printer) -> Result<()> {
             add(true, Some(evaluation.report.mean_return), None, 0);
         }
     }
+    // Returns to the report's digits (two significant below 1: MiniGrid's lie in [0, 1]); shares in range, in %, to one.
     let ms = |values: &[f64]| {
+        let (mean, std) = crate::eval::mean_std(values);
+        if values.is_empty() { "–".to_string() } else { format!("{} ± {}", crate::eval::figure(mean), crate::eval::figure(std)) }
+    };
+    let percent = |values: &[f64]| {
         let (mean, std) = crate::eval::mean_std(values);
         if values.is_empty() { "–".to_string() } else { format!("{mean:.1} ± {std:.1}") }
     };
@@ -195,7 +200,7 @@ fn table(runs: &Path, out: &Path, printer: &Printer) -> Result<()> {
     for ((suite, protocol, env, dataset, algo), g) in &groups {
         let updates = if g.algo.is_some_and(crate::algos::Algo::needs_teacher) { g.teacher_updates.iter().map(|u| u.to_string()).collect::<Vec<_>>().join(", ") } else { "–".into() };
         let steps = if g.algo.is_none() { "–".into() } else { format!("{:.0}", g.steps.iter().sum::<u64>() as f64 / g.steps.len().max(1) as f64) };
-        let in_range = if with_in_range { format!(" {} |", ms(&g.in_range)) } else { String::new() };
+        let in_range = if with_in_range { format!(" {} |", percent(&g.in_range)) } else { String::new() };
         let broke_down = if g.broke_down > 0 { format!(" ({} broke down)", g.broke_down) } else { String::new() };
         let (mark, diverged) = if g.diverged > 0 { (" †", format!("**{} of {}**{broke_down}", g.diverged, g.seeds.len())) } else { ("", "0".to_string()) };
         text.push_str(&format!("| {suite} | {protocol} | {env} | `{dataset}` | {algo}{mark} | {} | {diverged} | {} | {} |{in_range} {steps} | {updates} |\n", g.seeds.len(), ms(&g.finals), ms(&g.bests)));
