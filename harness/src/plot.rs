@@ -4,6 +4,8 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, anyhow};
+use plotters::coord::ranged1d::Ranged;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 /// One group of points with its legend label and colour.
@@ -78,7 +80,17 @@ pub fn scatter_png(path: &Path, title: &str, x_label: &str, y_label: &str, serie
             .x_label_area_size(50)
             .y_label_area_size(70)
             .build_cartesian_2d(x0..x1, y0..y1)?;
-        chart.configure_mesh().x_desc(x_label).y_desc(y_label).label_style(("sans-serif", 18)).draw()?;
+        let (x_ticks, y_ticks) = (tick_labels(f64::from(x0), f64::from(x1)), tick_labels(f64::from(y0), f64::from(y1)));
+        chart
+            .configure_mesh()
+            .x_labels(TICKS)
+            .y_labels(TICKS)
+            .x_desc(x_label)
+            .y_desc(y_label)
+            .x_label_formatter(&|x: &f32| x_ticks(&f64::from(*x)))
+            .y_label_formatter(&|y: &f32| y_ticks(&f64::from(*y)))
+            .label_style(("sans-serif", 18))
+            .draw()?;
         for s in series {
             let color = s.color;
             chart
@@ -145,6 +157,26 @@ fn padded(lo: f64, hi: f64) -> (f64, f64) {
 
 type Drawn = std::result::Result<(), Box<dyn std::error::Error>>;
 
+/// Labelled ticks an axis (plotters' default, set explicitly so `tick_labels` sees the same).
+const TICKS: usize = 11;
+
+/// Tick labels for the axis from `lo` to `hi`: as many decimals as the step between plotters'
+/// ticks needs, so episodes read "20", not "20.0", and fractions "0.1", not "0.10"; and a tick at
+/// zero reads "0.0", not "-0.0" (a step summed from a negative start lands a hair below zero).
+fn tick_labels(lo: f64, hi: f64) -> impl Fn(&f64) -> String {
+    let ticks = if lo < hi { RangedCoordf64::from(lo..hi).key_points(TICKS) } else { Vec::new() };
+    let step = ticks.windows(2).map(|pair| pair[1] - pair[0]).fold(f64::INFINITY, f64::min);
+    let whole = |decimals: i32| {
+        let scaled = step * 10f64.powi(decimals);
+        (scaled - scaled.round()).abs() < 1e-6 * scaled.max(1.0)
+    };
+    let decimals = if step.is_finite() && step > 0.0 { (0..12).find(|&d| whole(d)).unwrap_or(12) as usize } else { 1 };
+    move |value| {
+        let label = format!("{value:.decimals$}");
+        if label.bytes().all(|b| matches!(b, b'-' | b'0' | b'.')) { label.trim_start_matches('-').to_string() } else { label }
+    }
+}
+
 fn draw_curves<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, title: &str, x_label: &str, y_label: &str, curves: &[Curve], y_spans: Option<(f64, f64)>) -> Drawn
 where
     DB::ErrorType: 'static,
@@ -167,7 +199,8 @@ where
     let body = root.titled(title, title_font(title, 1800))?;
     let (plot_area, legend_area) = body.split_horizontally(body.dim_in_pixel().0.saturating_sub(legend_width(curves)));
     let mut chart = ChartBuilder::on(&plot_area).margin(20).x_label_area_size(50).y_label_area_size(80).build_cartesian_2d(x0..x1, y0..y1)?;
-    chart.configure_mesh().x_desc(x_label).y_desc(y_label).label_style(("sans-serif", 18)).draw()?;
+    let (x_ticks, y_ticks) = (tick_labels(x0, x1), tick_labels(y0, y1));
+    chart.configure_mesh().x_labels(TICKS).y_labels(TICKS).x_desc(x_label).y_desc(y_label).x_label_formatter(&x_ticks).y_label_formatter(&y_ticks).label_style(("sans-serif", 18)).draw()?;
     for (index, curve) in curves.iter().enumerate() {
         let color = curve.color;
         if curve.points.iter().any(|p| p.2 != p.1 || p.3 != p.1) {
@@ -235,6 +268,8 @@ where
             let index = centre.round();
             if (centre - index).abs() < 1e-6 && index >= 0.0 { names.get(index as usize).cloned().unwrap_or_default() } else { String::new() }
         })
+        .y_labels(TICKS)
+        .y_label_formatter(&tick_labels(y0, y1))
         .y_desc(y_label)
         .label_style(("sans-serif", 18))
         .draw()?;
@@ -296,12 +331,27 @@ pub fn intervals(stem: &Path, title: &str, y_label: &str, groups: &[String], bar
 
 #[cfg(test)]
 mod tests {
-    use super::padded;
+    use super::{padded, tick_labels};
 
     #[test]
     fn a_constant_series_gets_an_axis_whose_ticks_differ() {
         assert_eq!(padded(0.0, 0.0), (-0.5, 0.5));
         assert_eq!(padded(613.7, 613.7), (613.7 - 6.137, 613.7 + 6.137));
         assert_eq!(padded(0.0, 10.0), (-0.5, 10.5));
+    }
+
+    #[test]
+    fn ticks_carry_the_decimals_their_step_needs_and_zero_has_no_sign() {
+        // An episode axis (-10 to 210) steps by 20: whole numbers.
+        let episodes = tick_labels(-10.0, 210.0);
+        assert_eq!((episodes(&20.0), episodes(&200.0)), ("20".to_string(), "200".to_string()));
+        // A return axis (-1.1 to 1.1) steps by 0.2: one decimal; a tick summed to -1e-16 is 0.
+        let returns = tick_labels(-1.1, 1.1);
+        assert_eq!((returns(&-0.4), returns(&-1.1e-16)), ("-0.4".to_string(), "0.0".to_string()));
+        // A profile's axis (-0.05 to 1.05) steps by 0.1, not 0.10.
+        assert_eq!(tick_labels(-0.05, 1.05)(&0.3), "0.3");
+        // A narrow axis steps by 0.005: three decimals.
+        assert_eq!(tick_labels(0.0, 0.04)(&0.015), "0.015");
+        assert_eq!(tick_labels(3.0, 3.0)(&3.0), "3.0");
     }
 }
