@@ -45,7 +45,7 @@
 use std::borrow::Borrow;
 use std::collections::BTreeMap;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use tch::nn::Module;
 use tch::{Kind, Tensor};
@@ -321,36 +321,44 @@ impl Exid {
 /// so the other seeds' gradients never see it: every seed computes the bits it computes alone
 /// (`tests/pack.rs`). Its MC-dropout checks run on a view of its slice of the stacked critic.
 pub struct ExidPack {
-    members: Vec<Exid>,
+    /// The seeds' learners; the stack holds their critics (their guides stay in them).
+    seeds: pack::Members<Exid>,
     critic: Cql<StackedMlp>,
-    /// Whether member k's critic holds the stack's current state of seed k (its guide always does).
-    synced: Vec<bool>,
 }
 
 impl ExidPack {
     /// The pack of `members` (each built as its seed's single run builds it).
     pub fn new(members: Vec<Exid>) -> Result<ExidPack> {
-        let first = members.first().context("a pack needs at least one seed")?;
-        let critic = first.cql.stacked(members.len() as i64);
-        let synced = vec![true; members.len()];
-        let mut pack = ExidPack { members, critic, synced };
+        let seeds = pack::Members::new(members)?;
+        let critic = seeds.first().cql.stacked(seeds.count() as i64);
+        let mut pack = ExidPack { seeds, critic };
         pack.restack()?;
         Ok(pack)
     }
 }
 
+impl pack::Member for Exid {
+    fn stacked_part(&self) -> &dyn Learner {
+        &self.cql
+    }
+
+    fn stacked_part_mut(&mut self) -> &mut dyn Learner {
+        &mut self.cql
+    }
+}
+
 impl Pack for ExidPack {
     fn len(&self) -> usize {
-        self.members.len()
+        self.seeds.count()
     }
 
     fn update(&mut self, batches: &[Batch], progress: Progress) -> Vec<Stats> {
         let batch = pack::stack_batches(batches);
         let terms = self.critic.terms(&batch);
-        let (form, lambda) = (self.members[0].guide.config.form, self.members[0].guide.config.lambda);
+        let (form, lambda) = (self.seeds.first().guide.config.form, self.seeds.first().guide.config.lambda);
         let q_target = Exid::target_q(form, &self.critic.critic, &batch.observations);
         let net = &self.critic.critic.net;
-        let steps: Vec<Regularized> = (self.members.iter_mut().zip(batches).enumerate())
+        let steps: Vec<Regularized> = (self.seeds.members.iter_mut().zip(batches).enumerate())
             .map(|(k, (member, batch))| member.guide.regularize(batch, &terms.q.get(k as i64), &pack::seed_value(&q_target, k), || net.member(k as i64), progress))
             .collect();
         // The seeds' losses summed (each seed's slice of the gradient is its own loss's), with
@@ -360,9 +368,9 @@ impl Pack for ExidPack {
             loss = loss + &step.reg.value * lambda;
         }
         self.critic.critic.step(&loss);
-        self.synced.fill(false);
+        self.seeds.behind();
         let critic_stats = super::cql::stats(&terms, &batch);
-        (steps.iter().zip(&self.members).enumerate())
+        (steps.iter().zip(&self.seeds.members).enumerate())
             .map(|(k, (step, member))| {
                 let mut stats: Stats = critic_stats.iter().map(|(name, value)| (*name, pack::seed_value(value, k))).collect();
                 stats.extend(member.guide.stats(step));
@@ -372,21 +380,15 @@ impl Pack for ExidPack {
     }
 
     fn member(&mut self, k: usize) -> Result<&mut dyn Learner> {
-        if !self.synced[k] {
-            pack::copy_out(&self.critic, k, &mut self.members[k].cql)?;
-            self.synced[k] = true;
-        }
-        Ok(&mut self.members[k])
+        Ok(self.seeds.current(k, &self.critic)?)
     }
 
     fn restack(&mut self) -> Result<()> {
-        pack::stack_into(&mut self.critic, &self.members.iter().map(|member| &member.cql as &dyn Learner).collect::<Vec<_>>())?;
-        self.synced.fill(true);
-        Ok(())
+        self.seeds.restack(&mut self.critic)
     }
 
     fn take_events(&mut self, k: usize) -> Vec<serde_json::Value> {
-        std::mem::take(&mut self.members[k].guide.events)
+        std::mem::take(&mut self.seeds.members[k].guide.events)
     }
 
     fn greedy_actions(&mut self, states: &Tensor) -> Result<Tensor> {

@@ -28,7 +28,7 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
@@ -298,27 +298,35 @@ impl Learner for ExidSac {
 /// seed computes the bits it computes alone (`tests/pack.rs`); its MC-dropout checks run on a
 /// view of its slice of the stacked first critic.
 pub struct ExidSacPack {
-    members: Vec<ExidSac>,
+    /// The seeds' learners; the stack holds their CQL-SACs (their guides stay in them).
+    seeds: pack::Members<ExidSac>,
     stack: CqlSac<StackedMlp>,
-    /// Whether member k's CQL-SAC holds the stack's current state of seed k (its guide always does).
-    synced: Vec<bool>,
 }
 
 impl ExidSacPack {
     /// The pack of `members` (each built as its seed's single run builds it).
     pub fn new(members: Vec<ExidSac>) -> Result<ExidSacPack> {
-        let first = members.first().context("a pack needs at least one seed")?;
-        let stack = first.cql.stacked(members.len() as i64);
-        let synced = vec![true; members.len()];
-        let mut pack = ExidSacPack { members, stack, synced };
+        let seeds = pack::Members::new(members)?;
+        let stack = seeds.first().cql.stacked(seeds.count() as i64);
+        let mut pack = ExidSacPack { seeds, stack };
         pack.restack()?;
         Ok(pack)
     }
 }
 
+impl pack::Member for ExidSac {
+    fn stacked_part(&self) -> &dyn Learner {
+        &self.cql
+    }
+
+    fn stacked_part_mut(&mut self) -> &mut dyn Learner {
+        &mut self.cql
+    }
+}
+
 impl Pack for ExidSacPack {
     fn len(&self) -> usize {
-        self.members.len()
+        self.seeds.count()
     }
 
     fn update(&mut self, batches: &[Batch], progress: Progress) -> Vec<Stats> {
@@ -326,14 +334,14 @@ impl Pack for ExidSacPack {
         let terms = self.stack.sac.critic_terms(&batch);
         let penalty = self.stack.penalty(&terms, &batch);
         let sac = &self.stack.sac;
-        let covered: Vec<Tensor> = (self.members.iter().zip(batches)).map(|(member, batch)| member.guide.rules.evaluate(&batch.observations).covered.to_kind(Kind::Float)).collect();
+        let covered: Vec<Tensor> = (self.seeds.members.iter().zip(batches)).map(|(member, batch)| member.guide.rules.evaluate(&batch.observations).covered.to_kind(Kind::Float)).collect();
         let (policy, taught) = tch::no_grad(|| {
-            let taught: Vec<Tensor> = (self.members.iter().zip(batches)).map(|(member, batch)| member.guide.teacher_unit(&sac.space, &batch.observations)).collect();
+            let taught: Vec<Tensor> = (self.seeds.members.iter().zip(batches)).map(|(member, batch)| member.guide.teacher_unit(&sac.space, &batch.observations)).collect();
             (sac.actor.deterministic(&terms.states), Tensor::stack(&taught, 0))
         });
         let (p1, p2) = sac.critic.q(&terms.states, &policy);
         let (t1, t2) = sac.critic.q(&terms.states, &taught);
-        let steps: Vec<Regularized> = (self.members.iter_mut().zip(batches).zip(covered).enumerate())
+        let steps: Vec<Regularized> = (self.seeds.members.iter_mut().zip(batches).zip(covered).enumerate())
             .map(|(k, ((member, batch), covered))| {
                 let k = k as i64;
                 let (states, policy, taught) = (terms.states.get(k), policy.get(k), taught.get(k));
@@ -344,7 +352,7 @@ impl Pack for ExidSacPack {
             .collect();
         // The seeds' losses summed (each seed's slice of the gradient is its own loss's), with
         // L_r only for the seeds whose gate applies it, in the order a single run adds it.
-        let lambda = self.members[0].guide.config.lambda;
+        let lambda = self.seeds.first().guide.config.lambda;
         let mut loss = self.stack.critic_loss(&terms, &penalty).sum(Kind::Float);
         for step in steps.iter().filter(|step| step.apply) {
             loss = loss + &step.value * lambda;
@@ -355,8 +363,8 @@ impl Pack for ExidSacPack {
         let (actor_loss, log_prob) = sac.actor_step(&terms.states);
         let mut stacked_stats = sac.stats(&terms, actor_loss, log_prob);
         stacked_stats.push(("cql_penalty", penalty.detach()));
-        self.synced.fill(false);
-        (steps.iter().zip(&self.members).enumerate())
+        self.seeds.behind();
+        (steps.iter().zip(&self.seeds.members).enumerate())
             .map(|(k, (step, member))| {
                 let mut stats: Stats = stacked_stats.iter().map(|(name, value)| (*name, pack::seed_value(value, k))).collect();
                 stats.extend(member.guide.stats(step));
@@ -366,21 +374,15 @@ impl Pack for ExidSacPack {
     }
 
     fn member(&mut self, k: usize) -> Result<&mut dyn Learner> {
-        if !self.synced[k] {
-            pack::copy_out(&self.stack, k, &mut self.members[k].cql)?;
-            self.synced[k] = true;
-        }
-        Ok(&mut self.members[k])
+        Ok(self.seeds.current(k, &self.stack)?)
     }
 
     fn restack(&mut self) -> Result<()> {
-        pack::stack_into(&mut self.stack, &self.members.iter().map(|member| &member.cql as &dyn Learner).collect::<Vec<_>>())?;
-        self.synced.fill(true);
-        Ok(())
+        self.seeds.restack(&mut self.stack)
     }
 
     fn take_events(&mut self, k: usize) -> Vec<serde_json::Value> {
-        std::mem::take(&mut self.members[k].guide.events)
+        std::mem::take(&mut self.seeds.members[k].guide.events)
     }
 }
 

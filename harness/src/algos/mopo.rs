@@ -18,7 +18,7 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
@@ -322,52 +322,51 @@ impl Learner for Mopo {
 /// frozen one for every seed. Each seed's stacked base then learns from the minibatch it would
 /// learn from alone, so every seed computes the bits it computes alone (`tests/pack.rs`).
 pub struct MopoPack {
-    members: Vec<Mopo>,
+    /// The seeds' learners; the stack holds their base learners (the rest stays in them).
+    seeds: pack::Members<Mopo>,
     stack: Box<dyn Learner>,
-    /// Whether member k's base holds the stack's current state of seed k (the rest it always does).
-    synced: Vec<bool>,
 }
 
 impl MopoPack {
     /// The pack of `members` (each built as its seed's single run builds it).
     pub fn new(members: Vec<Mopo>) -> Result<MopoPack> {
-        let first = members.first().context("a pack needs at least one seed")?;
-        let stack = first.stacked_base(members.len() as i64);
-        let synced = vec![true; members.len()];
-        let mut pack = MopoPack { members, stack, synced };
+        let seeds = pack::Members::new(members)?;
+        let stack = seeds.first().stacked_base(seeds.count() as i64);
+        let mut pack = MopoPack { seeds, stack };
         pack.restack()?;
         Ok(pack)
     }
+}
 
-    /// Copy seed k's base out of the stack, if it is not current.
-    fn sync(&mut self, k: usize) -> Result<()> {
-        if !self.synced[k] {
-            pack::copy_out(self.stack.as_ref(), k, self.members[k].base_mut())?;
-            self.synced[k] = true;
-        }
-        Ok(())
+impl pack::Member for Mopo {
+    fn stacked_part(&self) -> &dyn Learner {
+        self.base()
+    }
+
+    fn stacked_part_mut(&mut self) -> &mut dyn Learner {
+        self.base_mut()
     }
 }
 
 impl Pack for MopoPack {
     fn len(&self) -> usize {
-        self.members.len()
+        self.seeds.count()
     }
 
     fn update(&mut self, batches: &[Batch], progress: Progress) -> Vec<Stats> {
-        let rolls = self.members[0].rollout_due(progress);
+        let rolls = self.seeds.first().rollout_due(progress);
         let mut mixed = Vec::with_capacity(batches.len());
         for (k, batch) in batches.iter().enumerate() {
             if rolls {
                 // The rollouts act with the seed's current policy. A failed copy is a broken
                 // invariant of the pack (the same names and shapes it stacked).
-                self.sync(k).expect("a seed's base learner copies out of its pack");
+                self.seeds.current(k, self.stack.as_ref()).expect("a seed's base learner copies out of its pack");
             }
-            mixed.push(self.members[k].prepare(batch, progress).unwrap_or_else(|| batch.shallow_clone()));
+            mixed.push(self.seeds.members[k].prepare(batch, progress).unwrap_or_else(|| batch.shallow_clone()));
         }
         let stats = self.stack.update(&pack::stack_batches(&mixed), progress);
-        self.synced.fill(false);
-        (self.members.iter().enumerate())
+        self.seeds.behind();
+        (self.seeds.members.iter().enumerate())
             .map(|(k, member)| {
                 let mut seed: Stats = stats.iter().map(|(name, value)| (*name, pack::seed_value(value, k))).collect();
                 seed.extend(member.model_stats());
@@ -377,14 +376,11 @@ impl Pack for MopoPack {
     }
 
     fn member(&mut self, k: usize) -> Result<&mut dyn Learner> {
-        self.sync(k)?;
-        Ok(&mut self.members[k])
+        Ok(self.seeds.current(k, self.stack.as_ref())?)
     }
 
     fn restack(&mut self) -> Result<()> {
-        pack::stack_into(self.stack.as_mut(), &self.members.iter().map(Mopo::base).collect::<Vec<_>>())?;
-        self.synced.fill(true);
-        Ok(())
+        self.seeds.restack(self.stack.as_mut())
     }
 
     fn take_events(&mut self, _k: usize) -> Vec<serde_json::Value> {

@@ -165,21 +165,83 @@ impl Pack for Solo<'_> {
     }
 }
 
+/// A pack's member learner: the part of it that the pack's stack holds for its seed (all of a
+/// stackable learner; ExID's critic, its guide staying in the member).
+pub trait Member {
+    fn stacked_part(&self) -> &dyn Learner;
+    fn stacked_part_mut(&mut self) -> &mut dyn Learner;
+}
+
+impl<L: Stack> Member for L {
+    fn stacked_part(&self) -> &dyn Learner {
+        self
+    }
+
+    fn stacked_part_mut(&mut self) -> &mut dyn Learner {
+        self
+    }
+}
+
+/// The seeds of a pack: each seed's member learner, and whether its stacked part holds the
+/// stack's current state of its seed. A stacked update leaves every member behind
+/// ([`Members::behind`]); a member is brought up to date only when the run loop asks for it
+/// ([`Members::current`]), to evaluate, check or checkpoint that seed.
+pub struct Members<M> {
+    pub members: Vec<M>,
+    synced: Vec<bool>,
+}
+
+impl<M: Member> Members<M> {
+    pub fn new(members: Vec<M>) -> Result<Members<M>> {
+        anyhow::ensure!(!members.is_empty(), "a pack needs at least one seed");
+        let synced = vec![true; members.len()];
+        Ok(Members { members, synced })
+    }
+
+    /// How many seeds.
+    pub fn count(&self) -> usize {
+        self.members.len()
+    }
+
+    pub fn first(&self) -> &M {
+        &self.members[0]
+    }
+
+    /// After a step of the stack: no member holds its seed's current state.
+    pub fn behind(&mut self) {
+        self.synced.fill(false);
+    }
+
+    /// Seed k's member, its stacked part copied out of `stack` first if it is behind.
+    pub fn current(&mut self, k: usize, stack: &dyn Learner) -> Result<&mut M> {
+        if !self.synced[k] {
+            copy_out(stack, k, self.members[k].stacked_part_mut())?;
+            self.synced[k] = true;
+        }
+        Ok(&mut self.members[k])
+    }
+
+    /// Take the members' stacked parts into `stack` (at the start, and after checkpoints were
+    /// restored into the members).
+    pub fn restack(&mut self, stack: &mut dyn Learner) -> Result<()> {
+        stack_into(stack, &self.members.iter().map(Member::stacked_part).collect::<Vec<_>>())?;
+        self.synced.fill(true);
+        Ok(())
+    }
+}
+
 /// K seeds of a stackable learner as one.
 pub struct Stacked<L: Stack> {
-    members: Vec<L>,
+    seeds: Members<L>,
     stack: L::Stacked,
-    /// Whether member k holds the stack's current state of seed k.
-    synced: Vec<bool>,
 }
 
 impl<L: Stack> Stacked<L> {
     /// The stack of `members` (each built as its seed's single run builds it).
     pub fn new(members: Vec<L>) -> Result<Stacked<L>> {
-        let first = members.first().context("a pack needs at least one seed")?;
-        let stack = first.stacked(members.len() as i64);
-        let synced = vec![true; members.len()];
-        let mut pack = Stacked { members, stack, synced };
+        let seeds = Members::new(members)?;
+        let stack = seeds.first().stacked(seeds.count() as i64);
+        let mut pack = Stacked { seeds, stack };
         pack.restack()?;
         Ok(pack)
     }
@@ -187,29 +249,23 @@ impl<L: Stack> Stacked<L> {
 
 impl<L: Stack> Pack for Stacked<L> {
     fn len(&self) -> usize {
-        self.members.len()
+        self.seeds.count()
     }
 
     fn update(&mut self, batches: &[Batch], progress: Progress) -> Vec<Stats> {
         let stats = self.stack.update(&stack_batches(batches), progress);
-        self.synced.fill(false);
+        self.seeds.behind();
         (0..batches.len() as i64)
             .map(|k| stats.iter().map(|(name, value)| (*name, seed_value(value, k as usize))).collect())
             .collect()
     }
 
     fn member(&mut self, k: usize) -> Result<&mut dyn Learner> {
-        if !self.synced[k] {
-            copy_out(&self.stack, k, &mut self.members[k])?;
-            self.synced[k] = true;
-        }
-        Ok(&mut self.members[k])
+        Ok(self.seeds.current(k, &self.stack)?)
     }
 
     fn restack(&mut self) -> Result<()> {
-        stack_into(&mut self.stack, &self.members.iter().map(|member| member as &dyn Learner).collect::<Vec<_>>())?;
-        self.synced.fill(true);
-        Ok(())
+        self.seeds.restack(&mut self.stack)
     }
 
     fn take_events(&mut self, _k: usize) -> Vec<serde_json::Value> {
