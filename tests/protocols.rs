@@ -258,6 +258,36 @@ fn the_report_contrasts_exid_with_cql_on_each_protocol_and_on_the_frozen_measure
     assert!(md.contains("| exid | fair | 1 | 5 | 0 |"), "the divergence table: {md}");
 }
 
+/// The fair protocol's contrast at every evaluation: a lead at the first evaluation that is gone
+/// by the last is shown where it is (bold, its interval above 0), and the last step's figure is
+/// the final contrast's, interval and all.
+#[test]
+fn the_report_contrasts_exid_with_cql_at_every_evaluation_step() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("sweep");
+    for (index, seed) in [1u64, 2, 3, 4, 5].into_iter().enumerate() {
+        let spread = [0.0, 4.0, -2.0, 2.0, -4.0][index];
+        for (algo, early, last) in [("exid", 150.0 + spread, 100.0 + spread), ("cql", 100.0 - spread, 100.0 - spread)] {
+            fake_cell(&dir, algo, "fair", seed, last, None);
+            let evaluations = format!("step,mean_return\n500,{early}\n1000,{last}\n");
+            std::fs::write(dir.join(format!("cells/{algo}-fair-{seed}/run/evaluations.csv")), evaluations).unwrap();
+        }
+    }
+    let out = tmp.path().join("report");
+    exid(&["report", dir.to_str().unwrap(), "--out", out.to_str().unwrap()], tmp.path());
+    let report = json(&out.join("report.json"))["report"].clone();
+    let steps = report["contrasts_by_step"].as_array().unwrap();
+    assert_eq!(steps.iter().map(|c| c["step"].as_u64().unwrap()).collect::<Vec<_>>(), [500, 1000], "{steps:?}");
+    assert_eq!(steps[0]["difference"], 50.0);
+    assert!(steps[0]["ci"][0].as_f64().unwrap() > 0.0, "{:?}", steps[0]);
+    let last = &report["contrasts"].as_array().unwrap().iter().find(|c| c["measure"] == "final").unwrap().clone();
+    assert_eq!((&steps[1]["difference"], &steps[1]["ci"]), (&last["difference"], &last["ci"]), "the last step is the final contrast");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("### `fair`, by evaluation step"), "{md}");
+    assert!(md.contains("| env | dataset | ExID variant | step 500 | step 1000 |"), "{md}");
+    assert!(md.contains("| CartPole-v1 | reduced-replay | exid | **+50.0 ["), "{md}");
+}
+
 /// A task where every seed of ExID and of CQL returns 0 (a sparse-reward task no learner solves):
 /// the paper's percentage has no value there and says so instead of printing NaN, and the
 /// contrast is an exact tie, not a difference that more seeds might resolve.

@@ -2,8 +2,11 @@
 //! the difference of mean final returns with a bootstrap 95% CI (each group's seeds redrawn on
 //! their own, as two independent samples), on the protocol's own measure and, for interleaved
 //! runs, on the frozen evaluation of the final policy on the fair protocol's episodes, the one
-//! measure on which protocols compare. The section ends in plain answers that count the tasks
-//! whose interval lies above or below zero, and the diverged runs of each variant.
+//! measure on which protocols compare; and, for the fair protocol, the same difference at every
+//! frozen-policy evaluation, which shows where in training a lead appears or is lost (ExID's
+//! warm start keeps L_r on every step; its gate then turns it off). The section ends in plain
+//! answers that count the tasks whose interval lies above or below zero, and the diverged runs of
+//! each variant.
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -45,17 +48,36 @@ pub struct Contrast {
 
 impl Contrast {
     fn verdict(&self) -> Verdict {
-        if self.ci.0 > 0.0 {
-            Verdict::Above
-        } else if self.ci.1 < 0.0 {
-            Verdict::Below
-        } else if self.difference == 0.0 && self.ci == (0.0, 0.0) {
-            // Every resample's difference is 0: both groups' seeds all returned the same figure,
-            // so more seeds of the same kind would not resolve it either way.
-            Verdict::Tie
-        } else {
-            Verdict::Unresolved
-        }
+        verdict(self.difference, self.ci)
+    }
+}
+
+/// ExID − CQL at one frozen-policy evaluation of the fair protocol (the last is the final one).
+#[derive(Debug, Clone, Serialize)]
+pub struct StepContrast {
+    pub protocol: String,
+    pub env: String,
+    pub dataset: String,
+    pub exid: String,
+    /// Gradient steps trained before the evaluation.
+    pub step: u64,
+    pub difference: f64,
+    pub ci: (f64, f64),
+    pub exid_seeds: usize,
+    pub baseline_seeds: usize,
+}
+
+fn verdict(difference: f64, ci: (f64, f64)) -> Verdict {
+    if ci.0 > 0.0 {
+        Verdict::Above
+    } else if ci.1 < 0.0 {
+        Verdict::Below
+    } else if difference == 0.0 && ci == (0.0, 0.0) {
+        // Every resample's difference is 0: both groups' seeds all returned the same figure,
+        // so more seeds of the same kind would not resolve it either way.
+        Verdict::Tie
+    } else {
+        Verdict::Unresolved
     }
 }
 
@@ -81,7 +103,7 @@ pub(super) fn contrasts(grouped: &BTreeMap<GroupKey, Vec<&Run>>) -> Vec<Contrast
         }
         for (measure, exid, base) in measures {
             let (Some(exid), Some(base)) = (exid, base) else { continue };
-            let label = format!("{protocol}/{env}/{dataset}/{algo}/{measure:?}");
+            let label = if measure == Measure::Final { final_label(protocol, env, dataset, algo) } else { format!("{protocol}/{env}/{dataset}/{algo}/{measure:?}") };
             out.push(Contrast {
                 protocol: protocol.clone(),
                 env: env.clone(),
@@ -98,6 +120,86 @@ pub(super) fn contrasts(grouped: &BTreeMap<GroupKey, Vec<&Run>>) -> Vec<Contrast
         }
     }
     out
+}
+
+/// The bootstrap stream's label of a final contrast.
+fn final_label(protocol: &str, env: &str, dataset: &str, algo: &str) -> String {
+    format!("{protocol}/{env}/{dataset}/{algo}/{:?}", Measure::Final)
+}
+
+/// Every ExID group of the fair protocol against its CQL group at each evaluation step that every
+/// run of both groups made, where there are at least two such steps (with one, it is the final
+/// contrast).
+pub(super) fn by_step(grouped: &BTreeMap<GroupKey, Vec<&Run>>) -> Vec<StepContrast> {
+    let mut out = Vec::new();
+    for ((protocol, env, dataset, algo), runs) in grouped {
+        if !runs[0].exid || runs[0].mode != Protocol::Fair {
+            continue;
+        }
+        let Some(baseline) = grouped.get(&(protocol.clone(), env.clone(), dataset.clone(), BASELINE.to_string())) else { continue };
+        let at = |run: &Run, step: f64| run.curve.iter().find(|(s, _)| *s == step).map(|(_, value)| *value);
+        let both = || runs.iter().chain(baseline.iter());
+        let steps: Vec<f64> = runs[0].curve.iter().map(|(step, _)| *step).filter(|&step| both().all(|run| at(run, step).is_some())).collect();
+        if steps.len() < 2 {
+            continue;
+        }
+        let last = steps[steps.len() - 1];
+        for step in steps {
+            let exid: Vec<f64> = runs.iter().filter_map(|run| at(run, step)).collect();
+            let base: Vec<f64> = baseline.iter().filter_map(|run| at(run, step)).collect();
+            // The last evaluation is the final one: the same resamples as its contrast's, so the
+            // two tables print the same interval there.
+            let label = if step == last { final_label(protocol, env, dataset, algo) } else { format!("{protocol}/{env}/{dataset}/{algo}/step-{step}") };
+            out.push(StepContrast {
+                protocol: protocol.clone(),
+                env: env.clone(),
+                dataset: dataset.clone(),
+                exid: algo.clone(),
+                step: step as u64,
+                difference: mean(&exid) - mean(&base),
+                ci: difference_ci(&exid, &base, REPLICATES, seed_of(&label)),
+                exid_seeds: exid.len(),
+                baseline_seeds: base.len(),
+            });
+        }
+    }
+    out
+}
+
+/// The by-step table of one protocol: a row per task and variant, a column per evaluation step,
+/// an interval wholly above or below 0 in bold.
+fn by_step_markdown(protocol: &str, rows: &[&StepContrast]) -> String {
+    let steps: BTreeSet<u64> = rows.iter().map(|c| c.step).collect();
+    let mut md = format!(
+        "### `{protocol}`, by evaluation step\n\nThe same difference at every frozen-policy evaluation that all seeds of both groups made \
+         (the last is the table above): where in training a lead appears or is lost. ExID's warm start, with L_r on every step, \
+         spans its first warm_start × unit_steps gradient steps (3,000 at the shipped settings; a variant's name may set \
+         another); after it the authors' gate applies L_r only at its check steps. **Bold**: the interval lies wholly above or \
+         below 0.\n\n| env | dataset | ExID variant |"
+    );
+    for step in &steps {
+        md.push_str(&format!(" step {step} |"));
+    }
+    md.push_str(&format!("\n|---|---|---|{}\n", "---|".repeat(steps.len())));
+    let mut tasks: Vec<(&str, &str, &str)> = rows.iter().map(|c| (c.env.as_str(), c.dataset.as_str(), c.exid.as_str())).collect();
+    tasks.dedup();
+    for (env, dataset, exid) in tasks {
+        md.push_str(&format!("| {env} | {dataset} | {exid} |"));
+        for step in &steps {
+            let cell = rows.iter().find(|c| (c.env.as_str(), c.dataset.as_str(), c.exid.as_str(), c.step) == (env, dataset, exid, *step));
+            let text = match cell {
+                None => "–".to_string(),
+                Some(c) => {
+                    let figure = format!("{} [{}, {}]", signed_figure(c.difference), signed_figure(c.ci.0), signed_figure(c.ci.1));
+                    if matches!(verdict(c.difference, c.ci), Verdict::Above | Verdict::Below) { format!("**{figure}**") } else { figure }
+                }
+            };
+            md.push_str(&format!(" {text} |"));
+        }
+        md.push('\n');
+    }
+    md.push('\n');
+    md
 }
 
 /// Runs and diverged runs per (algorithm, protocol), for every algorithm in the report.
@@ -121,7 +223,7 @@ fn tasks_listed(contrasts: &[&Contrast]) -> String {
 
 /// The section's Markdown: one table per protocol and measure, the divergence table, and the
 /// plain answers. Empty when the report holds no ExID group with a CQL group beside it.
-pub(super) fn markdown(contrasts: &[Contrast], grouped: &BTreeMap<GroupKey, Vec<&Run>>) -> String {
+pub(super) fn markdown(contrasts: &[Contrast], steps: &[StepContrast], grouped: &BTreeMap<GroupKey, Vec<&Run>>) -> String {
     if contrasts.is_empty() {
         return String::new();
     }
@@ -159,6 +261,10 @@ pub(super) fn markdown(contrasts: &[Contrast], grouped: &BTreeMap<GroupKey, Vec<
             ));
         }
         md.push('\n');
+        let by_step: Vec<&StepContrast> = steps.iter().filter(|c| &c.protocol == protocol).collect();
+        if *measure == Measure::Final && !by_step.is_empty() {
+            md.push_str(&by_step_markdown(protocol, &by_step));
+        }
     }
     let diverged = divergence(grouped);
     md.push_str("### Diverged runs\n\n| algorithm | protocol | tasks | runs | diverged |\n|---|---|---|---|---|\n");

@@ -228,6 +228,8 @@ pub struct Report {
     pub improvement: Vec<Improvement>,
     /// ExID's variants minus CQL, per protocol, task and measure (`contrast`).
     pub contrasts: Vec<contrast::Contrast>,
+    /// The fair protocol's contrasts at every evaluation step (`contrast::by_step`).
+    pub contrasts_by_step: Vec<contrast::StepContrast>,
     /// ExID's teachers and how well they learned their rules, with the count of ExID runs whose
     /// cells predate that record.
     #[serde(skip_serializing_if = "Vec::is_empty")]
@@ -289,7 +291,8 @@ pub fn write(sources: &[PathBuf], out: &Path, keys: Option<&std::collections::BT
     let diverged = diverged_normalised(&runs);
     let figures = figures(&runs, &groups, &tasks, &diverged, out)?;
     let contrasts = contrast::contrasts(&grouped);
-    let contrast_section = contrast::markdown(&contrasts, &grouped);
+    let contrasts_by_step = contrast::by_step(&grouped);
+    let contrast_section = contrast::markdown(&contrasts, &contrasts_by_step, &grouped);
     let (teachers, teachers_unrecorded) = teachers(&runs);
     let report = Report {
         cells_found: found,
@@ -299,6 +302,7 @@ pub fn write(sources: &[PathBuf], out: &Path, keys: Option<&std::collections::BT
         aggregate: aggregate(&tasks, &diverged),
         improvement: improvements(&groups),
         contrasts,
+        contrasts_by_step,
         teachers,
         teachers_unrecorded,
         unnormalised: unnormalised_tasks(&runs),
