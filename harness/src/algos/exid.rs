@@ -35,8 +35,11 @@
 //!
 //! Deviations and their switches (the authors' choice is the faithful setting):
 //! 1. `form = "code"` by default, the authors' released code rather than the paper's rebuttal
-//!    (`"paper"`), which diverges (see [`Form`] for the evidence); exid's target-network form is
-//!    `"target"`;
+//!    (`"paper"`), which diverges; exid's target-network form is `"target"`. The ablation suite's
+//!    fair protocol (`results/ablation/`, 7 environments × 5 seeds) chose it: `code` never
+//!    diverged and is the only form never resolved below CQL (above it on Acrobot); `target`
+//!    never diverged, is above CQL on highway-env and below it on CartPole; `paper` diverged on
+//!    every seed of 4 of the 7 (see [`Form`]);
 //! 2. `regularize_when_critic_prefers_own = false` (authors' code: true for MountainCar only);
 //! 3. network initialisation changes with the run seed (the authors reseed inside constructors).
 //!
@@ -60,25 +63,30 @@ use crate::knowledge::Program;
 use crate::nets::stack::StackedMlp;
 use crate::nets::{self, adam::Adam};
 
-/// What the regulariser pulls Q_θ(s,a_s) toward, and its factor c. Measured on the quick suite's
-/// reduced CartPole replay data (`exid reproduce --suite quick`, λ 0.5, 10,000 steps; CQL on the
-/// same data: q_mean 52–54 at step 8,500, final returns 15, 111, 43):
+/// What the regulariser pulls Q_θ(s,a_s) toward, and its factor c. First measured on the quick
+/// suite's reduced CartPole replay data (`exid reproduce --suite quick`, λ 0.5, 10,000 steps; CQL
+/// on the same data: q_mean 52–54 at step 8,500, final returns 15, 111, 43); then by the ablation
+/// suite's fair protocol on the seven discrete environments (`results/ablation/`, 5 seeds, ExID −
+/// CQL with 95% CIs):
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Form {
     /// The paper's rebuttal ("treating it as stable target and only Q(s,a_s) is adjusted"):
     /// Q̂ = Q_θ(s,a_t) with a stop-gradient, c = 1. Diverged on 3 of 3 seeds by step 500 (q_mean
     /// −2·10⁵ to −8·10⁵, then −10⁸): only Q(s,a_s) is pushed down, the shared network drags
-    /// Q(s,a_t) down almost as fast, and the bootstrap carries the lower values on.
+    /// Q(s,a_t) down almost as fast, and the bootstrap carries the lower values on. Ablation:
+    /// diverged on 5 of 5 seeds on CartPole, Acrobot, LunarLander and highway-env.
     Paper,
     /// The authors' released code: Q̂ = Q_θ(s,a_t) with its gradient, c = 2 (the gap closes from
     /// both ends, so it cannot run away one-sidedly). The default: q_mean 50–52 at step 8,500 on
-    /// 5 of 5 seeds, like CQL's, never near the data's largest discounted return (100).
+    /// 5 of 5 seeds, like CQL's, never near the data's largest discounted return (100). Ablation:
+    /// no divergence; above CQL on Acrobot (+170.6 [+12.9, +289.4]), below it nowhere.
     Code,
     /// exid's: Q̂ = Q_target(s,a_t), the target network's value, a fixed point between hard copies
     /// as TD's own target is; c = 1. Not diverged by the 10× bound, but its values overshoot the
     /// largest discounted return the data allows (q_mean 393 and 130 at step 8,500 on 2 of 3
-    /// seeds), and its returns spread widely (380, 53, 9).
+    /// seeds), and its returns spread widely (380, 53, 9). Ablation: no divergence; above CQL on
+    /// highway-env (+4.3 [+2.0, +6.7]), below it on CartPole (−178.6 [−324, −50]).
     Target,
 }
 
