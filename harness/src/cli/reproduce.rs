@@ -26,8 +26,9 @@ pub enum Suite {
     /// MOPO's tuning grid) and discrete MOPO on CartPole; 3 seeds, 168 cells (more than a day
     /// on 2 cores: use --only, e.g. --only env=simglucose-adult001-v0).
     Continuous,
-    /// ExID's loss forms × protocols × pause with CQL on every discrete environment, and λ ×
-    /// warm start on CartPole and LunarLander; 5 seeds, 530 cells (days on 2 cores: use --only).
+    /// ExID's loss forms × protocols × pause with CQL on every discrete environment, λ × warm
+    /// start on CartPole and LunarLander, and the gate kept on (L_r after the warm start too) on
+    /// every discrete environment; 5 seeds, 565 cells (days on 2 cores: use --only).
     Ablation,
     /// Do the discrete learners learn? DQN, BC, BCQ, CQL (α 0.1 and 1), CRR, BVE and MCE on
     /// full CartPole data of two behaviour runs, replay and expert; 3 seeds (96 cells).
