@@ -89,14 +89,19 @@ enum Verdict {
     Unresolved,
 }
 
+/// Every ExID group with the CQL group of the same protocol and task, where there is one.
+fn beside_baseline<'a, 'r>(grouped: &'a BTreeMap<GroupKey, Vec<&'r Run>>) -> impl Iterator<Item = (&'a GroupKey, &'a [&'r Run], &'a [&'r Run])> {
+    grouped.iter().filter(|(_, runs)| runs[0].exid).filter_map(|(key, runs)| {
+        let (protocol, env, dataset, _) = key;
+        let baseline = grouped.get(&(protocol.clone(), env.clone(), dataset.clone(), BASELINE.to_string()))?;
+        Some((key, runs.as_slice(), baseline.as_slice()))
+    })
+}
+
 /// Every ExID group against the CQL group of the same protocol and task.
 pub(super) fn contrasts(grouped: &BTreeMap<GroupKey, Vec<&Run>>) -> Vec<Contrast> {
     let mut out = Vec::new();
-    for ((protocol, env, dataset, algo), runs) in grouped {
-        if !runs[0].exid {
-            continue;
-        }
-        let Some(baseline) = grouped.get(&(protocol.clone(), env.clone(), dataset.clone(), BASELINE.to_string())) else { continue };
+    for ((protocol, env, dataset, algo), runs, baseline) in beside_baseline(grouped) {
         let mut measures = vec![(Measure::Final, runs.iter().map(|r| Some(r.final_return)).collect::<Option<Vec<f64>>>(), baseline.iter().map(|r| Some(r.final_return)).collect::<Option<Vec<f64>>>())];
         if runs[0].mode == Protocol::Interleaved {
             measures.push((Measure::Frozen, runs.iter().map(|r| r.frozen_final).collect(), baseline.iter().map(|r| r.frozen_final).collect()));
@@ -132,11 +137,10 @@ fn final_label(protocol: &str, env: &str, dataset: &str, algo: &str) -> String {
 /// contrast).
 pub(super) fn by_step(grouped: &BTreeMap<GroupKey, Vec<&Run>>) -> Vec<StepContrast> {
     let mut out = Vec::new();
-    for ((protocol, env, dataset, algo), runs) in grouped {
-        if !runs[0].exid || runs[0].mode != Protocol::Fair {
+    for ((protocol, env, dataset, algo), runs, baseline) in beside_baseline(grouped) {
+        if runs[0].mode != Protocol::Fair {
             continue;
         }
-        let Some(baseline) = grouped.get(&(protocol.clone(), env.clone(), dataset.clone(), BASELINE.to_string())) else { continue };
         let at = |run: &Run, step: f64| run.curve.iter().find(|(s, _)| *s == step).map(|(_, value)| *value);
         let both = || runs.iter().chain(baseline.iter());
         let steps: Vec<f64> = runs[0].curve.iter().map(|(step, _)| *step).filter(|&step| both().all(|run| at(run, step).is_some())).collect();
