@@ -106,7 +106,12 @@ fn a_seed_gives_the_committed_bits() {
     let collect: Vec<&str> = COLLECT.iter().copied().chain(["--out", "collected"]).collect();
     exid(&collect, base);
     let settings = base.join("golden.toml");
-    std::fs::write(&settings, "[train]\nsteps = 300\nlog_every = 100\neval_every = 300\neval_episodes = 2\ncheckpoint_every = 300\nunit_steps = 10\n\n[algo.exid]\nwarm_start = 10\nupdate_every = 5\n").unwrap();
+    // The gate pinned to the authors' setting, the default when the Xeon's bits were taken, so that
+    // both entries stay comparable (no Xeon is at hand to print its new ones); the kernels are
+    // the same either way.
+    let config = "[train]\nsteps = 300\nlog_every = 100\neval_every = 300\neval_episodes = 2\ncheckpoint_every = 300\nunit_steps = 10\n\n\
+                  [algo.exid]\nwarm_start = 10\nupdate_every = 5\nregularize_when_critic_prefers_own = false\n";
+    std::fs::write(&settings, config).unwrap();
     let settings = settings.to_str().unwrap();
     exid(&["train", "--algo", "cql", "--dataset", "collected/replay", "--config", settings, "--seed", "1", "--out", "cql"], base);
     let rules = root.join("envs/classic/rules/cartpole-teacher.rules");
