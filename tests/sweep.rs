@@ -117,9 +117,13 @@ fn cell_keys_change_with_every_setting_and_with_nothing_else() {
     assert_eq!(changed(&base, &scratch.keys(&SPEC.replace("with_rules = true", "with_rules = true\nconfig = { alpha = 0.2 }"))), vec!["cql 1".to_string(), "cql 2".to_string()]);
     // The libraries' own kernels (EXID_NUMERICS=native) give other bits: other cells, every one.
     assert_eq!(scratch.keys(SPEC), base);
-    let native = common::command().args(["sweep", scratch.dir.path().join("sweep.toml").to_str().unwrap(), "--out", "/nonexistent/sweep", "--list"]).env("EXID_NUMERICS", "native").output().unwrap();
+    let never_made = scratch.dir.path().join("never-made/sweep");
+    let native = common::command().args(["sweep", scratch.dir.path().join("sweep.toml").to_str().unwrap(), "--out", never_made.to_str().unwrap(), "--list"]).env("EXID_NUMERICS", "native").output().unwrap();
     let listed = String::from_utf8_lossy(&native.stdout);
     assert!(native.status.success() && listed.lines().count() == base.len(), "{listed}");
+    let status = common::command().args(["sweep", scratch.dir.path().join("sweep.toml").to_str().unwrap(), "--out", never_made.to_str().unwrap(), "--status"]).output().unwrap();
+    assert!(status.status.success() && String::from_utf8_lossy(&status.stdout).contains("0 done"), "{}", String::from_utf8_lossy(&status.stderr));
+    assert!(!scratch.dir.path().join("never-made").exists(), "a query (--list, --status) creates no folder");
     assert!(base.values().all(|key| !listed.contains(key.as_str())), "{listed}");
     let seeds = scratch.keys(&SPEC.replace("seeds = [1, 2]", "seeds = [1, 3]"));
     assert_eq!(seeds.get("bc 1"), base.get("bc 1"));

@@ -91,7 +91,7 @@ pub fn run(args: SweepArgs, printer: &Printer) -> Result<()> {
     if cells.is_empty() {
         return Err(crate::input_error!("no cell of {} matches --only {}", args.spec.display(), args.only.join(" --only ")));
     }
-    let layout = Layout::create(&args.out)?;
+    let layout = if args.list || args.status { Layout::existing(&args.out)? } else { Layout::create(&args.out)? };
 
     // `--cell KEY` is a pack of one.
     let keys: Vec<&String> = args.cell.iter().chain(&args.cells).collect();

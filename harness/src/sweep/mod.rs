@@ -53,6 +53,13 @@ impl Layout {
         Ok(Layout { root: root.canonicalize()? })
     }
 
+    /// The layout under `root` as it is, creating nothing: for queries (`--list`, `--status`),
+    /// which must not leave a folder behind where there was none.
+    pub fn existing(root: &Path) -> Result<Layout> {
+        let root = if root.exists() { root.canonicalize()? } else { std::path::absolute(root)? };
+        Ok(Layout { root })
+    }
+
     pub fn collect_dir(&self, env: &str, seed: u64, steps: usize) -> PathBuf {
         self.root.join("datasets").join(env).join(format!("s{seed}-n{steps}"))
     }
