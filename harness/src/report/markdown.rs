@@ -156,7 +156,7 @@ pub(super) fn markdown(report: &Report, sources: &str, scope: &str, parts: &[sup
         let captions = [
             (with_in_range, "*in range*: the share of evaluation steps inside the environment's in-range measure (simglucose: time in range, CGM 70–180 mg/dL), final evaluation, % (mean ± std over seeds)."),
             (with_frozen, "*frozen final*: the final policy of each interleaved run evaluated frozen on the fair protocol's episode seeds (mean ± std over seeds): the measure both protocols share."),
-            (with_gate, "*L_r applied*: the share of gradient steps on which ExID's regulariser was applied, per seed; *checks*: its MC-dropout checks per seed (after the warm start the authors' mean-Q test cannot pass, so L_r applies only at check steps)."),
+            (with_gate, "*L_r applied*: the share of gradient steps on which ExID's regulariser was applied, per seed; *checks*: its MC-dropout checks per seed (after the warm start the authors' mean-Q test cannot pass, so with the authors' gate L_r applies only at check steps, and near every step where it is kept on, exid's default)."),
             (of_protocol.iter().any(|g| g.diverged > 0), "*diverged*: seeds whose value estimates left the data's bound, 10·max|r|/(1−γ) (final.json's `diverged`); their returns are included in every figure of the group, which is marked †. A diverged run's return is not the skill of a working learner."),
             (of_protocol.iter().any(|g| g.broke_down > 0), "*broke down*: seeds whose values became non-finite (NaN or ±inf); training stopped there and they have no return, so the group's *seeds* and every figure of its row leave them out. They are counted among its diverged seeds."),
         ];
