@@ -106,9 +106,8 @@ fn a_seed_gives_the_committed_bits() {
     let collect: Vec<&str> = COLLECT.iter().copied().chain(["--out", "collected"]).collect();
     exid(&collect, base);
     let settings = base.join("golden.toml");
-    // The gate pinned to the authors' setting, the default when the Xeon's bits were taken, so that
-    // both entries stay comparable (no Xeon is at hand to print its new ones); the kernels are
-    // the same either way.
+    // The gate pinned to the authors' setting (the default), so that a change of default does not
+    // move the committed bits of both CPU kinds (no AVX-512 Xeon is at hand to print new ones).
     let config = "[train]\nsteps = 300\nlog_every = 100\neval_every = 300\neval_episodes = 2\ncheckpoint_every = 300\nunit_steps = 10\n\n\
                   [algo.exid]\nwarm_start = 10\nupdate_every = 5\nregularize_when_critic_prefers_own = false\n";
     std::fs::write(&settings, config).unwrap();

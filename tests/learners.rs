@@ -308,7 +308,7 @@ fn every_config_field_changes_behaviour() {
         (Algo::Mce, "hidden = [16, 16]\n"),
         // A nearly fixed teacher keeps the mismatch set non-empty, so the gates stay in play.
         // The paper's form: its gaps stay wide enough here that the MC-dropout check goes both ways.
-        // The authors' gate, under which a check's outcome decides L_r where the default would apply it anyway.
+        // The authors' gate, stated: under it a check's outcome decides L_r (kept on, L_r applies anyway).
         (Algo::Exid, "hidden = [16, 16]\ntarget_every = 10\nwarm_start = 1\nupdate_every = 3\nchecks_per_unit = 4\nmc_passes = 4\nteacher_lr = 1e-6\nform = \"paper\"\nregularize_when_critic_prefers_own = false\n"),
     ];
     for (algo, base) in bases {

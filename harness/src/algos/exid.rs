@@ -18,7 +18,7 @@
 //!      var_s < var_t the critic is confidently better: update the teacher on M by cross-entropy
 //!      toward softmax(Q_θ(s,·)) (detached), lr `teacher_lr`, gradient norm clipped to
 //!      `teacher_clip`, and skip L_r this step; otherwise apply L_r. At other steps skip L_r
-//!      (the authors') or, with `regularize_when_critic_prefers_own` (exid's default), apply it.
+//!      (the authors', the default) or, with `regularize_when_critic_prefers_own`, apply it.
 //!
 //!    The decision is `gate.rs`'s, shared with the continuous ExID.
 //!
@@ -27,8 +27,8 @@
 //! is therefore applied after the warm start only at the MC-dropout check steps (at most
 //! `checks_per_unit` of every `update_every`-th unit), in the authors' code as here; every run
 //! logs the share of steps that applied L_r (`regularizer_applied`) and the count of checks
-//! (`mc_checks`) so that this is visible. The gate is kept as the authors wrote it; exid's
-//! default only changes that setting (deviation 2).
+//! (`mc_checks`) so that this is visible. The gate is kept as the authors wrote it; the setting
+//! that keeps L_r on is a named switch (deviation 2).
 //!
 //! A unit is an evaluation episode in the authors' interleaved protocol and `unit_steps` gradient
 //! steps in the fair one (the training loop says which).
@@ -43,15 +43,19 @@
 //!    diverged and is the only form never resolved below CQL (above it on Acrobot); `target`
 //!    never diverged, is above CQL on highway-env and below it on CartPole; `paper` diverged on
 //!    every seed of 4 of the 7 (see [`Form`]);
-//! 2. `regularize_when_critic_prefers_own = true` by default (authors' code: true for MountainCar
-//!    only, which the shipped interleaved settings keep): L_r stays on after the warm start except
-//!    at the checks where the critic is confidently better. The ablation's part 3
-//!    (`results/ablation/gate-kept-on/`, fair protocol, 7 environments × 5 seeds) chose it: with
-//!    the code form it beats CQL on Acrobot (+343.1 [+236.2, +402.1]), LunarLander (+149.6
-//!    [+68.9, +232.4]) and Dynamic-Obstacles (+0.42 [+0.17, +0.69]), where the authors' gate
-//!    beats it on Acrobot only, and falls below it on highway-env (−4.2 [−7.1, −1.4]), whose
-//!    rules' teacher alone is worse than random; normalised IQM 0.824 [0.696, 0.936] against the
-//!    authors' gate's 0.673 and CQL's 0.631; no divergence. A poor rule set costs more with it;
+//! 2. `regularize_when_critic_prefers_own = false` (authors' code: true for MountainCar only).
+//!    Set true, L_r stays on after the warm start except at the checks where the critic is
+//!    confidently better: the ablation's part 3 (`results/ablation/gate-kept-on/`, fair protocol,
+//!    7 environments × 5 seeds) found it beats CQL on Acrobot (+343.1 [+236.2, +402.1]),
+//!    LunarLander (+149.6 [+68.9, +232.4]) and Dynamic-Obstacles (+0.42 [+0.17, +0.69]), where
+//!    the authors' gate beats it on Acrobot only, and falls below it on highway-env (−4.2 [−7.1,
+//!    −1.4]), whose rules' teacher alone is worse than random; normalised IQM 0.824 [0.696,
+//!    0.936] against the authors' gate's 0.673 and CQL's 0.631. It is not the default because it
+//!    is less stable: on the quick suite's CartPole data (shipped settings, 10,000 steps, seeds
+//!    1, 42, 76, 7, 123) one seed's q_mean reaches 106 at the last step and is still climbing
+//!    (45 at step 7,500; largest |Q| 177; TD loss 16 times its value at step 7,500), past the
+//!    data's largest discounted return (100), where the authors' gate keeps every seed's under
+//!    58, largest |Q| 68 (`exid train --algo exid --seeds 1,42,76,7,123` on the quick suite's data);
 //! 3. network initialisation changes with the run seed (the authors reseed inside constructors).
 //!
 //! With λ = 0 the critic's updates are those of CQL bit for bit (same streams, same losses + 0).
@@ -114,21 +118,14 @@ pub struct ExidConfig {
     /// The regulariser's form (see [`Form`]). Default `code` (the authors' code; stable where `paper` diverges).
     pub form: Form,
     /// The gate's schedule, MC-dropout check and teacher refinement (`gate.rs`), written flat;
-    /// defaults the authors' (teacher lr 1e-2, CartPole; environments set their own) but for
-    /// `regularize_when_critic_prefers_own`, true (the header's deviation 2).
+    /// defaults the authors' (teacher lr 1e-2, CartPole; environments set their own).
     #[serde(flatten)]
     pub gate: GateConfig,
 }
 
 impl Default for ExidConfig {
     fn default() -> Self {
-        ExidConfig {
-            critic: CqlConfig::default(),
-            lambda: 0.5,
-            form: Form::Code,
-            // Deviation 2 of the header: the authors' gate would turn L_r off after the warm start.
-            gate: GateConfig { regularize_when_critic_prefers_own: true, ..GateConfig::authors() },
-        }
+        ExidConfig { critic: CqlConfig::default(), lambda: 0.5, form: Form::Code, gate: GateConfig::authors() }
     }
 }
 

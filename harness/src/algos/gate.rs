@@ -10,7 +10,7 @@
 //!    by, so after the warm start this rarely or never holds: see `exid.rs`'s header.
 //! 3. Otherwise, outside the check steps (the first `checks_per_unit` steps of every
 //!    `update_every`-th unit after the warm start): `regularize_when_critic_prefers_own`
-//!    (authors' code: true for MountainCar only; the discrete ExID's default: true, see `exid.rs`).
+//!    (authors' code: true for MountainCar only; `exid.rs` says what it does elsewhere).
 //! 4. At a check step: σ²_critic ≥ σ²_teacher (the critic is not more certain): apply L_r; else the
 //!    critic is better and confident, and the teacher is moved toward it instead.
 
@@ -29,8 +29,7 @@ pub struct GateConfig {
     pub update_every: u64,
     /// Gradient steps of a checked unit that run the check. Authors: 2.
     pub checks_per_unit: u64,
-    /// Keep L_r on when the critic prefers its own actions (step 3). Authors: MountainCar only;
-    /// exid's discrete ExID: true by default (its header says why), the continuous one false.
+    /// Keep L_r on when the critic prefers its own actions (step 3). Authors: MountainCar only.
     pub regularize_when_critic_prefers_own: bool,
     /// MC-dropout rate p on the critic's last hidden layer (step 4). Authors: 0.5.
     pub dropout: f64,
