@@ -55,7 +55,11 @@
 //!    1, 42, 76, 7, 123) one seed's q_mean reaches 106 at the last step and is still climbing
 //!    (45 at step 7,500; largest |Q| 177; TD loss 16 times its value at step 7,500), past the
 //!    data's largest discounted return (100), where the authors' gate keeps every seed's under
-//!    58, largest |Q| 68 (`exid train --algo exid --seeds 1,42,76,7,123` on the quick suite's data);
+//!    58, largest |Q| 68 (`exid train --algo exid --seeds 1,42,76,7,123` on the quick suite's data).
+//!    Run on to 20,000 steps (`--seed 76 --steps 20000`) that seed diverges: flagged at step
+//!    14,000 (largest |Q| 1,216 past the bound of 1,000), q_mean 4.5·10⁵ at step 20,000; with the
+//!    authors' gate it stays at 69.5 (largest |Q| 83) and returns 311.8. Part 3's runs had 10,000
+//!    steps; budgets beyond it may diverge there too;
 //! 3. network initialisation changes with the run seed (the authors reseed inside constructors).
 //!
 //! With λ = 0 the critic's updates are those of CQL bit for bit (same streams, same losses + 0).
