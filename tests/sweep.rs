@@ -331,6 +331,14 @@ fn a_failing_cell_is_reported_with_its_log_and_the_others_finish() {
     assert!(reported.status.success(), "{}", text(&reported.stderr));
     let md = std::fs::read_to_string(report.join("report.md")).unwrap();
     assert!(md.contains("## Runs that broke down") && md.contains("| cql | 1 |"), "{md}");
+    assert!(md.contains("2 of 3 cells finished and reported."), "{md}");
+    // A second seed in the spec plans three cells not begun: the report counts them as missing.
+    let grown = scratch.dir.path().join("grown.toml");
+    std::fs::write(&grown, std::fs::read_to_string(&path).unwrap().replace("seeds = [1]", "seeds = [1, 2]")).unwrap();
+    let reported = exid(&["report", out.to_str().unwrap(), "--spec", grown.to_str().unwrap(), "--out", report.to_str().unwrap()]);
+    assert!(reported.status.success(), "{}", text(&reported.stderr));
+    let md = std::fs::read_to_string(report.join("report.md")).unwrap();
+    assert!(md.contains("2 of 6 cells finished and reported."), "{md}");
     let status = text(&exid(&["sweep", path.to_str().unwrap(), "--out", out.to_str().unwrap(), "--status"]).stdout);
     assert!(status.contains("3 cells: 2 done, 0 running, 1 failed") && status.contains(&log), "{status}");
 }

@@ -221,8 +221,17 @@ fn divergence(grouped: &BTreeMap<GroupKey, Vec<&Run>>) -> BTreeMap<(String, Stri
     out
 }
 
-fn tasks_listed(contrasts: &[&Contrast]) -> String {
-    contrasts.iter().map(|c| format!("{} ({})", c.env, signed_figure(c.difference))).collect::<Vec<_>>().join(", ")
+fn tasks_listed(contrasts: &[&Contrast], all: &[Contrast]) -> String {
+    contrasts.iter().map(|c| format!("{} ({})", task_name(c, all), signed_figure(c.difference))).collect::<Vec<_>>().join(", ")
+}
+
+/// A task's name in the answers: its environment, and its dataset where the report holds
+/// several datasets of that environment (else three CartPole tasks read as one).
+fn task_name(c: &Contrast, all: &[Contrast]) -> String {
+    match all.iter().any(|other| other.env == c.env && other.dataset != c.dataset) {
+        true => format!("{} {}", c.env, c.dataset),
+        false => c.env.clone(),
+    }
 }
 
 /// The section's Markdown: one table per protocol and measure, the divergence table, and the
@@ -285,15 +294,15 @@ pub(super) fn markdown(contrasts: &[Contrast], steps: &[StepContrast], grouped: 
             let measure_words = if *measure == Measure::Final { "" } else { ", frozen evaluation" };
             let mut sentence = format!("- `{protocol}`{measure_words}: **{variant}** beats CQL on {} of {} tasks", above.len(), rows.len());
             if !above.is_empty() {
-                sentence.push_str(&format!(" ({})", tasks_listed(&above)));
+                sentence.push_str(&format!(" ({})", tasks_listed(&above, contrasts)));
             }
             sentence.push_str(&format!("; falls below it on {}", below.len()));
             if !below.is_empty() {
-                sentence.push_str(&format!(" ({})", tasks_listed(&below)));
+                sentence.push_str(&format!(" ({})", tasks_listed(&below, contrasts)));
             }
             let ties: Vec<&Contrast> = rows.iter().copied().filter(|c| c.verdict() == Verdict::Tie).collect();
             if !ties.is_empty() {
-                let listed = ties.iter().map(|c| c.env.as_str()).collect::<Vec<_>>().join(", ");
+                let listed = ties.iter().map(|c| task_name(c, contrasts)).collect::<Vec<_>>().join(", ");
                 sentence.push_str(&format!("; ties it exactly on {} ({listed}: every seed of both the same return)", ties.len()));
             }
             sentence.push_str(&format!("; unresolved at these seeds on {}.", rows.len() - above.len() - below.len() - ties.len()));
@@ -307,4 +316,32 @@ pub(super) fn markdown(contrasts: &[Contrast], steps: &[StepContrast], grouped: 
     }
     md.push('\n');
     md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn contrast(env: &str, dataset: &str, difference: f64) -> Contrast {
+        Contrast {
+            protocol: "fair".into(),
+            env: env.into(),
+            dataset: dataset.into(),
+            exid: "exid".into(),
+            measure: Measure::Final,
+            difference,
+            ci: (difference - 1.0, difference + 1.0),
+            exid_seeds: 5,
+            baseline_seeds: 5,
+            exid_diverged: 0,
+            baseline_diverged: 0,
+        }
+    }
+
+    #[test]
+    fn answers_name_the_dataset_only_where_an_environment_has_several() {
+        let all = [contrast("CartPole-v1", "reduced-expert", 3.0), contrast("CartPole-v1", "reduced-replay", -2.0), contrast("Acrobot-v1", "reduced-replay", 5.0)];
+        let listed = tasks_listed(&all.iter().collect::<Vec<_>>(), &all);
+        assert_eq!(listed, "CartPole-v1 reduced-expert (+3.0), CartPole-v1 reduced-replay (-2.0), Acrobot-v1 (+5.0)");
+    }
 }

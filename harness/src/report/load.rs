@@ -61,6 +61,7 @@ impl ProvenanceView {
 /// What a sweep folder holds for the report.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub(super) struct Loaded {
+    /// The cells in scope: those the spec plans (with --spec), else the cell folders found.
     pub found: usize,
     pub finished: usize,
     pub runs: Vec<Run>,
@@ -306,6 +307,14 @@ pub(super) fn load(sources: &[PathBuf], keys: Option<&std::collections::BTreeSet
         }
     }
     merged.made_by = most_first(made_by);
+    // With a spec the report counts the cells it plans, begun or not, so that a report of a sweep
+    // still running (or of cells lost with a work folder) says how much of it is missing.
+    if let Some(keys) = keys {
+        merged.found = keys.len();
+        if let [part] = merged.parts.as_mut_slice() {
+            part.found = keys.len();
+        }
+    }
     // Cells of different settings under the same labels (an edited spec run into the same folder,
     // or two folders holding the same run) would be averaged together: refuse, and say how to choose.
     let mut seen: BTreeMap<(String, String, String, String, u64), &Run> = BTreeMap::new();

@@ -216,6 +216,7 @@ pub struct Maker {
 
 #[derive(Debug, Serialize)]
 pub struct Report {
+    /// The cells in scope: those the spec plans (with --spec), else the cell folders found.
     pub cells_found: usize,
     pub cells_finished: usize,
     /// Who made the finished cells' bits: one entry unless a sweep was resumed by another commit,
@@ -269,7 +270,7 @@ fn protocol_caption(mode: Protocol) -> &'static str {
 pub fn write(sources: &[PathBuf], out: &Path, keys: Option<&std::collections::BTreeSet<String>>, scope: &str, extra_markdown: &str, printer: &Printer) -> Result<Report> {
     let loaded = load(sources, keys, scope)?;
     if loaded.runs.is_empty() && loaded.broke_down.is_empty() {
-        return Err(crate::input_error!("{}: no finished cell to report ({} cells found)", shown_sources(sources), loaded.found));
+        return Err(crate::input_error!("{}: no finished cell to report (of {} cells)", shown_sources(sources), loaded.found));
     }
     let runs_file = serde_json::to_string(&load::RunsFile::of(&loaded))?;
     let load::Loaded { found, finished, runs, broke_down, made_by, parts } = loaded;
