@@ -105,8 +105,8 @@ fn csv_column(path: &Path, name: &str) -> Result<Vec<(f64, f64)>> {
 }
 
 /// The finished cells under `dir` (of `keys`, if given, which `scope` says in words): how many
-/// cells were found, how many finished, their runs, and those of them whose learner broke down
-/// (no return to report).
+/// cells are in scope (the keys planned, else the cell folders found), how many finished, their
+/// runs, and those of them whose learner broke down (no return to report).
 fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>, scope: &str) -> Result<Loaded> {
     let cells_dir = dir.join("cells");
     let entries = std::fs::read_dir(&cells_dir).map_err(|e| crate::input_error!("{}: not a sweep folder ({e}); `exid sweep SPEC --out DIR` makes one", dir.display()))?;
@@ -120,7 +120,9 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>, scop
     let mut runs = Vec::new();
     let mut broke_down = Vec::new();
     let mut behaviour: BTreeMap<(String, String, String), Run> = BTreeMap::new();
-    let found = cell_dirs.len();
+    // With a spec the report counts the cells it plans, begun or not, so that a report of a sweep
+    // still running (or of cells lost with a work folder) says how much of it is missing.
+    let found = keys.map_or(cell_dirs.len(), |keys| keys.len());
     let mut finished = 0;
     let mut made_by: BTreeMap<Option<Maker>, usize> = BTreeMap::new();
     for cell_dir in cell_dirs {
@@ -307,13 +309,9 @@ pub(super) fn load(sources: &[PathBuf], keys: Option<&std::collections::BTreeSet
         }
     }
     merged.made_by = most_first(made_by);
-    // With a spec the report counts the cells it plans, begun or not, so that a report of a sweep
-    // still running (or of cells lost with a work folder) says how much of it is missing.
+    // Every sweep folder of a spec counts the spec's cells; together they plan them once.
     if let Some(keys) = keys {
         merged.found = keys.len();
-        if let [part] = merged.parts.as_mut_slice() {
-            part.found = keys.len();
-        }
     }
     // Cells of different settings under the same labels (an edited spec run into the same folder,
     // or two folders holding the same run) would be averaged together: refuse, and say how to choose.
