@@ -252,6 +252,9 @@ fn a_sweep_stopped_and_killed_at_arbitrary_points_ends_as_one_run_straight() {
     // Straight without packs; the broken sweep packs CQL's seeds (the default): the same bits.
     let output = exid(&["sweep", spec.to_str().unwrap(), "--out", straight.to_str().unwrap(), "--jobs", "2", "--pack", "off"]);
     assert!(output.status.success(), "{}", text(&output.stderr));
+    // The teacher trained in a process of its own (beside the cells that read no model), with its log.
+    let logs: Vec<String> = std::fs::read_dir(straight.join("logs")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert!(logs.iter().any(|name| name.starts_with("prepare-teachers-CartPole-v1-covered-")), "{logs:?}");
 
     let broken = scratch.path().join("broken");
     let start = || {

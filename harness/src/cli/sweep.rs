@@ -14,7 +14,7 @@ use crate::sweep::{self, Layout, Status, Sweep};
 pub struct SweepArgs {
     /// The sweep spec (TOML; see suites/ for examples).
     pub spec: PathBuf,
-    /// The sweep folder: shared datasets and teachers, one folder per cell.
+    /// The sweep folder: shared datasets, teachers and dynamics models, one folder per cell.
     #[arg(long)]
     pub out: PathBuf,
     /// Cells running at once, each its own process with one libtorch thread (default: the cores).
@@ -68,9 +68,16 @@ pub struct SweepArgs {
     /// Slurm: submit the scripts (preparation first, then the cells after it) and print the job ids.
     #[arg(long, help_heading = "Slurm (--launcher slurm)")]
     pub submit: bool,
-    /// Build the datasets and teachers of this environment's cells, then exit (the pool's first step).
+    /// Build the datasets, teachers and dynamics models of this environment's cells, then exit
+    /// (a Slurm preparation task); with --model, only that model (the pool's steps after the data).
     #[arg(long, value_name = "ENV", hide = true)]
     pub prepare: Option<String>,
+    /// With --prepare: build only this model of the environment (its folder under the sweep).
+    #[arg(long, value_name = "NAME", hide = true, requires = "prepare")]
+    pub model: Option<String>,
+    /// With --prepare: build only the environment's data (datasets, behaviour evaluations).
+    #[arg(long, hide = true, requires = "prepare", conflicts_with = "model")]
+    pub data_only: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -113,7 +120,11 @@ pub fn run(args: SweepArgs, printer: &Printer) -> Result<()> {
         if of_env.is_empty() {
             return Err(crate::input_error!("no cell of {} is for environment '{env}'", args.spec.display()));
         }
-        return sweep::prepare(&layout, &of_env, &registry, printer);
+        return match (&args.model, args.data_only) {
+            (Some(name), _) => sweep::prepare_model(&layout, &of_env, name, printer),
+            (None, true) => sweep::prepare_data(&layout, env, &of_env, &registry, printer),
+            (None, false) => sweep::prepare(&layout, &of_env, &registry, printer),
+        };
     }
     if args.list || args.status {
         let mut counts = std::collections::BTreeMap::new();

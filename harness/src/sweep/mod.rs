@@ -1,5 +1,5 @@
 //! Sweeps: a grid of cells (env × dataset × algorithm × protocol × seed), each one training run
-//! in its own process, sharing datasets and teachers that are built once.
+//! in its own process, sharing datasets, teachers and dynamics models that are built once.
 //!
 //! DIR/datasets/ENV/sSEED-nSTEPS/KIND      collected data (content-keyed by `exid collect`)
 //! DIR/datasets/ENV/sSEED-nSTEPS/LABEL-H   reduced data (reused while parent and spec match)
@@ -7,10 +7,12 @@
 //!                                         a fixed behaviour controller (simglucose's) evaluated
 //!                                         on the fair cells' N evaluation episodes of seed S
 //! DIR/teachers/ENV/LABELS-H               ExID teachers
+//! DIR/dynamics/ENV/DATASET-H              MOPO's dynamics ensembles
 //! DIR/cells/KEY/cell.json                 what the cell is (labels, settings, reference returns)
 //! DIR/cells/KEY/run/                      the run folder of `exid train`
 //! DIR/cells/KEY/log.txt, failed.json      its output, and why it failed if it did
-//! DIR/locks/                              exclusive locks: one builder per env's data, one runner per cell
+//! DIR/locks/                              exclusive locks: one builder per env's data and per
+//!                                         model, one runner per cell
 //!
 //! A cell is done when `run/final.json` exists. Running a cell again resumes its checkpoint, so a
 //! sweep killed at any point and restarted ends with the same results as one run straight.
@@ -109,65 +111,109 @@ impl Layout {
     }
 }
 
-/// Collect, reduce and distil what `cells` need, each env under its own lock (two processes never
-/// build the same files; the second finds them done).
+/// A model that cells share, built once after its environment's data: an ExID teacher or a
+/// MOPO dynamics ensemble. Models of one environment train independently of each other, so the
+/// pool builds them side by side and runs the cells that need none meanwhile.
+enum Model<'a> {
+    Teacher(&'a TeacherPlan),
+    Dynamics(&'a spec::DynamicsPlan),
+}
+
+impl Layout {
+    /// The models `cell` needs, each named by its folder under the sweep (`teachers/ENV/…`).
+    fn models<'a>(&self, cell: &'a Cell) -> Vec<(String, Model<'a>)> {
+        let teacher = cell.teacher.as_ref().map(|plan| (self.teacher_dir(plan), Model::Teacher(plan)));
+        let dynamics = cell.dynamics.as_ref().map(|plan| (self.dynamics_dir(plan), Model::Dynamics(plan)));
+        teacher.into_iter().chain(dynamics).map(|(dir, model)| (dir.strip_prefix(&self.root).unwrap_or(&dir).display().to_string(), model)).collect()
+    }
+
+    /// The names of the models `cell` needs (see [`prepare_model`]).
+    pub fn model_names(&self, cell: &Cell) -> Vec<String> {
+        self.models(cell).into_iter().map(|(name, _)| name).collect()
+    }
+}
+
+/// Collect, reduce and distil what `cells` need: each environment's data under its own lock, then
+/// each model under its own (two processes never build the same files; the second finds them done).
 pub fn prepare(layout: &Layout, cells: &[&Cell], registry: &Registry, printer: &Printer) -> Result<()> {
     let mut by_env: BTreeMap<&str, Vec<&Cell>> = BTreeMap::new();
     for cell in cells {
         by_env.entry(cell.env.as_str()).or_default().push(cell);
     }
     for (env, cells) in by_env {
-        let lock = layout.lock(&format!("prepare-{env}"))?;
-        lock.lock().with_context(|| format!("locking the data of {env}"))?;
-        let mut kinds: BTreeMap<(u64, usize), Vec<collect::Kind>> = BTreeMap::new();
+        prepare_data(layout, env, &cells, registry, printer)?;
+        let mut done: Vec<String> = Vec::new();
         for cell in &cells {
-            kinds.entry((cell.dataset.behaviour_seed, cell.dataset.behaviour_steps)).or_default().push(cell.dataset.kind);
-            if let Some(teacher) = &cell.teacher {
-                // The teacher learns on the sweep's own run, which a dataset's `seed` may not be.
-                kinds.entry((teacher.behaviour_seed, teacher.behaviour_steps)).or_default().push(teacher.config.kind);
-            }
-        }
-        for ((seed, steps), mut wanted) in kinds {
-            wanted.sort();
-            wanted.dedup();
-            let settings = collect::Settings { env: env.to_string(), out: layout.collect_dir(env, seed, steps), steps: Some(steps), seed, kinds: wanted };
-            for line in collect::describe_collected(&collect::collect(registry, &settings, printer)?) {
-                printer.note(line);
-            }
-        }
-        let mut done: Vec<PathBuf> = Vec::new();
-        for cell in &cells {
-            let dir = layout.dataset_dir(&cell.dataset);
-            if cell.dataset.omission.is_some() && !done.contains(&dir) {
-                ensure_reduced(layout, &cell.dataset, &dir, registry, printer)?;
-                done.push(dir);
-            }
-        }
-        for cell in &cells {
-            if let Some(teacher) = &cell.teacher {
-                let dir = layout.teacher_dir(teacher);
-                if !done.contains(&dir) {
-                    ensure_teacher(layout, teacher, &dir, printer)?;
-                    done.push(dir);
+            for (name, model) in layout.models(cell) {
+                if !done.contains(&name) {
+                    build_model(layout, &name, &model, printer)?;
+                    done.push(name);
                 }
             }
-            if let Some(plan) = &cell.dynamics {
-                let dir = layout.dynamics_dir(plan);
-                if !done.contains(&dir) {
-                    ensure_dynamics(layout, plan, &dir, printer)?;
-                    done.push(dir);
-                }
-            }
-            if let Some(file) = layout.behaviour_evaluation(cell, registry)?
-                && !done.contains(&file)
-            {
-                ensure_behaviour_evaluation(layout, cell, &file, registry, printer)?;
-                done.push(file);
-            }
         }
-        drop(lock);
     }
     Ok(())
+}
+
+/// Collect and reduce the datasets of `cells` (all of environment `env`) and evaluate their fixed
+/// behaviour controllers, under the environment's lock: everything its models and cells read.
+pub fn prepare_data(layout: &Layout, env: &str, cells: &[&Cell], registry: &Registry, printer: &Printer) -> Result<()> {
+    let lock = layout.lock(&format!("prepare-{env}"))?;
+    lock.lock().with_context(|| format!("locking the data of {env}"))?;
+    let mut kinds: BTreeMap<(u64, usize), Vec<collect::Kind>> = BTreeMap::new();
+    for cell in cells {
+        kinds.entry((cell.dataset.behaviour_seed, cell.dataset.behaviour_steps)).or_default().push(cell.dataset.kind);
+        if let Some(teacher) = &cell.teacher {
+            // The teacher learns on the sweep's own run, which a dataset's `seed` may not be.
+            kinds.entry((teacher.behaviour_seed, teacher.behaviour_steps)).or_default().push(teacher.config.kind);
+        }
+    }
+    for ((seed, steps), mut wanted) in kinds {
+        wanted.sort();
+        wanted.dedup();
+        let settings = collect::Settings { env: env.to_string(), out: layout.collect_dir(env, seed, steps), steps: Some(steps), seed, kinds: wanted };
+        for line in collect::describe_collected(&collect::collect(registry, &settings, printer)?) {
+            printer.note(line);
+        }
+    }
+    let mut done: Vec<PathBuf> = Vec::new();
+    for cell in cells {
+        let dir = layout.dataset_dir(&cell.dataset);
+        if cell.dataset.omission.is_some() && !done.contains(&dir) {
+            ensure_reduced(layout, &cell.dataset, &dir, registry, printer)?;
+            done.push(dir);
+        }
+    }
+    for cell in cells {
+        if let Some(file) = layout.behaviour_evaluation(cell, registry)?
+            && !done.contains(&file)
+        {
+            ensure_behaviour_evaluation(layout, cell, &file, registry, printer)?;
+            done.push(file);
+        }
+    }
+    drop(lock);
+    Ok(())
+}
+
+/// Build the model named `name` (one of [`Layout::model_names`] of some cell of `cells`), its
+/// environment's data being prepared already.
+pub fn prepare_model(layout: &Layout, cells: &[&Cell], name: &str, printer: &Printer) -> Result<()> {
+    let found = cells.iter().find_map(|cell| layout.models(cell).into_iter().find(|(n, _)| n == name));
+    let Some((name, model)) = found else {
+        return Err(crate::input_error!("no cell of the sweep needs a model named '{name}'"));
+    };
+    build_model(layout, &name, &model, printer)
+}
+
+fn build_model(layout: &Layout, name: &str, model: &Model, printer: &Printer) -> Result<()> {
+    let lock = layout.lock(&format!("model-{}", name.replace('/', "-")))?;
+    lock.lock().with_context(|| format!("locking {name}"))?;
+    let dir = layout.root.join(name);
+    match model {
+        Model::Teacher(plan) => ensure_teacher(layout, plan, &dir, printer),
+        Model::Dynamics(plan) => ensure_dynamics(layout, plan, &dir, printer),
+    }
 }
 
 fn ensure_reduced(layout: &Layout, plan: &DatasetPlan, dir: &Path, registry: &Registry, printer: &Printer) -> Result<()> {

@@ -1,8 +1,10 @@
 //! The local pool: every pack of cells (cells that differ only in their seed, of a learner that
 //! stacks: `super::packs`; any other cell alone) runs as its own `exid sweep SPEC --cells KEYS`
-//! process (one interpreter and one libtorch thread each), at most `jobs` at a time, after a
-//! preparation process per environment has built the shared datasets and teachers. A pack's
-//! output goes to its first cell's log; the other cells' logs name it.
+//! process (one interpreter and one libtorch thread each), at most `jobs` at a time, once what it
+//! reads is built: a process per environment builds its datasets, then a process per shared model
+//! (each ExID teacher, each MOPO dynamics ensemble) trains it, side by side with the others and
+//! with the cells that need no model. A pack's output goes to its first cell's log; the other
+//! cells' logs name it.
 //!
 //! Stopping: SIGINT or SIGTERM makes the pool stop launching and forward SIGTERM once to its
 //! children, which checkpoint at their next safe point and exit; a second signal ends everything
@@ -25,9 +27,48 @@ use crate::run::settings::Protocol;
 
 #[derive(Debug, Clone)]
 enum Task {
-    Prepare(String),
+    /// An environment's datasets and behaviour evaluations.
+    Data(String),
+    /// One of an environment's models, by name (its folder under the sweep), after the data.
+    Model { env: String, name: String },
     /// A pack of cells (indices), one process.
     Cells(Vec<usize>),
+}
+
+/// What the preparation processes have built: each environment's data and each model, `None`
+/// while pending, `Some(ok)` once its process ended.
+#[derive(Debug, Default)]
+struct Built {
+    data: BTreeMap<String, Option<bool>>,
+    models: BTreeMap<String, Option<bool>>,
+}
+
+/// Whether a task that reads an environment's data and some models can start.
+#[derive(Debug, PartialEq)]
+enum Readiness {
+    Wait,
+    Go,
+    /// Something it reads could not be built: the name of that step's log (see [`step_log`]).
+    Failed(String),
+}
+
+impl Built {
+    fn readiness(&self, env: &str, models: &[String]) -> Readiness {
+        let steps = std::iter::once((env.to_string(), self.data.get(env))).chain(models.iter().map(|name| (name.clone(), self.models.get(name))));
+        for (step, state) in steps {
+            match state.copied().flatten() {
+                None => return Readiness::Wait,
+                Some(false) => return Readiness::Failed(step),
+                Some(true) => {}
+            }
+        }
+        Readiness::Go
+    }
+}
+
+/// The log of a preparation step: an environment's data, or a model by name.
+fn step_log(layout: &Layout, step: &str) -> PathBuf {
+    layout.root.join("logs").join(format!("prepare-{}.log", step.replace('/', "-")))
 }
 
 struct Running {
@@ -122,8 +163,32 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, pack: super::PackSize, 
     let mut envs: Vec<String> = pending.iter().map(|&i| cells[i].env.clone()).collect();
     envs.sort();
     envs.dedup();
-    let mut prepared: BTreeMap<String, Option<bool>> = envs.iter().map(|e| (e.clone(), None)).collect();
-    let mut queue: VecDeque<Task> = envs.iter().cloned().map(Task::Prepare).chain(super::packs(cells, &pending, pack).into_iter().map(Task::Cells)).collect();
+    let packs = super::packs(cells, &pending, pack);
+    // The models each pack reads (its seeds share them; the union is safe all the same).
+    let needs: Vec<Vec<String>> = packs
+        .iter()
+        .map(|members| {
+            let mut names: Vec<String> = members.iter().flat_map(|&i| layout.model_names(&cells[i])).collect();
+            names.sort();
+            names.dedup();
+            names
+        })
+        .collect();
+    let mut models: Vec<(String, String)> = Vec::new();
+    for (members, names) in packs.iter().zip(&needs) {
+        for name in names {
+            if !models.iter().any(|(_, n)| n == name) {
+                models.push((cells[members[0]].env.clone(), name.clone()));
+            }
+        }
+    }
+    let mut built = Built { data: envs.iter().map(|e| (e.clone(), None)).collect(), models: models.iter().map(|(_, n)| (n.clone(), None)).collect() };
+    let mut queue: VecDeque<(Task, Vec<String>)> = envs
+        .iter()
+        .map(|env| (Task::Data(env.clone()), Vec::new()))
+        .chain(models.into_iter().map(|(env, name)| (Task::Model { env, name }, Vec::new())))
+        .chain(packs.into_iter().map(Task::Cells).zip(needs))
+        .collect();
 
     let multi = MultiProgress::with_draw_target(if printer.verbosity == Verbosity::Quiet { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr() });
     let total = multi.add(ProgressBar::new(cells.len() as u64));
@@ -161,11 +226,12 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, pack: super::PackSize, 
             multi.remove(&task.bar);
             let code = exit.code();
             match &task.task {
-                Task::Prepare(env) => {
+                Task::Data(step) | Task::Model { name: step, .. } => {
                     let ok = exit.success();
-                    prepared.insert(env.clone(), Some(ok));
+                    let states = if matches!(task.task, Task::Data(_)) { &mut built.data } else { &mut built.models };
+                    states.insert(step.clone(), Some(ok));
                     if !ok && code != Some(crate::interrupt::EXIT_INTERRUPTED) && !stopping {
-                        say(format!("preparing {env} failed (log: {})", task.log.display()));
+                        say(format!("preparing {step} failed (log: {})", task.log.display()));
                     }
                 }
                 Task::Cells(members) => {
@@ -200,25 +266,37 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, pack: super::PackSize, 
         }
         if !stopping {
             while running.len() < jobs.max(1) {
-                // The first task that can start: a preparation, or a cell whose environment is ready.
-                let ready = queue.iter().position(|task| match task {
-                    Task::Prepare(_) => true,
-                    Task::Cells(members) => prepared.get(&cells[members[0]].env).copied().flatten().is_some(),
-                });
-                let Some(position) = ready else { break };
-                let task = queue.remove(position).expect("a found position");
-                let (extra, log, label) = match &task {
-                    Task::Prepare(env) => (vec!["--prepare".to_string(), env.clone()], layout.root.join("logs").join(format!("prepare-{env}.log")), format!("datasets and teachers of {env}")),
-                    Task::Cells(members) => {
-                        let first = &cells[members[0]];
-                        if prepared.get(&first.env).copied().flatten() == Some(false) {
-                            let log = layout.root.join("logs").join(format!("prepare-{}.log", first.env));
+                // The first task whose inputs are built (or could not be: it fails at once).
+                let readiness = |(task, needs): &(Task, Vec<String>)| match task {
+                    Task::Data(_) => Readiness::Go,
+                    Task::Model { env, .. } => built.readiness(env, &[]),
+                    Task::Cells(members) => built.readiness(&cells[members[0]].env, needs),
+                };
+                let Some(position) = queue.iter().position(|entry| readiness(entry) != Readiness::Wait) else { break };
+                let entry = queue.remove(position).expect("a found position");
+                if let Readiness::Failed(step) = readiness(&entry) {
+                    let log = step_log(layout, &step);
+                    let what = if built.data.contains_key(&step) { format!("the data of {step}") } else { step };
+                    match &entry.0 {
+                        Task::Model { name, .. } => {
+                            built.models.insert(name.clone(), Some(false));
+                        }
+                        Task::Cells(members) => {
                             for &i in members {
-                                say(format!("FAILED {} ({}): its data could not be prepared (log {})", cells[i].label(), cells[i].key, log.display()));
+                                say(format!("FAILED {} ({}): {what} could not be prepared (log {})", cells[i].label(), cells[i].key, log.display()));
                                 outcome.failed.push((cells[i].label(), log.clone()));
                             }
-                            continue;
                         }
+                        Task::Data(_) => unreachable!("data reads nothing built"),
+                    }
+                    continue;
+                }
+                let task = entry.0;
+                let (extra, log, label) = match &task {
+                    Task::Data(env) => (vec!["--prepare".to_string(), env.clone(), "--data-only".to_string()], step_log(layout, env), format!("datasets of {env}")),
+                    Task::Model { env, name } => (vec!["--prepare".to_string(), env.clone(), "--model".to_string(), name.clone()], step_log(layout, name), name.clone()),
+                    Task::Cells(members) => {
+                        let first = &cells[members[0]];
                         let log = layout.cell_dir(&first.key).join("log.txt");
                         for &i in &members[1..] {
                             note_pack(&layout.cell_dir(&cells[i].key).join("log.txt"), &log)?;
@@ -234,10 +312,10 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, pack: super::PackSize, 
                 let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
                 let child = spawn(args, layout, &extra, &log)?;
                 let bar = multi.insert_before(&total, ProgressBar::new(1));
-                bar.set_style(if matches!(task, Task::Prepare(_)) { prepare_style.clone() } else { cell_style.clone() });
+                bar.set_style(if matches!(task, Task::Cells(_)) { cell_style.clone() } else { prepare_style.clone() });
                 bar.set_prefix(match &task {
-                    Task::Prepare(_) => "preparing".to_string(),
                     Task::Cells(members) => cells[members[0]].key.clone(),
+                    _ => "preparing".to_string(),
                 });
                 bar.set_message(label);
                 running.push(Running { task, child, bar, log });
@@ -261,8 +339,35 @@ pub fn run(layout: &Layout, cells: &[Cell], jobs: usize, pack: super::PackSize, 
     }
     total.finish_and_clear();
     if stopping {
-        outcome.interrupted += queue.iter().map(|task| if let Task::Cells(members) = task { members.len() } else { 0 }).sum::<usize>();
+        outcome.interrupted += queue.iter().map(|(task, _)| if let Task::Cells(members) = task { members.len() } else { 0 }).sum::<usize>();
     }
     printer.detail(format!("sweep pool ran for {:.0} s", started.elapsed().as_secs_f64()));
     Ok(outcome)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_task_waits_for_exactly_what_it_reads() {
+        let teacher = "teachers/CartPole-v1/covered-0a1b2c3d".to_string();
+        let dynamics = "dynamics/CartPole-v1/reduced-replay-4e5f6a7b".to_string();
+        let mut built = Built {
+            data: [("CartPole-v1".to_string(), None)].into(),
+            models: [(teacher.clone(), None), (dynamics.clone(), None)].into(),
+        };
+        assert_eq!(built.readiness("CartPole-v1", &[]), Readiness::Wait, "nothing runs before its data");
+        built.data.insert("CartPole-v1".to_string(), Some(true));
+        // CQL's cells run while the teacher trains; ExID's wait for it.
+        assert_eq!(built.readiness("CartPole-v1", &[]), Readiness::Go);
+        assert_eq!(built.readiness("CartPole-v1", std::slice::from_ref(&teacher)), Readiness::Wait);
+        built.models.insert(teacher.clone(), Some(true));
+        assert_eq!(built.readiness("CartPole-v1", std::slice::from_ref(&teacher)), Readiness::Go);
+        assert_eq!(built.readiness("CartPole-v1", &[teacher.clone(), dynamics.clone()]), Readiness::Wait);
+        built.models.insert(dynamics.clone(), Some(false));
+        assert_eq!(built.readiness("CartPole-v1", &[teacher, dynamics.clone()]), Readiness::Failed(dynamics));
+        built.data.insert("CartPole-v1".to_string(), Some(false));
+        assert_eq!(built.readiness("CartPole-v1", &[]), Readiness::Failed("CartPole-v1".to_string()), "failed data fails everything of the environment");
+    }
 }

@@ -176,7 +176,7 @@ pub fn write(layout: &Layout, spec: &Path, only: &[String], cells: &[Cell], to_r
     let prepare_text = format!(
         "{}{}set -euo pipefail\nENV=$(sed -n \"$((SLURM_ARRAY_TASK_ID + 1))p\" {list}/envs.txt)\necho \"== exid: preparing $ENV (task ${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}} on $(hostname)) ==\"\nexec {exid} --threads \"${{SLURM_CPUS_PER_TASK:-1}}\" sweep {spec} --out {dir}{only_args} --prepare \"$ENV\"\n",
         header("exid-prepare", &format!("0-{}", envs.len() - 1), options, &folder.join("prepare-%A_%a.out")),
-        intro("exid: datasets and teachers of the sweep's environments, one task each (built once, under a lock)."),
+        intro("exid: datasets, teachers and dynamics models of the sweep's environments, one task each (built once, under locks)."),
     );
     crate::fsio::write_atomic(&prepare, prepare_text.as_bytes())?;
 
