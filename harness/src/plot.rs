@@ -130,6 +130,7 @@ fn staged(target: &Path, draw: impl FnOnce(&Path) -> Drawn) -> Result<()> {
 }
 
 /// A curve with an optional confidence band: (x, y, band low, band high) per point.
+#[derive(Clone)]
 pub struct Curve {
     pub label: String,
     pub color: RGBColor,

@@ -50,6 +50,62 @@ fn interval_bars(algos: &[String], datasets: &[String], color_of: &dyn Fn(&str) 
         .collect()
 }
 
+/// Curves one chart holds legibly: a suite with MOPO's grid and every baseline has sixteen, whose
+/// bands hide each other; those are split into charts by family.
+const CURVES_PER_CHART: usize = 8;
+
+/// A chart of a split set of learning curves: ExID's and CQL's variants; the other model-free
+/// learners; MOPO's grid. Every chart shows `exid` and `cql` (and the behaviour controller, where
+/// there is one) as references, in the same colours.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Family {
+    ExidCql,
+    Others,
+    Mopo,
+}
+
+impl Family {
+    fn of(algo: &str) -> Family {
+        if algo.starts_with("mopo") {
+            Family::Mopo
+        } else if algo.starts_with("exid") || algo.starts_with("cql") || algo == BEHAVIOUR {
+            Family::ExidCql
+        } else {
+            Family::Others
+        }
+    }
+
+    fn shows(self, algo: &str) -> bool {
+        Family::of(algo) == self || matches!(algo, "exid" | "cql" | BEHAVIOUR)
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Family::ExidCql => "exid-cql",
+            Family::Others => "others",
+            Family::Mopo => "mopo",
+        }
+    }
+
+    fn title(self) -> &'static str {
+        match self {
+            Family::ExidCql => " — ExID and CQL",
+            Family::Others => " — the other learners, with exid and cql",
+            Family::Mopo => " — MOPO's grid, with exid and cql",
+        }
+    }
+}
+
+/// The charts of one set of curves: all in one (no family, no title suffix) where they fit or
+/// are of one family (the ablation's grid of ExID forms), else one per family present.
+fn curve_panels<'a>(algos: impl Iterator<Item = &'a str> + Clone) -> Vec<(Option<Family>, &'static str)> {
+    let families: Vec<Family> = [Family::ExidCql, Family::Others, Family::Mopo].into_iter().filter(|f| algos.clone().any(|a| Family::of(a) == *f)).collect();
+    if algos.count() <= CURVES_PER_CHART || families.len() < 2 {
+        return vec![(None, "")];
+    }
+    families.into_iter().map(|f| (Some(f), f.title())).collect()
+}
+
 /// `diverged`: per protocol and algorithm, the diverged runs among the normalised ones (the
 /// profiles mark them as the tables do).
 pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, diverged: &BTreeMap<(String, String), usize>, out: &Path) -> Result<Vec<String>> {
@@ -87,9 +143,8 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, d
             } else {
                 legend(algo, Some(&counted(runs.len(), "seed")), runs.iter().filter(|r| r.diverged).count())
             };
-            curves.push(Curve { label, color: color_of(algo), points });
+            curves.push((algo.as_str(), Curve { label, color: color_of(algo), points }));
         }
-        let stem = dir.join(slug(&["curves", env, dataset, protocol]));
         let x_label = match mode {
             Protocol::Fair => "gradient steps",
             Protocol::Interleaved => "episodes (one gradient step per environment step)",
@@ -98,8 +153,13 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, d
             Protocol::Fair => "return (frozen policy, mean over seeds, 95% CI)",
             Protocol::Interleaved => "last-10 average return (mean over seeds, 95% CI)",
         };
-        plot::curves(&stem, &format!("{env}, {dataset} — protocol {protocol} ({})", protocol_short(mode)), x_label, y_label, &curves)?;
-        made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
+        for (family, title) in curve_panels(curves.iter().map(|(algo, _)| *algo)) {
+            let shown: Vec<Curve> = curves.iter().filter(|(algo, _)| family.is_none_or(|f| f.shows(algo))).map(|(_, curve)| curve.clone()).collect();
+            let name = family.map(Family::name);
+            let stem = dir.join(slug(&["curves", env, dataset, protocol].into_iter().chain(name).collect::<Vec<_>>()));
+            plot::curves(&stem, &format!("{env}, {dataset} — protocol {protocol} ({}){title}", protocol_short(mode)), x_label, y_label, &shown)?;
+            made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
+        }
     }
     // Final returns per dataset, one chart per env and protocol.
     let mut bar_sets: BTreeMap<(String, String), Vec<&Group>> = BTreeMap::new();
@@ -197,7 +257,7 @@ fn profile_thresholds(scores: &[f64]) -> Vec<f64> {
 
 #[cfg(test)]
 mod tests {
-    use super::{counted, legend, profile_thresholds};
+    use super::{Family, counted, curve_panels, legend, profile_thresholds};
 
     /// LavaGap's runs all score the same below 0; a profile over τ starting at that score showed
     /// a flat 0 ("no run above τ"), hiding that every run lies there.
@@ -220,5 +280,22 @@ mod tests {
         assert_eq!(legend("bc", None, 0), "bc");
         assert_eq!(legend("exid", None, 1), "exid † (1 diverged)");
         assert_eq!(legend("cql", Some(&counted(1, "task")), 0), "cql (1 task)");
+    }
+
+    #[test]
+    fn a_crowded_set_of_curves_is_split_by_family_with_exid_and_cql_in_every_chart() {
+        let few = ["exid", "exid-on", "cql", "bc", "dqn"];
+        assert_eq!(curve_panels(few.into_iter()), vec![(None, "")], "a set that fits stays one chart, named as before");
+        let forms = ["cql", "exid-code", "exid-paper", "exid-target", "exid-code-l0-w10", "exid-code-l0-w30", "exid-code-l0-w100", "exid-code-l0.05-w10", "exid-code-l0.05-w30"];
+        assert_eq!(curve_panels(forms.into_iter()), vec![(None, "")], "a grid of one family has nothing to split by");
+        let paper = ["bc", "bcq", "bve", "cql", "cql+DK", "crr", "dqn", "exid", "exid-on", "mce", "mopo-h1-l1", "mopo-h1-l5", "mopo-h5-l1", "mopo-h5-l5", "qr-dqn", "rem"];
+        let panels = curve_panels(paper.into_iter());
+        assert_eq!(panels.iter().map(|(f, _)| f.map(Family::name)).collect::<Vec<_>>(), [Some("exid-cql"), Some("others"), Some("mopo")]);
+        let shown = |family: Family| paper.iter().filter(|a| family.shows(a)).copied().collect::<Vec<_>>();
+        assert_eq!(shown(Family::ExidCql), ["cql", "cql+DK", "exid", "exid-on"]);
+        assert_eq!(shown(Family::Others), ["bc", "bcq", "bve", "cql", "crr", "dqn", "exid", "mce", "qr-dqn", "rem"]);
+        assert_eq!(shown(Family::Mopo), ["cql", "exid", "mopo-h1-l1", "mopo-h1-l5", "mopo-h5-l1", "mopo-h5-l5"]);
+        // Every curve is in some chart.
+        assert!(paper.iter().all(|a| panels.iter().any(|(f, _)| f.unwrap().shows(a))));
     }
 }
