@@ -96,14 +96,14 @@ impl Family {
     }
 }
 
-/// The charts of one set of curves: all in one (no family, no title suffix) where they fit or
-/// are of one family (the ablation's grid of ExID forms), else one per family present.
-fn curve_panels<'a>(algos: impl Iterator<Item = &'a str> + Clone) -> Vec<(Option<Family>, &'static str)> {
-    let families: Vec<Family> = [Family::ExidCql, Family::Others, Family::Mopo].into_iter().filter(|f| algos.clone().any(|a| Family::of(a) == *f)).collect();
-    if algos.count() <= CURVES_PER_CHART || families.len() < 2 {
-        return vec![(None, "")];
+/// The charts of one set of curves: all in one (`None`: no family in its name or title) where
+/// they fit or are of one family (the ablation's grid of ExID forms), else one per family present.
+fn curve_panels(algos: &[&str]) -> Vec<Option<Family>> {
+    let families: Vec<Family> = [Family::ExidCql, Family::Others, Family::Mopo].into_iter().filter(|f| algos.iter().any(|a| Family::of(a) == *f)).collect();
+    if algos.len() <= CURVES_PER_CHART || families.len() < 2 {
+        return vec![None];
     }
-    families.into_iter().map(|f| (Some(f), f.title())).collect()
+    families.into_iter().map(Some).collect()
 }
 
 /// `diverged`: per protocol and algorithm, the diverged runs among the normalised ones (the
@@ -153,9 +153,10 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, d
             Protocol::Fair => "return (frozen policy, mean over seeds, 95% CI)",
             Protocol::Interleaved => "last-10 average return (mean over seeds, 95% CI)",
         };
-        for (family, title) in curve_panels(curves.iter().map(|(algo, _)| *algo)) {
+        let algos: Vec<&str> = curves.iter().map(|(algo, _)| *algo).collect();
+        for family in curve_panels(&algos) {
             let shown: Vec<Curve> = curves.iter().filter(|(algo, _)| family.is_none_or(|f| f.shows(algo))).map(|(_, curve)| curve.clone()).collect();
-            let name = family.map(Family::name);
+            let (name, title) = (family.map(Family::name), family.map_or("", Family::title));
             let stem = dir.join(slug(&["curves", env, dataset, protocol].into_iter().chain(name).collect::<Vec<_>>()));
             plot::curves(&stem, &format!("{env}, {dataset} — protocol {protocol} ({}){title}", protocol_short(mode)), x_label, y_label, &shown)?;
             made.push(format!("figures/{}.png", stem.file_name().unwrap_or_default().to_string_lossy()));
@@ -285,17 +286,17 @@ mod tests {
     #[test]
     fn a_crowded_set_of_curves_is_split_by_family_with_exid_and_cql_in_every_chart() {
         let few = ["exid", "exid-on", "cql", "bc", "dqn"];
-        assert_eq!(curve_panels(few.into_iter()), vec![(None, "")], "a set that fits stays one chart, named as before");
+        assert_eq!(curve_panels(&few), vec![None], "a set that fits stays one chart, named as before");
         let forms = ["cql", "exid-code", "exid-paper", "exid-target", "exid-code-l0-w10", "exid-code-l0-w30", "exid-code-l0-w100", "exid-code-l0.05-w10", "exid-code-l0.05-w30"];
-        assert_eq!(curve_panels(forms.into_iter()), vec![(None, "")], "a grid of one family has nothing to split by");
+        assert_eq!(curve_panels(&forms), vec![None], "a grid of one family has nothing to split by");
         let paper = ["bc", "bcq", "bve", "cql", "cql+DK", "crr", "dqn", "exid", "exid-on", "mce", "mopo-h1-l1", "mopo-h1-l5", "mopo-h5-l1", "mopo-h5-l5", "qr-dqn", "rem"];
-        let panels = curve_panels(paper.into_iter());
-        assert_eq!(panels.iter().map(|(f, _)| f.map(Family::name)).collect::<Vec<_>>(), [Some("exid-cql"), Some("others"), Some("mopo")]);
+        let panels = curve_panels(&paper);
+        assert_eq!(panels.iter().map(|f| f.map(Family::name)).collect::<Vec<_>>(), [Some("exid-cql"), Some("others"), Some("mopo")]);
         let shown = |family: Family| paper.iter().filter(|a| family.shows(a)).copied().collect::<Vec<_>>();
         assert_eq!(shown(Family::ExidCql), ["cql", "cql+DK", "exid", "exid-on"]);
         assert_eq!(shown(Family::Others), ["bc", "bcq", "bve", "cql", "crr", "dqn", "exid", "mce", "qr-dqn", "rem"]);
         assert_eq!(shown(Family::Mopo), ["cql", "exid", "mopo-h1-l1", "mopo-h1-l5", "mopo-h5-l1", "mopo-h5-l5"]);
         // Every curve is in some chart.
-        assert!(paper.iter().all(|a| panels.iter().any(|(f, _)| f.unwrap().shows(a))));
+        assert!(paper.iter().all(|a| panels.iter().any(|f| f.unwrap().shows(a))));
     }
 }

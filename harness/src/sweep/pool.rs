@@ -54,11 +54,11 @@ enum Readiness {
 
 impl Built {
     fn readiness(&self, env: &str, models: &[String]) -> Readiness {
-        let steps = std::iter::once((env.to_string(), self.data.get(env))).chain(models.iter().map(|name| (name.clone(), self.models.get(name))));
+        let steps = std::iter::once((env, self.data.get(env))).chain(models.iter().map(|name| (name.as_str(), self.models.get(name))));
         for (step, state) in steps {
             match state.copied().flatten() {
                 None => return Readiness::Wait,
-                Some(false) => return Readiness::Failed(step),
+                Some(false) => return Readiness::Failed(step.to_string()),
                 Some(true) => {}
             }
         }
