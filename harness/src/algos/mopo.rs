@@ -69,7 +69,7 @@ impl Default for MopoConfig {
 }
 
 enum Base {
-    Discrete { learner: Dqn, actions: i64 },
+    Discrete { learner: Box<Dqn>, actions: i64 },
     Continuous(Box<Sac>),
 }
 
@@ -104,7 +104,7 @@ impl Mopo {
         let model = spec.dynamics.take().ok_or_else(|| crate::input_error!("mopo needs a dynamics model (--dynamics DIR, made by `exid dynamics`)"))?;
         let base = match spec.continuous {
             Some(_) => Base::Continuous(Box::new(Sac::new(&spec, &config.sac)?)),
-            None => Base::Discrete { learner: Dqn::new(&spec, &config.dqn), actions: spec.actions },
+            None => Base::Discrete { learner: Box::new(Dqn::new(&spec, &config.dqn)), actions: spec.actions },
         };
         Ok(Mopo {
             base,
@@ -119,14 +119,14 @@ impl Mopo {
 
     fn base(&self) -> &dyn Learner {
         match &self.base {
-            Base::Discrete { learner, .. } => learner,
+            Base::Discrete { learner, .. } => learner.as_ref(),
             Base::Continuous(sac) => sac.as_ref(),
         }
     }
 
     fn base_mut(&mut self) -> &mut dyn Learner {
         match &mut self.base {
-            Base::Discrete { learner, .. } => learner,
+            Base::Discrete { learner, .. } => learner.as_mut(),
             Base::Continuous(sac) => sac.as_mut(),
         }
     }

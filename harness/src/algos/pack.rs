@@ -116,6 +116,10 @@ pub fn streams_json(streams: &[&SeedStreams]) -> serde_json::Value {
 pub trait Pack {
     fn len(&self) -> usize;
 
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
     /// One gradient step of every seed, seed k on `batches[k]`: each seed's statistics.
     fn update(&mut self, batches: &[Batch], progress: Progress) -> Vec<Stats>;
 

@@ -33,8 +33,8 @@ pub fn plot_states(dataset: &std::path::Path, x: &str, y: &str, out: &std::path:
                 None => vec![true; t.len()],
             };
             let mut groups = [Vec::new(), Vec::new(), Vec::new()];
-            for row in 0..t.len() {
-                let group = if !kept_mask[row] { 0 } else if selected.contains(&row) { 2 } else { 1 };
+            for (row, &kept) in kept_mask.iter().enumerate() {
+                let group = if !kept { 0 } else if selected.contains(&row) { 2 } else { 1 };
                 groups[group].push(point(t, row));
             }
             let [omitted, unsampled, kept] = groups;

@@ -12,6 +12,9 @@ use super::{BEHAVIOUR, Group, Run, protocol_short, seed_of, slug, stats};
 use crate::plot::{self, Bars, Curve, PALETTE};
 use crate::run::settings::Protocol;
 
+/// One task's in-range shares (percent), per (algorithm, dataset).
+type SharesByGroup = BTreeMap<(String, String), Vec<f64>>;
+
 /// A group's legend entry: the algorithm, what it counts (seeds, tasks), and, where any of its
 /// runs diverged, the tables' mark † with their number, so no figure shows a diverged run unmarked.
 fn legend(algo: &str, counted: Option<&str>, diverged: usize) -> String {
@@ -184,7 +187,7 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, d
     }
     // Final in-range shares (simglucose: time in range), where the environment defines the measure:
     // the clinical figure its users read first, beside the return.
-    let mut share_sets: BTreeMap<(String, String), BTreeMap<(String, String), Vec<f64>>> = BTreeMap::new();
+    let mut share_sets: BTreeMap<(String, String), SharesByGroup> = BTreeMap::new();
     for run in runs {
         if let Some(share) = run.in_range {
             share_sets.entry((run.protocol.clone(), run.env.clone())).or_default().entry((run.algo.clone(), run.dataset.clone())).or_default().push(100.0 * share);
