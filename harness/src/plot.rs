@@ -134,6 +134,9 @@ fn staged(target: &Path, draw: impl FnOnce(&Path) -> Drawn) -> Result<()> {
 pub struct Curve {
     pub label: String,
     pub color: RGBColor,
+    /// Drawn dashed whatever its colour: a curve that often lies on another's (a learner acting
+    /// by the rules, on its own learner's) lets the one beneath show through.
+    pub dashed: bool,
     pub points: Vec<(f64, f64, f64, f64)>,
 }
 
@@ -209,10 +212,10 @@ where
             chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.18).filled())))?;
         }
         // More curves than colours: a colour's second use is dashed, in the legend too.
-        let repeat = curves[..index].iter().any(|c| c.color == color);
+        let dashed = curve.dashed || curves[..index].iter().any(|c| c.color == color);
         let line = curve.points.iter().map(|p| (p.0, p.1));
         let row = 40 + 28 * index as i32;
-        if repeat {
+        if dashed {
             chart.draw_series(DashedLineSeries::new(line, 10, 6, color.stroke_width(3)))?;
             legend_area.draw(&PathElement::new(vec![(4, row), (11, row)], color.stroke_width(3)))?;
             legend_area.draw(&PathElement::new(vec![(17, row), (24, row)], color.stroke_width(3)))?;
@@ -332,7 +335,23 @@ pub fn intervals(stem: &Path, title: &str, y_label: &str, groups: &[String], bar
 
 #[cfg(test)]
 mod tests {
-    use super::{padded, tick_labels};
+    use super::{Curve, PALETTE, draw_curves, padded, tick_labels};
+    use plotters::prelude::*;
+
+    /// Lines drawn in one SVG chart: a solid curve is one polyline, a dashed one a polyline per dash.
+    fn polylines(curves: &[Curve]) -> usize {
+        let mut svg = String::new();
+        draw_curves(SVGBackend::with_string(&mut svg, (800, 500)).into_drawing_area(), "t", "x", "y", curves, None).expect("drawn");
+        svg.matches("<polyline").count()
+    }
+
+    #[test]
+    fn a_curve_marked_dashed_is_dashed_whatever_its_colour() {
+        let curve = |label: &str, color, dashed| Curve { label: label.into(), color, dashed, points: vec![(0.0, 1.0, 1.0, 1.0), (10.0, 2.0, 2.0, 2.0)] };
+        let solid = polylines(&[curve("cql", PALETTE[0], false), curve("cql+DK", PALETTE[1], false)]);
+        let dashed = polylines(&[curve("cql", PALETTE[0], false), curve("cql+DK", PALETTE[1], true)]);
+        assert!(dashed > solid + 2, "the dashed curve is drawn in dashes: {dashed} polylines against {solid}");
+    }
 
     #[test]
     fn a_constant_series_gets_an_axis_whose_ticks_differ() {

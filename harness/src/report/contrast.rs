@@ -210,7 +210,7 @@ fn by_step_markdown(protocol: &str, rows: &[&StepContrast]) -> String {
 fn divergence(grouped: &BTreeMap<GroupKey, Vec<&Run>>) -> BTreeMap<(String, String), (usize, usize, usize)> {
     let mut out: BTreeMap<(String, String), (usize, usize, usize)> = BTreeMap::new();
     for ((protocol, _, _, algo), runs) in grouped {
-        if algo.ends_with("+DK") || algo == super::BEHAVIOUR {
+        if super::acts_by_rules(algo) || algo == super::BEHAVIOUR {
             continue;
         }
         let entry = out.entry((algo.clone(), protocol.clone())).or_default();

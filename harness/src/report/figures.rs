@@ -146,7 +146,7 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, d
             } else {
                 legend(algo, Some(&counted(runs.len(), "seed")), runs.iter().filter(|r| r.diverged).count())
             };
-            curves.push((algo.as_str(), Curve { label, color: color_of(algo), points }));
+            curves.push((algo.as_str(), Curve { label, color: color_of(algo), dashed: super::acts_by_rules(algo), points }));
         }
         let x_label = match mode {
             Protocol::Fair => "gradient steps",
@@ -215,6 +215,7 @@ pub(super) fn figures(runs: &[Run], groups: &[Group], tasks: &NormalisedTasks, d
             .map(|(algo, t)| Curve {
                 label: legend(algo, Some(&counted(t.len(), "task")), diverged.get(&(protocol.clone(), algo.to_string())).copied().unwrap_or(0)),
                 color: color_of(algo),
+                dashed: super::acts_by_rules(algo),
                 points: thresholds.iter().zip(stats::profile(t, &thresholds)).map(|(&x, y)| (x, y, y, y)).collect(),
             })
             .collect();

@@ -182,7 +182,7 @@ fn load_runs(dir: &Path, keys: Option<&std::collections::BTreeSet<String>>, scop
         };
         if let Some(with_rules) = &summary.with_rules {
             runs.push(Run {
-                algo: format!("{}+DK", base.algo),
+                algo: format!("{}{}", base.algo, super::WITH_RULES),
                 exid: false,
                 final_return: with_rules.final_return,
                 best: with_rules.best.map(|(_, best)| best),

@@ -30,6 +30,14 @@ use markdown::{csv, markdown, published_scores};
 /// The label of a fixed behaviour controller evaluated on the learners' episodes (simglucose).
 pub const BEHAVIOUR: &str = "behaviour";
 
+/// The suffix of a learner's "+DK" evaluation: its agent acting by the coverage rules wherever
+/// they fire.
+const WITH_RULES: &str = "+DK";
+
+fn acts_by_rules(algo: &str) -> bool {
+    algo.ends_with(WITH_RULES)
+}
+
 /// One finished cell (or its "+DK" evaluation, or its data's behaviour controller) as the report
 /// sees it; a report keeps every one in its runs.json, from which reports of several parts merge.
 #[derive(Debug, Clone, Serialize, Deserialize)]
