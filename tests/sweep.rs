@@ -533,3 +533,31 @@ fn the_seeds_of_a_stacking_cell_share_a_pack_unless_packing_is_off() {
     assert_eq!("off".parse::<exid::sweep::PackSize>(), Ok(exid::sweep::PackSize::AtMost(1)));
     assert!("0".parse::<exid::sweep::PackSize>().is_err());
 }
+
+#[test]
+fn a_sweep_over_one_dataset_keeps_every_kind_its_behaviour_run_made() {
+    let scratch = Scratch::new();
+    std::fs::copy(root().join("envs/classic/omission/cartpole-expert.toml"), scratch.dir.path().join("omission-expert.toml")).unwrap();
+    let spec = SPEC.replace(
+        r#"datasets = [{ kind = "replay", omission = "omission.toml" }]"#,
+        r#"datasets = [{ kind = "replay", omission = "omission.toml" }, { kind = "expert", omission = "omission-expert.toml" }]"#,
+    );
+    let path = scratch.dir.path().join("sweep.toml");
+    std::fs::write(&path, spec).unwrap();
+    let out = scratch.dir.path().join("out");
+    let prepare = |dataset: &str| {
+        let output = exid(&["sweep", path.to_str().unwrap(), "--out", out.to_str().unwrap(), "--only", &format!("dataset={dataset}"), "--prepare", "CartPole-v1", "--data-only"]);
+        assert!(output.status.success(), "{}", text(&output.stderr));
+    };
+    let run = out.join("datasets/CartPole-v1/s7-n3000");
+    prepare("reduced-replay");
+    for kind in ["replay", "expert", "noisy", "random", "mixed"] {
+        assert!(run.join(kind).join("manifest.json").is_file(), "the behaviour run's {kind} data are kept");
+    }
+    let expert = run.join("expert/manifest.json");
+    let written = std::fs::metadata(&expert).unwrap().modified().unwrap();
+    // The expert part finds its kind collected: the behaviour run is not made again.
+    prepare("reduced-expert");
+    assert_eq!(std::fs::metadata(&expert).unwrap().modified().unwrap(), written, "the expert data were collected again");
+    assert!(std::fs::read_dir(&run).unwrap().any(|e| e.unwrap().file_name().to_string_lossy().starts_with("reduced-expert")));
+}

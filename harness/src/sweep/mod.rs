@@ -21,7 +21,7 @@ pub mod pool;
 pub mod slurm;
 pub mod spec;
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
@@ -160,18 +160,20 @@ pub fn prepare(layout: &Layout, cells: &[&Cell], registry: &Registry, printer: &
 pub fn prepare_data(layout: &Layout, env: &str, cells: &[&Cell], registry: &Registry, printer: &Printer) -> Result<()> {
     let lock = layout.lock(&format!("prepare-{env}"))?;
     lock.lock().with_context(|| format!("locking the data of {env}"))?;
-    let mut kinds: BTreeMap<(u64, usize), Vec<collect::Kind>> = BTreeMap::new();
+    let mut runs: BTreeSet<(u64, usize)> = BTreeSet::new();
     for cell in cells {
-        kinds.entry((cell.dataset.behaviour_seed, cell.dataset.behaviour_steps)).or_default().push(cell.dataset.kind);
+        runs.insert((cell.dataset.behaviour_seed, cell.dataset.behaviour_steps));
         if let Some(teacher) = &cell.teacher {
             // The teacher learns on the sweep's own run, which a dataset's `seed` may not be.
-            kinds.entry((teacher.behaviour_seed, teacher.behaviour_steps)).or_default().push(teacher.config.kind);
+            runs.insert((teacher.behaviour_seed, teacher.behaviour_steps));
         }
     }
-    for ((seed, steps), mut wanted) in kinds {
-        wanted.sort();
-        wanted.dedup();
-        let settings = collect::Settings { env: env.to_string(), out: layout.collect_dir(env, seed, steps), steps: Some(steps), seed, kinds: wanted };
+    // A behaviour run makes every kind at once, so all are kept: a later sweep over another of
+    // the environment's datasets (`--only dataset=…`) then finds its kind collected instead of
+    // running the behaviour again (MiniGrid: 16 minutes) to keep one more kind.
+    let every_kind = collect::kinds_made(registry.get(env)?)?;
+    for (seed, steps) in runs {
+        let settings = collect::Settings { env: env.to_string(), out: layout.collect_dir(env, seed, steps), steps: Some(steps), seed, kinds: every_kind.clone() };
         for line in collect::describe_collected(&collect::collect(registry, &settings, printer)?) {
             printer.note(line);
         }
